@@ -1,0 +1,30 @@
+"""Errors that reach the user as one line: file, line, column, what was expected."""
+
+from __future__ import annotations
+
+
+class BrushworkError(Exception):
+    """A problem with the user's input. The command line prints it and exits with status 2."""
+
+    def __init__(self, message: str, path: str | None = None, line: int | None = None,
+                 column: int | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.path = path
+        self.line = line
+        self.column = column
+
+    def __str__(self) -> str:
+        where = ""
+        if self.path is not None:
+            where = str(self.path)
+            if self.line is not None:
+                where += f":{self.line}"
+                if self.column is not None:
+                    where += f":{self.column}"
+            where += ": "
+        return f"{where}error: {self.message}"
+
+
+class Cancelled(Exception):
+    """Raised inside a stage when the user asked to stop (the window's Cancel button)."""
