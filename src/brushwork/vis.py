@@ -1,0 +1,558 @@
+"""The vis stage: each leaf's potentially visible set, from the portals the bsp stage wrote.
+
+`brushwork vis LEVEL.bsp` reads LEVEL.prt beside it and fills the BSP's visibility lump.
+
+1. Every portal of the .prt file gives two one-way portals, one out of each leaf it joins.
+2. Fast vis ("might see"): from each one-way portal, flood through the portals that lie at
+   least partly in front of it (with it behind them). With `--fast` that is the answer; it
+   also bounds the full vis.
+3. Full vis: from each portal, flow along every chain of portals beyond it, clipping each
+   next portal by the planes that separate the source portal from the current pass portal
+   (the antipenumbra), in both directions; a chain stops when nothing of it is left.
+   Portals with the fewest "might see" leaves go first: a finished portal's set then bounds
+   every chain that passes through it.
+4. A leaf sees itself and the union of what its portals see. Rows are compressed as Quake
+   engines read them (a zero byte is followed by a count of zero bytes) and identical rows
+   share storage.
+
+The flow runs in a pool of worker processes (spawn: safe from a GUI's worker thread) that
+share the portal rows through memory-mapped files; a stopped run leaves a state file beside
+the level (LEVEL.visstate) that the next run resumes from.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import io
+import multiprocessing
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from brushwork import vis_kernel as K
+from brushwork.bspfile import Bsp, atomic_write, read_bsp, write_bsp
+from brushwork.errors import BrushworkError
+from brushwork.progress import Reporter, Summary
+from brushwork.prtfile import PortalFile, read_prt
+
+# A pool only pays off past this many one-way portals (its workers take a moment to start).
+POOL_MIN_PORTALS = 600
+STATE_VERSION = 1
+SAVE_EVERY = 10.0  # seconds between state-file saves during the full vis
+DEFAULT_LEVEL = 4
+
+
+# ---------------------------------------------------------------------------------------
+# the portal graph
+@dataclass
+class PortalGraph:
+    """One-way portals as flat arrays (what the kernels take)."""
+
+    num_nodes: int              # leaves, or clusters for a PRT2 file
+    normals: np.ndarray         # (P, 3) plane normal, pointing into pleaf
+    dists: np.ndarray           # (P,)
+    pleaf: np.ndarray           # (P,) the leaf a portal leads into
+    owner: np.ndarray           # (P,) the leaf a portal leads out of
+    wpts: np.ndarray            # (sum of points, 3)
+    wstart: np.ndarray          # (P,)
+    wcount: np.ndarray          # (P,)
+    origins: np.ndarray         # (P, 3) winding centres
+    radii: np.ndarray           # (P,) bounding sphere radius around the centre
+    leaf_first: np.ndarray      # (num_nodes + 1,) CSR over leaf_portals
+    leaf_portals: np.ndarray    # one-way portals leading out of each leaf
+    skipped: int = 0            # degenerate portals left out
+
+    @property
+    def num_portals(self) -> int:
+        return int(self.normals.shape[0])
+
+    @property
+    def nwords(self) -> int:
+        return max(1, (self.num_nodes + 63) // 64)
+
+
+def build_graph(prt: PortalFile) -> PortalGraph:
+    """Turn the file's two-sided portals into one-way portals with planes and bounds."""
+    nodes = prt.num_nodes
+    normals, dists, pleaf, owner, windings = [], [], [], [], []
+    skipped = 0
+    for a, b, w in prt.portals:
+        w = np.asarray(w, dtype=np.float64)
+        if a == b or len(w) < 3:
+            skipped += 1
+            continue
+        if len(w) > K.MAXP - 4:
+            raise BrushworkError(f"a portal between leaves {a} and {b} has {len(w)} points; "
+                                 f"vis takes at most {K.MAXP - 4}")
+        # Newell's normal: robust for nearly collinear first points; same orientation as
+        # cross(p0 - p1, p2 - p1) for a convex winding.
+        nxt = np.roll(w, -1, axis=0)
+        n = np.array([np.sum((w[:, 1] - nxt[:, 1]) * (w[:, 2] + nxt[:, 2])),
+                      np.sum((w[:, 2] - nxt[:, 2]) * (w[:, 0] + nxt[:, 0])),
+                      np.sum((w[:, 0] - nxt[:, 0]) * (w[:, 1] + nxt[:, 1]))])
+        length = float(np.linalg.norm(n))
+        if length < 1e-6:
+            skipped += 1
+            continue
+        n = -n / length  # Newell's sum runs the other way round
+        ref = np.cross(w[0] - w[1], w[2] - w[1])
+        if np.dot(ref, n) < 0 and np.linalg.norm(ref) > 1e-3:
+            n = -n
+        d = float(np.mean(w @ n))
+        # in a's list, leading into b: the plane turned to face b
+        normals.append(-n)
+        dists.append(-d)
+        pleaf.append(b)
+        owner.append(a)
+        windings.append(w)
+        # in b's list, leading into a
+        normals.append(n)
+        dists.append(d)
+        pleaf.append(a)
+        owner.append(b)
+        windings.append(w[::-1].copy())
+    count = len(normals)
+    wcount = np.array([len(w) for w in windings], dtype=np.int64)
+    wstart = np.zeros(count, dtype=np.int64)
+    if count:
+        wstart[1:] = np.cumsum(wcount)[:-1]
+    wpts = np.concatenate(windings) if windings else np.zeros((0, 3))
+    origins = np.array([w.mean(axis=0) for w in windings]).reshape(-1, 3)
+    radii = np.array([np.sqrt(((w - o) ** 2).sum(axis=1).max()) for w, o in
+                      zip(windings, origins)], dtype=np.float64)
+    owner_arr = np.array(owner, dtype=np.int64)
+    order = np.argsort(owner_arr, kind="stable")
+    leaf_first = np.zeros(nodes + 1, dtype=np.int64)
+    np.add.at(leaf_first, owner_arr + 1, 1)
+    leaf_first = np.cumsum(leaf_first)
+    return PortalGraph(
+        num_nodes=nodes,
+        normals=np.array(normals, dtype=np.float64).reshape(-1, 3),
+        dists=np.array(dists, dtype=np.float64),
+        pleaf=np.array(pleaf, dtype=np.int64), owner=owner_arr,
+        wpts=np.ascontiguousarray(wpts, dtype=np.float64), wstart=wstart, wcount=wcount,
+        origins=origins, radii=radii, leaf_first=leaf_first,
+        leaf_portals=order.astype(np.int64), skipped=skipped)
+
+
+# ---------------------------------------------------------------------------------------
+# computing the portal rows (in this process or in a worker)
+class _Flow:
+    """A process's view of the graph and the shared rows, plus its flow workspace."""
+
+    def __init__(self, g: PortalGraph, mightsee: np.ndarray, visbits: np.ndarray,
+                 status: np.ndarray, level: int) -> None:
+        self.g = g
+        self.mightsee = mightsee
+        self.visbits = visbits
+        self.status = status
+        self.level = level
+        self.onstack = np.zeros(g.num_nodes + 1, np.uint8)
+        self.vis = np.zeros(g.nwords, np.uint64)
+        self.depth = 64
+        self.ws = K.make_workspace(self.depth, g.nwords)
+
+    def base(self, todo: np.ndarray) -> None:
+        g = self.g
+        K.base_vis(todo, g.normals, g.dists, g.origins, g.radii, g.pleaf, g.wpts, g.wstart,
+                   g.wcount, g.leaf_first, g.leaf_portals, self.mightsee)
+
+    def flow(self, p: int) -> int:
+        g = self.g
+        done = self.status.copy()  # rows marked done before this copy are complete
+        while True:
+            count = K.portal_flow(p, g.normals, g.dists, g.pleaf, g.wpts, g.wstart, g.wcount,
+                                  g.leaf_first, g.leaf_portals, self.mightsee, self.visbits,
+                                  done, self.level, self.onstack, self.vis, *self.ws)
+            if count >= 0:
+                break
+            self.depth *= 2
+            self.ws = K.make_workspace(self.depth, g.nwords)
+        self.visbits[p] = self.vis
+        self.status[p] = 1
+        return count
+
+
+_WORKER: _Flow | None = None
+
+
+def _worker_init(g: PortalGraph, folder: str, shape: tuple[int, int], level: int) -> None:
+    global _WORKER
+    mightsee, visbits, status = _open_shared(folder, shape, "r+")
+    _WORKER = _Flow(g, mightsee, visbits, status, level)
+
+
+def _worker_base(todo: np.ndarray) -> int:
+    assert _WORKER is not None
+    _WORKER.base(todo)
+    return len(todo)
+
+
+def _worker_flow(todo: np.ndarray) -> int:
+    assert _WORKER is not None
+    for p in todo:
+        _WORKER.flow(int(p))
+    return len(todo)
+
+
+def _open_shared(folder: str, shape: tuple[int, int], mode: str):
+    P, W = shape
+    rows = (max(P, 1), W)
+    mightsee = np.memmap(os.path.join(folder, "mightsee"), np.uint64, mode, shape=rows)
+    visbits = np.memmap(os.path.join(folder, "visbits"), np.uint64, mode, shape=rows)
+    status = np.memmap(os.path.join(folder, "status"), np.uint8, mode, shape=(max(P, 1),))
+    return mightsee, visbits, status
+
+
+def warm_up() -> None:
+    """Compile (or load from the on-disk cache) every kernel on a tiny graph, so that
+    pool workers find the cache filled instead of each compiling it."""
+    square = np.array([[0, 0, 0], [0, 0, 8], [0, 8, 8], [0, 8, 0]], dtype=np.float64)
+    prt = PortalFile(3, [(0, 1, square), (1, 2, square + [8, 0, 0])])
+    g = build_graph(prt)
+    P = g.num_portals
+    rows = (np.zeros((P, g.nwords), np.uint64), np.zeros((P, g.nwords), np.uint64),
+            np.zeros(P, np.uint8))
+    f = _Flow(g, *rows, DEFAULT_LEVEL)
+    f.base(np.arange(P, dtype=np.int64))
+    for p in range(P):
+        f.flow(p)
+    K.compress_rows(np.zeros((1, 1), np.uint8), np.zeros(4, np.uint8), np.zeros(2, np.int64))
+    K.decompress_into(np.zeros(2, np.uint8), 0, np.zeros(1, np.uint8))
+
+
+# ---------------------------------------------------------------------------------------
+# the state file that lets a stopped run resume
+def state_path(bsp_path: Path) -> Path:
+    return bsp_path.with_suffix(".visstate")
+
+
+def _state_key(prt_bytes: bytes, fast: bool, level: int, num_leafs: int) -> str:
+    h = hashlib.sha1(prt_bytes)
+    h.update(f"|{STATE_VERSION}|{int(fast)}|{level}|{num_leafs}".encode())
+    return h.hexdigest()
+
+
+def _save_state(path: Path, key: str, mightsee: np.ndarray, visbits: np.ndarray,
+                status: np.ndarray) -> None:
+    status = np.array(status)          # copy the status first: rows marked in it are final
+    done = np.flatnonzero(status)
+    buf = io.BytesIO()
+    np.savez(buf, key=np.array(key), mightsee=np.asarray(mightsee), done=done,
+             rows=np.asarray(visbits)[done])
+    atomic_write(path, buf.getvalue())
+
+
+def _load_state(path: Path, key: str, shape: tuple[int, int]):
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["key"]) != key:
+                return None
+            mightsee = z["mightsee"]
+            done = z["done"]
+            rows = z["rows"]
+    except (OSError, ValueError, KeyError):
+        return None
+    if mightsee.shape != shape or rows.shape != (len(done), shape[1]):
+        return None
+    return mightsee, done, rows
+
+
+# ---------------------------------------------------------------------------------------
+# result rows, compression
+def leaf_rows(g: PortalGraph, portal_rows: np.ndarray) -> np.ndarray:
+    """(num_nodes, nwords) rows: each leaf sees itself and whatever its portals see."""
+    rows = np.zeros((g.num_nodes, g.nwords), np.uint64)
+    if g.num_portals:
+        starts = g.leaf_first[:-1]
+        has = g.leaf_first[1:] > starts
+        rows[has] = np.bitwise_or.reduceat(portal_rows[g.leaf_portals], starts[has], axis=0)
+    idx = np.arange(g.num_nodes)
+    rows[idx, idx >> 6] |= np.uint64(1) << (idx & 63).astype(np.uint64)
+    return rows
+
+
+def expand_clusters(rows: np.ndarray, leaf_clusters: list[int], num_leafs: int) -> np.ndarray:
+    """Cluster rows to leaf rows: a leaf sees every leaf of every cluster its cluster sees."""
+    lc = np.asarray(leaf_clusters, dtype=np.int64)
+    nc = rows.shape[0]
+    bits = np.unpackbits(rows.view(np.uint8), axis=1, bitorder="little")[:, :nc].astype(bool)
+    per_leaf_cols = bits[:, lc]                      # (clusters, leaves)
+    out_bits = per_leaf_cols[lc]                     # (leaves, leaves)
+    packed = np.packbits(out_bits, axis=1, bitorder="little")
+    nwords = max(1, (num_leafs + 63) // 64)
+    out = np.zeros((num_leafs, nwords * 8), np.uint8)
+    out[:, :packed.shape[1]] = packed
+    return out.view(np.uint64)
+
+
+def compress_pvs(rows: np.ndarray, num_leafs: int) -> tuple[bytes, np.ndarray]:
+    """Compress (num_leafs, nwords) bit rows; identical rows share storage. Returns the lump
+    and each row's offset into it."""
+    rowbytes = (num_leafs + 7) // 8
+    raw = np.ascontiguousarray(rows.view(np.uint8)[:, :rowbytes])
+    if len(raw) == 0:
+        return b"", np.zeros(0, np.int64)
+    out = np.zeros(raw.size * 2 + len(raw) + 16, np.uint8)
+    offsets = np.zeros(len(raw) + 1, np.int64)
+    K.compress_rows(raw, out, offsets)
+    seen: dict[bytes, int] = {}
+    lump = bytearray()
+    result = np.zeros(len(raw), np.int64)
+    for i in range(len(raw)):
+        chunk = out[offsets[i]:offsets[i + 1]].tobytes()
+        ofs = seen.get(chunk)
+        if ofs is None:
+            ofs = len(lump)
+            seen[chunk] = ofs
+            lump += chunk
+        result[i] = ofs
+    return bytes(lump), result
+
+
+def decompress_row(vis: bytes, offset: int, num_leafs: int) -> np.ndarray:
+    """One leaf's visible set as booleans over the vis leaves (index j = BSP leaf j + 1).
+
+    `offset` is the leaf's visofs; -1 means "no vis data" and, as engines do, every leaf."""
+    if offset < 0:
+        return np.ones(num_leafs, dtype=bool)
+    rowbytes = (num_leafs + 7) // 8
+    out = np.zeros(rowbytes, np.uint8)
+    data = np.frombuffer(vis, dtype=np.uint8)
+    if offset > len(data) or K.decompress_into(data, offset, out) < 0:
+        raise BrushworkError(f"visibility data ends inside the row at offset {offset}")
+    return np.unpackbits(out, bitorder="little")[:num_leafs].astype(bool)
+
+
+# ---------------------------------------------------------------------------------------
+@dataclass
+class VisResult:
+    """What a vis run made, with the figures of its summary."""
+
+    bsp_path: Path
+    leafs: int
+    portals: int
+    fast: bool
+    average_fast: float             # mean visible leaves per leaf, fast vis
+    average_full: float | None      # mean visible leaves per leaf, full vis (None: --fast)
+    compressed_bytes: int
+    seconds: float
+    resumed_portals: int = 0
+    summary: Summary = field(default_factory=lambda: Summary("vis"))
+
+
+def _chunks(order: np.ndarray, size: int) -> list[np.ndarray]:
+    return [order[i:i + size] for i in range(0, len(order), size)]
+
+
+def _average(rows: np.ndarray, num_leafs: int) -> float:
+    if num_leafs == 0:
+        return 0.0
+    return float(np.bitwise_count(rows).sum()) / num_leafs
+
+
+def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | None = None,
+            reporter: Reporter | None = None, resume: bool = True,
+            level: int = DEFAULT_LEVEL) -> VisResult:
+    """Compute the PVS of a compiled level from its portal file and write it into the BSP."""
+    t0 = time.perf_counter()
+    reporter = reporter or Reporter()
+    bsp_path = Path(bsp_path)
+    prt_path = bsp_path.with_suffix(".prt")
+    reporter.begin("read")
+    bsp = read_bsp(bsp_path)
+    if len(bsp.models) == 0:
+        raise BrushworkError("the level has no world model", str(bsp_path))
+    if not prt_path.exists():
+        raise BrushworkError(f"no portal file {prt_path.name} beside the level (the bsp stage "
+                             "writes it; a leaked level has none)", str(prt_path))
+    prt_bytes = prt_path.read_bytes()
+    prt = read_prt(prt_path)
+    visleafs = int(bsp.models[0]["visleafs"])
+    if prt.num_leafs != visleafs:
+        raise BrushworkError(f"portal file has {prt.num_leafs} leaves but the level has "
+                             f"{visleafs}: it belongs to another compile of the map",
+                             str(prt_path))
+    if len(bsp.leaves) < visleafs + 1:
+        raise BrushworkError(f"the level has {len(bsp.leaves)} leaves, fewer than its "
+                             f"{visleafs} vis leaves + 1", str(bsp_path))
+    g = build_graph(prt)
+    reporter.end()
+    if g.skipped:
+        reporter.warning(f"{g.skipped} degenerate portals left out")
+
+    P, W = g.num_portals, g.nwords
+    threads = max(1, threads if threads is not None else (os.cpu_count() or 1))
+    use_pool = threads > 1 and P >= POOL_MIN_PORTALS
+    key = _state_key(prt_bytes, fast, level, visleafs)
+    spath = state_path(bsp_path)
+    saved = None
+    if resume and not fast and spath.exists():
+        saved = _load_state(spath, key, (P, W))
+    elif not resume and spath.exists():
+        spath.unlink()
+
+    folder = tempfile.mkdtemp(prefix="brushwork-vis-") if use_pool else None
+    pool = None
+    resumed = 0
+    try:
+        if folder is not None:
+            for name, size in (("mightsee", max(P, 1) * W * 8), ("visbits", max(P, 1) * W * 8),
+                               ("status", max(P, 1))):
+                with open(os.path.join(folder, name), "wb") as fh:
+                    fh.truncate(size)
+            mightsee, visbits, status = _open_shared(folder, (P, W), "r+")
+        else:
+            mightsee = np.zeros((P, W), np.uint64)
+            visbits = np.zeros((P, W), np.uint64)
+            status = np.zeros(P, np.uint8)
+        local = _Flow(g, mightsee, visbits, status, level)
+        if use_pool:
+            warm_up()
+            ctx = multiprocessing.get_context("spawn")
+            pool = ctx.Pool(threads, initializer=_worker_init, initargs=(g, folder, (P, W), level))
+
+        # fast vis --------------------------------------------------------------------
+        if saved is not None:
+            mightsee[:] = saved[0]
+        else:
+            reporter.begin("might see", P)
+            order = np.arange(P, dtype=np.int64)
+            size = max(1, min(256, P // (threads * 8) if use_pool else 64))
+            if pool is not None:
+                for n in pool.imap_unordered(_worker_base, _chunks(order, size)):
+                    reporter.advance(n)
+            else:
+                for chunk in _chunks(order, size):
+                    local.base(chunk)
+                    reporter.advance(len(chunk))
+            reporter.end()
+        mightsee_np = np.array(mightsee)
+        fast_rows = leaf_rows(g, mightsee_np)
+
+        # full vis --------------------------------------------------------------------
+        full_rows = None
+        if not fast:
+            counts = np.bitwise_count(mightsee_np).sum(axis=1)
+            order = np.argsort(counts, kind="stable").astype(np.int64)
+            if saved is not None:
+                done = saved[1]
+                visbits[done] = saved[2]
+                status[done] = 1
+                resumed = len(done)
+                order = order[status[order] == 0]
+            reporter.begin("full vis", P)
+            if resumed:
+                reporter.advance(resumed)
+            last_save = time.perf_counter()
+            try:
+                if pool is not None and len(order):
+                    size = max(1, min(64, len(order) // (threads * 64)))
+                    for n in pool.imap(_worker_flow, _chunks(order, size)):
+                        reporter.advance(n)
+                        if time.perf_counter() - last_save > SAVE_EVERY:
+                            _save_state(spath, key, mightsee, visbits, status)
+                            last_save = time.perf_counter()
+                else:
+                    for p in order:
+                        local.flow(int(p))
+                        reporter.advance(1)
+                        if time.perf_counter() - last_save > SAVE_EVERY:
+                            _save_state(spath, key, mightsee, visbits, status)
+                            last_save = time.perf_counter()
+            except BaseException:
+                if pool is not None:
+                    pool.terminate()
+                    pool.join()
+                    pool = None
+                if P:
+                    _save_state(spath, key, mightsee, visbits, status)
+                raise
+            reporter.end()
+            full_rows = leaf_rows(g, np.array(visbits))
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+        if folder is not None:
+            del local
+            mightsee = visbits = status = None
+            shutil.rmtree(folder, ignore_errors=True)
+
+    # leaf rows, compression, the BSP ----------------------------------------------------
+    reporter.begin("write")
+    final = full_rows if full_rows is not None else fast_rows
+    if prt.num_clusters is not None:
+        assert prt.leaf_clusters is not None
+        fast_leaf = expand_clusters(fast_rows, prt.leaf_clusters, visleafs)
+        final_leaf = expand_clusters(final, prt.leaf_clusters, visleafs)
+    else:
+        fast_leaf, final_leaf = fast_rows, final
+    lump, offsets = compress_pvs(final_leaf, visleafs)
+    _store(bsp, lump, offsets, visleafs)
+    write_bsp(bsp_path, bsp)
+    if spath.exists():
+        spath.unlink()
+    reporter.end()
+
+    avg_fast = _average(fast_leaf, visleafs)
+    avg_full = _average(final_leaf, visleafs) if full_rows is not None else None
+    seconds = time.perf_counter() - t0
+    summary = Summary(f"vis {bsp_path.name}")
+    summary.add("leaves", visleafs)
+    if prt.num_clusters is not None:
+        summary.add("clusters", prt.num_clusters)
+    summary.add("portals", len(prt.portals))
+    summary.add("visible leaves, fast", _share(avg_fast, visleafs))
+    if avg_full is not None:
+        summary.add("visible leaves, full", _share(avg_full, visleafs))
+    if resumed:
+        summary.add("portals resumed", resumed)
+    summary.add("compressed size", f"{len(lump):,} bytes")
+    summary.add("threads", threads if use_pool else 1)
+    summary.add("time", f"{seconds:.2f} s")
+    return VisResult(bsp_path=bsp_path, leafs=visleafs, portals=len(prt.portals), fast=fast,
+                     average_fast=avg_fast, average_full=avg_full, compressed_bytes=len(lump),
+                     seconds=seconds, resumed_portals=resumed, summary=summary)
+
+
+def _share(avg: float, n: int) -> str:
+    pct = 100.0 * avg / n if n else 0.0
+    return f"{avg:.1f} ({pct:.1f}%)"
+
+
+def _store(bsp: Bsp, lump: bytes, offsets: np.ndarray, visleafs: int) -> None:
+    bsp.visibility = lump
+    leaves = bsp.leaves.copy()
+    leaves["visofs"][0] = -1
+    leaves["visofs"][1:visleafs + 1] = offsets
+    bsp.leaves = leaves
+
+
+# ---------------------------------------------------------------------------------------
+# command line
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bsp", help="the compiled level (LEVEL.bsp, with LEVEL.prt beside it)")
+    parser.add_argument("--fast", action="store_true",
+                        help="only the rough 'might see' sets (quick, larger PVS)")
+    parser.add_argument("--threads", type=int, default=None, metavar="N",
+                        help="worker processes (default: every core)")
+    parser.add_argument("--no-resume", action="store_true",
+                        help="start afresh even when a stopped run left a state file")
+
+
+def run(args: argparse.Namespace, reporter: Reporter) -> int:
+    if args.threads is not None and args.threads < 1:
+        raise BrushworkError("--threads must be at least 1")
+    result = vis_bsp(args.bsp, fast=args.fast, threads=args.threads, reporter=reporter,
+                     resume=not args.no_resume)
+    show = getattr(reporter, "summary", None)
+    if callable(show):
+        show(result.summary)
+    return 0

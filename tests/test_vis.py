@@ -1,0 +1,205 @@
+"""The vis stage: PVS by construction on small portal graphs, compression, the command,
+conservativeness on real levels."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from brushwork import vis
+from brushwork.bspfile import Bsp, empty, read_bsp, write_bsp
+from brushwork.errors import BrushworkError
+from brushwork.progress import Reporter
+from brushwork.prtfile import PortalFile, write_prt
+from brushwork.vis import compress_pvs, decompress_row, vis_bsp
+
+CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
+S = 64.0
+
+
+# ---------------------------------------------------------------------------------------
+# levels made of 64-unit cells on a grid: each cell a leaf, a portal between neighbours
+def _face(a: tuple[int, int], b: tuple[int, int]) -> np.ndarray:
+    (ax, ay), (bx, by) = a, b
+    if ax != bx:
+        x = max(ax, bx) * S
+        w = np.array([[x, ay * S, 0], [x, ay * S, S], [x, ay * S + S, S], [x, ay * S + S, 0]])
+        toward_a = np.array([np.sign(ax - bx), 0, 0])
+    else:
+        y = max(ay, by) * S
+        w = np.array([[ax * S, y, 0], [ax * S, y, S], [ax * S + S, y, S], [ax * S + S, y, 0]])
+        toward_a = np.array([0, np.sign(ay - by), 0])
+    # the winding's plane (normal cross(p0 - p1, p2 - p1)) faces leaf a
+    if np.cross(w[0] - w[1], w[2] - w[1]) @ toward_a < 0:
+        w = w[::-1].copy()
+    return w.astype(np.float64)
+
+
+def cell_level(tmp_path: Path, cells: list[tuple[int, int]], name: str = "cells") -> Path:
+    """A minimal BSP (leaves and a world model) and its portal file."""
+    index = {c: i for i, c in enumerate(cells)}
+    portals = []
+    for c in cells:
+        for d in ((1, 0), (0, 1)):
+            o = (c[0] + d[0], c[1] + d[1])
+            if o in index:
+                portals.append((index[c], index[o], _face(c, o)))
+    n = len(cells)
+    bsp = Bsp()
+    bsp.models = empty("models", 1)
+    bsp.models["visleafs"] = n
+    bsp.leaves = empty("leaves", n + 1)
+    bsp.leaves["contents"] = -1
+    bsp.leaves["contents"][0] = -2
+    bsp.leaves["visofs"] = 12345
+    path = tmp_path / f"{name}.bsp"
+    write_bsp(path, bsp)
+    write_prt(path.with_suffix(".prt"), PortalFile(n, portals))
+    return path
+
+
+def pvs_of(path: Path) -> np.ndarray:
+    bsp = read_bsp(path)
+    n = int(bsp.models[0]["visleafs"])
+    assert int(bsp.leaves["visofs"][0]) == -1
+    return np.array([decompress_row(bsp.visibility, int(bsp.leaves["visofs"][i + 1]), n)
+                     for i in range(n)])
+
+
+L_CELLS = [(0, 0), (1, 0), (2, 0), (3, 0), (3, 1), (3, 2), (3, 3)]
+
+
+def test_l_shaped_chain_ends_do_not_see_each_other(tmp_path):
+    path = cell_level(tmp_path, L_CELLS)
+    result = vis_bsp(path, threads=1)
+    pvs = pvs_of(path)
+    assert pvs.shape == (7, 7)
+    assert not pvs[0, 6] and not pvs[6, 0]
+    # exactly what straight lines reach: the first cell sees down the corridor and just
+    # round the corner, not further
+    assert pvs[0].tolist() == [True, True, True, True, True, False, False]
+    assert pvs[6].tolist() == [False, False, True, True, True, True, True]
+    assert (pvs == pvs.T).all()
+    assert pvs.diagonal().all()
+    assert result.average_full is not None and result.average_full < result.average_fast
+    assert result.leafs == 7 and result.portals == 6
+
+
+def test_straight_chain_all_see_each_other(tmp_path):
+    path = cell_level(tmp_path, [(i, 0) for i in range(8)])
+    vis_bsp(path, threads=1)
+    assert pvs_of(path).all()
+
+
+def test_fast_is_a_superset_of_full(tmp_path):
+    cells = L_CELLS + [(4, 3), (5, 3), (5, 2), (5, 1), (5, 0), (4, 0)]  # a loop
+    path = cell_level(tmp_path, cells)
+    fast = vis_bsp(path, fast=True, threads=1)
+    pvs_fast = pvs_of(path)
+    full = vis_bsp(path, threads=1)
+    pvs_full = pvs_of(path)
+    assert (pvs_fast | pvs_full == pvs_fast).all()
+    assert fast.average_full is None
+    assert full.average_full <= full.average_fast
+    # neighbours always see each other
+    for i, j in ((0, 1), (6, 7), (12, 3)):
+        assert pvs_full[i, j] and pvs_full[j, i]
+
+
+def test_compression_round_trip_and_sharing():
+    n = 700
+    rng = np.random.default_rng(5)
+    bits = rng.random((n, n)) < 0.05
+    bits[10] = False
+    bits[11] = bits[12]
+    packed = np.packbits(bits, axis=1, bitorder="little")
+    rows = np.zeros((n, (n + 63) // 64 * 8), np.uint8)
+    rows[:, :packed.shape[1]] = packed
+    lump, offsets = compress_pvs(rows.view(np.uint64), n)
+    assert offsets[11] == offsets[12]
+    for i in range(n):
+        assert (decompress_row(lump, int(offsets[i]), n) == bits[i]).all()
+    # a zero row is runs of at most 255 zero bytes: 88 bytes -> "0 88"
+    assert lump[offsets[10]:offsets[10] + 2] == bytes([0, 88])
+    assert len(lump) < rows.size
+
+
+def test_zero_run_longer_than_255():
+    n = 8 * 600
+    rows = np.zeros((1, (n + 63) // 64), np.uint64)
+    rows[0, -1] = np.uint64(1) << np.uint64(63)
+    lump, _ = compress_pvs(rows, n)
+    assert lump == bytes([0, 255, 0, 255, 0, 89, 0x80])
+    row = decompress_row(lump, 0, n)
+    assert row.sum() == 1 and row[n - 1]
+    assert decompress_row(lump, -1, 5).all()  # no vis data: everything visible
+
+
+def test_missing_or_mismatched_portal_file(tmp_path):
+    path = cell_level(tmp_path, L_CELLS)
+    path.with_suffix(".prt").unlink()
+    with pytest.raises(BrushworkError, match="no portal file"):
+        vis_bsp(path)
+    write_prt(path.with_suffix(".prt"), PortalFile(5, []))
+    with pytest.raises(BrushworkError, match="5 leaves but the level has 7"):
+        vis_bsp(path)
+
+
+def test_pool_gives_the_same_answer(tmp_path, monkeypatch):
+    cells = [(x, y) for x in range(6) for y in range(3) if not (x in (2, 3) and y == 1)]
+    path = cell_level(tmp_path, cells)
+    vis_bsp(path, threads=1)
+    one = pvs_of(path)
+    monkeypatch.setattr(vis, "POOL_MIN_PORTALS", 0)
+    result = vis_bsp(path, threads=2)
+    assert ("threads", "2") in result.summary.rows
+    assert (pvs_of(path) == one).all()
+
+
+class _StopAfter(Reporter):
+    def __init__(self, n: int) -> None:
+        super().__init__()
+        self.n = n
+
+    def advance(self, n: int = 1) -> None:
+        if self._step == "full vis":
+            self.n -= n
+            if self.n < 0:
+                self.cancel_requested = True
+        super().advance(n)
+
+
+def test_stopped_run_resumes(tmp_path, monkeypatch):
+    from brushwork.errors import Cancelled
+
+    cells = [(x, y) for x in range(5) for y in range(3)]
+    path = cell_level(tmp_path, cells)
+    vis_bsp(path, threads=1, resume=False)
+    expected = pvs_of(path)
+    with pytest.raises(Cancelled):
+        vis_bsp(path, threads=1, reporter=_StopAfter(10))
+    state = vis.state_path(path)
+    assert state.exists()
+    result = vis_bsp(path, threads=1)
+    assert result.resumed_portals >= 10
+    assert not state.exists()
+    assert (pvs_of(path) == expected).all()
+    # --no-resume ignores (and removes) a state file
+    with pytest.raises(Cancelled):
+        vis_bsp(path, threads=1, reporter=_StopAfter(5))
+    assert vis_bsp(path, threads=1, resume=False).resumed_portals == 0
+
+
+def test_command_line(tmp_path, capsys):
+    from brushwork.cli import main
+
+    path = cell_level(tmp_path, L_CELLS)
+    assert main(["vis", str(path), "--threads", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "visible leaves, full" in out and "compressed size" in out
+    assert main(["vis", str(path), "--fast"]) == 0
+    path.with_suffix(".prt").unlink()
+    assert main(["vis", str(path)]) == 2
+    assert "no portal file" in capsys.readouterr().err
