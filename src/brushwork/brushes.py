@@ -1,0 +1,426 @@
+"""The brushes stage: map brushes to convex solids with windings, and the tables they share.
+
+Every side's plane goes into one `PlaneTable` (planes come in pairs: 2k faces the positive
+way, 2k+1 is the same plane flipped), every texture projection into the texinfo table, every
+texture name into the texture list. Brushes that are not closed convex solids are dropped
+with a warning naming their entity and brush number, as qbsp does.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from brushwork import contents as C
+from brushwork.mapfile import MapBrush, MapEntity, MapFace, MapFile
+from brushwork.miptex import MipTexture
+from brushwork.progress import Reporter
+from brushwork.winding import brush_windings
+
+NORMAL_EPSILON = 1e-5
+DIST_EPSILON = 0.01
+BRUSH_EPSILON = 0.01
+
+# Plane types as the BSP file stores them
+PLANE_X, PLANE_Y, PLANE_Z, PLANE_ANYX, PLANE_ANYY, PLANE_ANYZ = range(6)
+
+
+class PlaneTable:
+    """Unique planes. Index 2k is the plane whose dominant normal component is positive,
+    2k+1 the same plane facing the other way; `i ^ 1` flips a plane."""
+
+    def __init__(self) -> None:
+        self.normals: list[tuple[float, float, float]] = []
+        self.dists: list[float] = []
+        self.types: list[int] = []
+        self._buckets: dict[int, list[int]] = {}
+        self._arr: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.dists)
+
+    @property
+    def normal_array(self) -> np.ndarray:
+        self._refresh()
+        return self._arr[:, :3]
+
+    @property
+    def dist_array(self) -> np.ndarray:
+        self._refresh()
+        return self._arr[:, 3]
+
+    def _refresh(self) -> None:
+        if self._arr is None or len(self._arr) != len(self.dists):
+            arr = np.empty((len(self.dists), 4))
+            if self.dists:
+                arr[:, :3] = self.normals
+                arr[:, 3] = self.dists
+            self._arr = arr
+
+    def normal(self, i: int) -> np.ndarray:
+        self._refresh()
+        return self._arr[i, :3]
+
+    def dist(self, i: int) -> float:
+        return self.dists[i]
+
+    def find(self, normal: np.ndarray, dist: float) -> int:
+        """The index of this plane, adding it (and its flip) when new."""
+        nx, ny, nz = _snap_normal(normal)
+        r = round(dist)
+        if abs(dist - r) < DIST_EPSILON:
+            dist = float(r)
+        key = int(math.floor(dist))
+        for k in (key, key - 1, key + 1):
+            for i in self._buckets.get(k, ()):
+                ox, oy, oz = self.normals[i]
+                if (abs(ox - nx) < NORMAL_EPSILON and abs(oy - ny) < NORMAL_EPSILON
+                        and abs(oz - nz) < NORMAL_EPSILON
+                        and abs(self.dists[i] - dist) < DIST_EPSILON):
+                    return i
+        # new pair: positive orientation first
+        ptype = _plane_type(nx, ny, nz)
+        axis = ptype % 3
+        comp = (nx, ny, nz)[axis]
+        flip = comp < 0
+        pos = (-nx, -ny, -nz, -dist) if flip else (nx, ny, nz, dist)
+        neg = (-pos[0], -pos[1], -pos[2], -pos[3])
+        base = len(self.dists)
+        for n4 in (pos, neg):
+            idx = len(self.dists)
+            self.normals.append((n4[0] + 0.0, n4[1] + 0.0, n4[2] + 0.0))
+            self.dists.append(n4[3] + 0.0)
+            self.types.append(ptype)
+            self._buckets.setdefault(int(math.floor(n4[3])), []).append(idx)
+        self._arr = None
+        return base + 1 if flip else base
+
+
+def _snap_normal(n) -> tuple[float, float, float]:
+    out = [float(n[0]), float(n[1]), float(n[2])]
+    for i in range(3):
+        if abs(out[i] - 1.0) < NORMAL_EPSILON:
+            out = [0.0, 0.0, 0.0]
+            out[i] = 1.0
+            break
+        if abs(out[i] + 1.0) < NORMAL_EPSILON:
+            out = [0.0, 0.0, 0.0]
+            out[i] = -1.0
+            break
+    return out[0], out[1], out[2]
+
+
+def _plane_type(nx: float, ny: float, nz: float) -> int:
+    if nx == 1.0 or nx == -1.0:
+        return PLANE_X
+    if ny == 1.0 or ny == -1.0:
+        return PLANE_Y
+    if nz == 1.0 or nz == -1.0:
+        return PLANE_Z
+    ax, ay, az = abs(nx), abs(ny), abs(nz)
+    if ax >= ay and ax >= az:
+        return PLANE_ANYX
+    if ay >= ax and ay >= az:
+        return PLANE_ANYY
+    return PLANE_ANYZ
+
+
+@dataclass
+class TexInfoTable:
+    """Unique texture projections and the texture names they use."""
+
+    vecs: list[tuple[float, ...]] = field(default_factory=list)
+    miptex: list[int] = field(default_factory=list)
+    flags: list[int] = field(default_factory=list)
+    names: list[str] = field(default_factory=list)
+    textures: list[MipTexture] = field(default_factory=list)
+    _lookup: dict = field(default_factory=dict)
+    _names: dict = field(default_factory=dict)
+
+    def texture_index(self, name: str, texture_set) -> int:
+        key = name.lower()
+        idx = self._names.get(key)
+        if idx is None:
+            idx = len(self.names)
+            self._names[key] = idx
+            if texture_set is not None:
+                tex, _found = texture_set.get(name)
+            else:
+                from brushwork.miptex import stand_in
+                tex = stand_in(name)
+            self.names.append(tex.name)
+            self.textures.append(tex)
+        return idx
+
+    def find(self, vecs: np.ndarray, miptex: int, flags: int) -> int:
+        flat = tuple(round(float(v), 6) + 0.0 for v in vecs.reshape(-1))
+        key = (flat, miptex, flags)
+        idx = self._lookup.get(key)
+        if idx is None:
+            idx = len(self.vecs)
+            self._lookup[key] = idx
+            self.vecs.append(flat)
+            self.miptex.append(miptex)
+            self.flags.append(flags)
+        return idx
+
+    def vec_array(self, i: int) -> np.ndarray:
+        return np.array(self.vecs[i]).reshape(2, 4)
+
+
+@dataclass
+class Side:
+    """One side of a brush: its plane, projection, polygon and what it means."""
+
+    planenum: int
+    texinfo: int
+    winding: np.ndarray
+    kind: str          # texture_kind of its texture: 'solid', 'skip', 'hint', 'sky', 'water' ...
+    visible: bool      # can become a face
+
+
+@dataclass
+class Brush:
+    """A convex solid: the intersection of the back half-spaces of its sides' planes."""
+
+    sides: list[Side]
+    contents: int
+    mins: np.ndarray
+    maxs: np.ndarray
+    entity: int
+    number: int        # brush number within its entity, as editors count (from 0)
+    detail: bool = False
+    hint: bool = False
+    clip: bool = False
+
+
+@dataclass
+class BrushSet:
+    """What the brushes stage hands on: the brushes of each model and the shared tables."""
+
+    planes: PlaneTable
+    texinfo: TexInfoTable
+    models: list[list[Brush]]           # models[0] is the world
+    model_entities: list[int]           # entity index of each model
+    model_origins: list[np.ndarray]     # origin brush centre (zero when none)
+    entities: list[MapEntity]
+    brush_count: int = 0
+    dropped: int = 0
+
+
+WORLD_CLASSES = ("worldspawn", "func_group", "func_detail", "func_detail_wall",
+                 "func_detail_fence", "func_detail_illusionary")
+
+# Base axes for Quake's standard texture projection: (normal, s axis, t axis).
+BASE_AXES = (
+    ((0, 0, 1), (1, 0, 0), (0, -1, 0)),    # floor
+    ((0, 0, -1), (1, 0, 0), (0, -1, 0)),   # ceiling
+    ((1, 0, 0), (0, 1, 0), (0, 0, -1)),    # west wall
+    ((-1, 0, 0), (0, 1, 0), (0, 0, -1)),   # east wall
+    ((0, 1, 0), (1, 0, 0), (0, 0, -1)),    # south wall
+    ((0, -1, 0), (1, 0, 0), (0, 0, -1)),   # north wall
+)
+
+
+def quake_texture_vecs(normal: np.ndarray, face: MapFace) -> np.ndarray:
+    """Texture vectors for a Quake standard face: the base axis nearest the normal,
+    rotated and scaled, as the original qbsp computes them."""
+    best, best_i = 0.0, 0
+    for i, (n, _s, _t) in enumerate(BASE_AXES):
+        d = normal[0] * n[0] + normal[1] * n[1] + normal[2] * n[2]
+        if d > best:
+            best, best_i = d, i
+    _n, s_axis, t_axis = BASE_AXES[best_i]
+    vecs = [list(map(float, s_axis)), list(map(float, t_axis))]
+    rot = face.rotation
+    if rot == 0:
+        sinv, cosv = 0.0, 1.0
+    elif rot == 90:
+        sinv, cosv = 1.0, 0.0
+    elif rot == 180:
+        sinv, cosv = 0.0, -1.0
+    elif rot == 270:
+        sinv, cosv = -1.0, 0.0
+    else:
+        ang = math.radians(rot)
+        sinv, cosv = math.sin(ang), math.cos(ang)
+    sv = 0 if vecs[0][0] else (1 if vecs[0][1] else 2)
+    tv = 0 if vecs[1][0] else (1 if vecs[1][1] else 2)
+    for v in vecs:
+        ns = cosv * v[sv] - sinv * v[tv]
+        nt = sinv * v[sv] + cosv * v[tv]
+        v[sv], v[tv] = ns, nt
+    out = np.zeros((2, 4))
+    for i in range(2):
+        scale = face.scale[i] or 1.0
+        out[i, :3] = np.array(vecs[i]) / scale
+        out[i, 3] = face.offset[i]
+    return out
+
+
+def valve_texture_vecs(face: MapFace) -> np.ndarray:
+    """Texture vectors for a Valve 220 face: its own axes over its scale, plus offsets."""
+    out = np.zeros((2, 4))
+    for i, axis in enumerate((face.uaxis, face.vaxis)):
+        scale = face.scale[i] or 1.0
+        out[i, :3] = np.array(axis, dtype=np.float64) / scale
+        out[i, 3] = face.offset[i]
+    return out
+
+
+def entity_contents_kind(classname: str) -> str:
+    return "detail" if classname.startswith("func_detail") else "normal"
+
+
+def make_brush(mb: MapBrush, ent_index: int, number: int, planes: PlaneTable,
+               texinfo: TexInfoTable, texture_set, reporter: Reporter, path: str,
+               classname: str, origin: np.ndarray | None = None) -> Brush | None:
+    """One map brush to a Brush, or None (with a warning) when it is not a closed solid."""
+    where = f"entity {ent_index} ({classname}), brush {number}"
+    if len(mb.faces) < 4:
+        reporter.warning(f"{path}:{mb.line}: {where}: fewer than 4 sides, dropped")
+        return None
+    normals = np.empty((len(mb.faces), 3))
+    dists = np.empty(len(mb.faces))
+    for i, f in enumerate(mb.faces):
+        p0, p1, p2 = (np.array(p, dtype=np.float64) for p in f.points)
+        n = np.cross(p0 - p1, p2 - p1)
+        length = np.linalg.norm(n)
+        if length < 1e-9:
+            reporter.warning(f"{path}:{f.line}: {where}: side {i} has three points on a line, "
+                             f"dropped the brush")
+            return None
+        n /= length
+        d = float(n @ p1)
+        if origin is not None:
+            d -= float(n @ origin)
+        normals[i] = n
+        dists[i] = d
+    points, counts = brush_windings(normals, dists, BRUSH_EPSILON)
+    if (counts >= 3).sum() < 4:
+        reporter.warning(f"{path}:{mb.line}: {where}: not a closed convex solid, dropped")
+        return None
+    kinds = [C.texture_kind(f.texture) for f in mb.faces]
+    sides: list[Side] = []
+    start = 0
+    for i, f in enumerate(mb.faces):
+        cnt = int(counts[i])
+        w = points[start:start + cnt]
+        start += cnt
+        if cnt < 3:
+            continue
+        pn = planes.find(normals[i], dists[i])
+        kind = kinds[i]
+        if f.uaxis is not None and f.vaxis is not None:
+            vecs = valve_texture_vecs(f)
+        else:
+            vecs = quake_texture_vecs(planes.normal(pn), f)
+        if origin is not None:
+            # keep the texture where it was when the brush moves to its entity's origin
+            vecs[:, 3] += vecs[:, :3] @ origin
+        mt = texinfo.texture_index(f.texture, texture_set)
+        flags = C.TEX_SPECIAL if kind in ("sky", "water", "slime", "lava") else 0
+        ti = texinfo.find(vecs, mt, flags)
+        visible = kind not in ("skip", "hint", "clip", "origin")
+        sides.append(Side(planenum=pn, texinfo=ti, winding=w, kind=kind, visible=visible))
+    # check that the sides close: the points bound a volume
+    mins = points.min(axis=0)
+    maxs = points.max(axis=0)
+    if np.any(maxs - mins < 0.01):
+        reporter.warning(f"{path}:{mb.line}: {where}: has no volume, dropped")
+        return None
+    # what the brush is made of: the strongest kind among its sides
+    side_kinds = set(kinds)
+    brush_hint = "hint" in side_kinds
+    brush_clip = "clip" in side_kinds
+    if "origin" in side_kinds:
+        contents = C.SOLID
+    elif brush_hint:
+        contents = C.EMPTY
+    elif "sky" in side_kinds:
+        contents = C.SKY
+    elif "lava" in side_kinds:
+        contents = C.LAVA
+    elif "slime" in side_kinds:
+        contents = C.SLIME
+    elif "water" in side_kinds:
+        contents = C.WATER
+    else:
+        contents = C.SOLID
+    detail = classname.startswith("func_detail")
+    return Brush(sides=sides, contents=contents, mins=mins, maxs=maxs, entity=ent_index,
+                 number=number, detail=detail, hint=brush_hint, clip=brush_clip)
+
+
+def load_brushes(mapfile: MapFile, texture_set, reporter: Reporter) -> BrushSet:
+    """Turn every brush of the map into a Brush, grouped into models."""
+    planes = PlaneTable()
+    texinfo = TexInfoTable()
+    models: list[list[Brush]] = [[]]
+    model_entities = [0]
+    model_origins = [np.zeros(3)]
+    total = sum(len(e.brushes) for e in mapfile.entities)
+    reporter.begin("brushes", total)
+    dropped = 0
+    count = 0
+    for ei, ent in enumerate(mapfile.entities):
+        if not ent.brushes:
+            continue
+        classname = ent.keys.get("classname", "")
+        in_world = ei == 0 or classname in WORLD_CLASSES
+        origin = None
+        if not in_world:
+            origin = _origin_brush_center(ent)
+            if origin is None and "origin" in ent.keys:
+                try:
+                    origin = np.array([float(x) for x in ent.keys["origin"].split()][:3])
+                    if origin.shape != (3,):
+                        origin = None
+                except ValueError:
+                    origin = None
+        brushes: list[Brush] = []
+        for bi, mb in enumerate(ent.brushes):
+            reporter.advance()
+            if any(C.texture_kind(f.texture) == "origin" for f in mb.faces):
+                continue  # it only marks the entity's origin
+            b = make_brush(mb, ei, bi, planes, texinfo, texture_set, reporter, mapfile.path,
+                           classname, origin)
+            if b is None:
+                dropped += 1
+                continue
+            count += 1
+            brushes.append(b)
+        if in_world:
+            models[0].extend(brushes)
+        else:
+            models.append(brushes)
+            model_entities.append(ei)
+            model_origins.append(origin if origin is not None else np.zeros(3))
+    reporter.end()
+    return BrushSet(planes=planes, texinfo=texinfo, models=models,
+                    model_entities=model_entities, model_origins=model_origins,
+                    entities=mapfile.entities, brush_count=count, dropped=dropped)
+
+
+def _origin_brush_center(ent: MapEntity) -> np.ndarray | None:
+    """The centre of the entity's `origin` brush, which becomes its origin."""
+    for mb in ent.brushes:
+        if not any(C.texture_kind(f.texture) == "origin" for f in mb.faces):
+            continue
+        normals, dists = [], []
+        for f in mb.faces:
+            p0, p1, p2 = (np.array(p, dtype=np.float64) for p in f.points)
+            n = np.cross(p0 - p1, p2 - p1)
+            ln = np.linalg.norm(n)
+            if ln < 1e-9:
+                return None
+            n /= ln
+            normals.append(n)
+            dists.append(float(n @ p1))
+        pts, counts = brush_windings(np.array(normals), np.array(dists), BRUSH_EPSILON)
+        if len(pts) == 0:
+            return None
+        return (pts.min(axis=0) + pts.max(axis=0)) / 2
+    return None

@@ -1,0 +1,117 @@
+"""The faces stage: the visible faces of the level, taken from the portals.
+
+A face is wherever a portal separates space you can stand in from something you see: solid,
+sky, or the surface of a liquid. Its polygon is the portal's, its texture the brush side's
+that lies on the portal's plane. Faces buried in solid, or seen only from the filled
+outside, never get made: there is no portal for them. The faces are then merged, cut to the
+lightmap limit, and given shared vertices and edges (`merge`, `tjunc`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from brushwork import contents as C
+from brushwork.merge import Face
+from brushwork.portals import Portal
+from brushwork.progress import Reporter
+from brushwork.tree import Node
+
+
+def _seen_through(c: int) -> bool:
+    return c in (C.EMPTY, C.WATER, C.SLIME, C.LAVA)
+
+
+def _find_side(leaf: Node, pn: int):
+    """The brush side of the leaf's brushes on plane `pn` (facing out of the leaf).
+
+    Pieces that give the leaf its contents come first; a side the tree cut from a larger
+    one still carries the original side's texture.
+    """
+    fallback = None
+    for f in leaf.fragments:
+        if f.brush.contents != leaf.contents:
+            continue
+        for p, s in zip(f.planes, f.sides):
+            if p == pn and s >= 0:
+                return f.brush.sides[s]
+    for f in leaf.fragments:
+        for p, s in zip(f.planes, f.sides):
+            if p == pn and s >= 0:
+                if f.brush.contents == leaf.contents:
+                    return f.brush.sides[s]
+                fallback = fallback or f.brush.sides[s]
+    if fallback is not None:
+        return fallback
+    # a cut side: use the brush's own side that faces most nearly the same way
+    return None
+
+
+def _nearest_side(leaf: Node, normal: np.ndarray, planes):
+    best, best_dot = None, 0.99
+    for f in leaf.fragments:
+        if f.brush.contents != leaf.contents:
+            continue
+        for s in f.brush.sides:
+            d = float(planes.normal(s.planenum) @ normal)
+            if d > best_dot:
+                best, best_dot = s, d
+    return best
+
+
+def make_faces(portals: list[Portal], planes, reporter: Reporter,
+               outside_is_empty: bool = False) -> tuple[list[Face], int]:
+    """Faces from portals. Returns (faces, portals whose brush side could not be found)."""
+    faces: list[Face] = []
+    missing = 0
+    reporter.begin("faces", len(portals))
+    for p in portals:
+        reporter.advance()
+        if p.onnode is None or len(p.nodes) != 2:
+            continue
+        a, b = p.nodes
+        ca = C.EMPTY if (a.is_outside_node and outside_is_empty) else a.contents
+        cb = C.EMPTY if (b.is_outside_node and outside_is_empty) else b.contents
+        if a.is_outside_node and not outside_is_empty or b.is_outside_node and not outside_is_empty:
+            continue
+        if ca == cb:
+            continue
+        node_index = p.onnode.index
+        # (leaf the face is on, leaf it is seen from, plane facing the viewer)
+        todo = []
+        if _seen_through(ca) and not _seen_through(cb):
+            todo.append((b, a, p.planenum))
+        elif _seen_through(cb) and not _seen_through(ca):
+            todo.append((a, b, p.planenum ^ 1))
+        elif _seen_through(ca) and _seen_through(cb):
+            # a liquid surface: seen from above and from below; the stronger contents own it
+            owner, other, pn = (a, b, p.planenum ^ 1) if C.PRIORITY[ca] > C.PRIORITY[cb] \
+                else (b, a, p.planenum)
+            side = _find_side(owner, pn) or _nearest_side(owner, planes.normal(pn), planes)
+            if side is None or not side.visible:
+                if side is None:
+                    missing += 1
+                continue
+            w = p.winding if pn == p.planenum else p.winding[::-1].copy()
+            faces.append(Face(planenum=pn, texinfo=side.texinfo, winding=w, node=node_index,
+                              leaves=[other.index], contents=other.contents))
+            faces.append(Face(planenum=pn ^ 1, texinfo=side.texinfo, winding=w[::-1].copy(),
+                              node=node_index, leaves=[owner.index], contents=owner.contents))
+            continue
+        for owner, viewer, pn in todo:
+            if owner.is_outside_node:
+                continue
+            side = _find_side(owner, pn)
+            if side is None:
+                side = _nearest_side(owner, planes.normal(pn), planes)
+            if side is None:
+                missing += 1
+                continue
+            if not side.visible:
+                continue
+            # the portal's winding faces nodes[0]; a face seen from nodes[1] is turned round
+            w = p.winding if pn == p.planenum else p.winding[::-1].copy()
+            faces.append(Face(planenum=pn, texinfo=side.texinfo, winding=w, node=node_index,
+                              leaves=[viewer.index], contents=viewer.contents))
+    reporter.end()
+    return faces, missing

@@ -1,0 +1,212 @@
+"""The outside stage: flood from the entities, find leaks, fill the void.
+
+Every point entity marks the leaf it stands in. A flood through the portals that are not
+blocked by solid structure (or sky) spreads from those leaves. If it reaches the outside
+node the level leaks: the shortest chain of portals from the entity to the void is written
+as a point file. Otherwise every leaf the flood did not reach is outside the level and is
+filled solid, so no face is made for it.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from brushwork import contents as C
+from brushwork.brushes import PlaneTable
+from brushwork.mapfile import MapEntity
+from brushwork.progress import Reporter
+from brushwork.tree import Node, Tree, point_leaf
+
+PTS_SPACING = 4.0  # units between points of the leak trail
+
+
+@dataclass
+class Occupant:
+    entity: int
+    classname: str
+    origin: np.ndarray
+    leaf: Node
+
+
+@dataclass
+class FloodResult:
+    leaked: bool
+    leak_entity: Occupant | None = None
+    leak_points: np.ndarray | None = None   # the trail, entity first, void last
+    filled: int = 0                         # leaves filled as outside
+    occupants: int = 0
+
+
+def entity_origin(ent: MapEntity) -> np.ndarray | None:
+    value = ent.keys.get("origin")
+    if value is None:
+        return None
+    try:
+        parts = [float(x) for x in value.split()]
+    except ValueError:
+        return None
+    if len(parts) != 3:
+        return None
+    return np.array(parts)
+
+
+def find_occupants(entities: list[MapEntity], tree: Tree) -> list[Occupant]:
+    """Point entities and their leaves: info_player_start first, then the rest in file order.
+
+    A level without point entities is flooded from the origin, as the oldest tools did.
+    """
+    found: list[Occupant] = []
+    for ei, ent in enumerate(entities):
+        if ei == 0 or ent.brushes:
+            continue
+        origin = entity_origin(ent)
+        if origin is None:
+            continue
+        leaf = point_leaf(tree.head, origin, tree.planes)
+        if leaf.opaque:
+            continue
+        found.append(Occupant(ei, ent.keys.get("classname", ""), origin, leaf))
+    found.sort(key=lambda o: (o.classname != "info_player_start", o.entity))
+    if not found:
+        origin = np.zeros(3)
+        leaf = point_leaf(tree.head, origin, tree.planes)
+        if not leaf.opaque:
+            found.append(Occupant(-1, "the origin", origin, leaf))
+    return found
+
+
+def _passable(a: Node, b: Node) -> bool:
+    return not a.opaque and not b.opaque
+
+
+def flood_outside(tree: Tree, outside: Node, entities: list[MapEntity],
+                  reporter: Reporter, fill: bool = True) -> FloodResult:
+    """Flood from the entities; on a leak return the trail, else fill the outside solid."""
+    reporter.begin("outside")
+    occupants = find_occupants(entities, tree)
+    result = FloodResult(leaked=False, occupants=len(occupants))
+    if not occupants:
+        reporter.warning("no entity stands in an empty leaf: nothing to flood from, "
+                         "the outside is not filled")
+        reporter.end()
+        return result
+    # breadth-first from the void: the first occupied leaf reached is the nearest leak
+    parent: dict[Node, tuple[Node, object]] = {outside: (outside, None)}
+    queue = deque([outside])
+    while queue:
+        node = queue.popleft()
+        for p in node.portals:
+            other = p.other(node)
+            if other in parent or other.opaque:
+                continue
+            if node is not outside and not _passable(node, other):
+                continue
+            parent[other] = (node, p)
+            queue.append(other)
+    leaking = [o for o in occupants if o.leaf in parent]
+    if leaking:
+        occ = leaking[0]
+        result.leaked = True
+        result.leak_entity = occ
+        result.leak_points = _trail(occ, parent, outside, tree)
+        reporter.end()
+        return result
+    # sealed: flood from the occupants, everything else is outside
+    inside: set[Node] = set()
+    queue = deque()
+    for o in occupants:
+        if o.leaf not in inside:
+            inside.add(o.leaf)
+            o.leaf.entity = o.entity
+            queue.append(o.leaf)
+    while queue:
+        node = queue.popleft()
+        for p in node.portals:
+            other = p.other(node)
+            if other in inside or other.is_outside_node or other.opaque:
+                continue
+            inside.add(other)
+            queue.append(other)
+    if fill:
+        for leaf in tree.leaves:
+            leaf.outside = leaf not in inside and not leaf.opaque
+            if leaf.outside:
+                leaf.contents = C.SOLID
+                leaf.detail = False
+                result.filled += 1
+    reporter.end()
+    return result
+
+
+def _trail(occ: Occupant, parent, outside: Node, tree: Tree) -> np.ndarray:
+    """Points from the entity through the portal centres to a point in the void."""
+    stops = [occ.origin]
+    node = occ.leaf
+    last_portal = None
+    while node is not outside:
+        prev, portal = parent[node]
+        stops.append(portal.winding.mean(axis=0))
+        last_portal = portal
+        node = prev
+    # a last point beyond the level's bounds, straight out of the box portal
+    if last_portal is not None:
+        n = tree.planes.normal(last_portal.planenum)
+        stops.append(stops[-1] - n * 32.0)
+    pts = [stops[0]]
+    for a, b in zip(stops, stops[1:]):
+        length = float(np.linalg.norm(b - a))
+        steps = max(1, int(length // PTS_SPACING))
+        for i in range(1, steps + 1):
+            pts.append(a + (b - a) * (i / steps))
+    return np.array(pts)
+
+
+def prune_tree(head: Node) -> int:
+    """Join the children of nodes whose whole subtree is solid; returns nodes removed."""
+    removed = 0
+
+    def visit(node: Node) -> bool:
+        nonlocal removed
+        if node.is_leaf:
+            return node.contents == C.SOLID
+        a = visit(node.children[0])
+        b = visit(node.children[1])
+        if a and b:
+            # the children's portals stay with the neighbours; none of them leads anywhere
+            frags = node.children[0].fragments + node.children[1].fragments
+            detail = node.children[0].detail and node.children[1].detail
+            node.planenum = -1
+            node.children = []
+            node.fragments = frags
+            node.contents = C.SOLID
+            node.detail = detail
+            removed += 2
+            return True
+        return False
+
+    visit(head)
+    return removed
+
+
+def write_pts(path, points: np.ndarray) -> None:
+    """A point file: one `x y z` line per point, as editors load it."""
+    from brushwork.bspfile import atomic_write
+    text = "".join(f"{p[0]:.3f} {p[1]:.3f} {p[2]:.3f}\n" for p in points)
+    atomic_write(path, text.encode("ascii"))
+
+
+def read_pts(path) -> np.ndarray:
+    rows = []
+    with open(path, encoding="ascii") as fh:
+        for line in fh:
+            parts = line.split()
+            if len(parts) == 3:
+                rows.append([float(x) for x in parts])
+    return np.array(rows).reshape(-1, 3)
+
+
+__all__ = ["flood_outside", "prune_tree", "write_pts", "read_pts", "FloodResult",
+           "PlaneTable"]

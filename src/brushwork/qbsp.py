@@ -1,0 +1,270 @@
+"""`brushwork bsp`: the whole bsp stage, from a .map to a .bsp and a .prt (like qbsp).
+
+This module only strings the stages together and handles files; each step lives in its own
+module: mapfile (read), brushes, tree, portals, outside, faces, merge, tjunc, writebsp.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from brushwork import bspfile
+from brushwork import contents as C
+from brushwork.brushes import BrushSet, load_brushes
+from brushwork.errors import BrushworkError
+from brushwork.faces import make_faces
+from brushwork.mapfile import read_map
+from brushwork.merge import Face, merge_faces, subdivide_faces
+from brushwork.outside import FloodResult, flood_outside, prune_tree, write_pts
+from brushwork.portals import all_portals, make_portals
+from brushwork.progress import Reporter, Summary
+from brushwork.prtfile import PortalFile, write_prt
+from brushwork.tjunc import build_edges
+from brushwork.tree import Tree, build_tree, iter_nodes
+from brushwork.wad import TextureSet, find_wads
+from brushwork.writebsp import ModelData, assemble
+
+
+@dataclass
+class QbspOptions:
+    wadpath: list[Path] = field(default_factory=list)
+    output: Path | None = None       # the .bsp to write; default beside the map
+    noclip: bool = False
+    bsp2: bool = False               # write BSP2 even when BSP29 would do
+
+
+@dataclass
+class QbspResult:
+    bsp_path: Path
+    prt_path: Path | None
+    pts_path: Path | None
+    leaked: bool
+    leak_entity: str | None
+    bsp: bspfile.Bsp
+    summary: Summary
+    counts: dict[str, int]
+    trees: list[Tree] = field(default_factory=list)
+
+
+def compile_map(map_path: str | os.PathLike, *, wadpath=(), reporter: Reporter | None = None,
+                output: str | os.PathLike | None = None, noclip: bool = False,
+                bsp2: bool = False) -> QbspResult:
+    """Compile a .map into LEVEL.bsp and LEVEL.prt (and LEVEL.pts when it leaks)."""
+    reporter = reporter or Reporter()
+    opts = QbspOptions(wadpath=[Path(p) for p in wadpath],
+                       output=Path(output) if output else None, noclip=noclip, bsp2=bsp2)
+    return _compile(Path(map_path), opts, reporter)
+
+
+def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResult:
+    t_start = time.perf_counter()
+    bsp_path = opts.output or map_path.with_suffix(".bsp")
+    prt_path = bsp_path.with_suffix(".prt")
+    pts_path = bsp_path.with_suffix(".pts")
+    if not map_path.exists():
+        raise BrushworkError("no such file", str(map_path))
+    if not bsp_path.parent.is_dir():
+        raise BrushworkError("the output folder does not exist", str(bsp_path.parent))
+
+    reporter.begin("map")
+    mapfile = read_map(map_path)
+    reporter.end()
+    world = mapfile.entities[0]
+
+    reporter.begin("textures")
+    wads, wad_warnings = find_wads(world.keys.get("wad", ""), map_path.parent,
+                                   list(opts.wadpath))
+    for w in wad_warnings:
+        reporter.warning(w)
+    textures = TextureSet(wads, reporter)
+    reporter.end()
+
+    brushset = load_brushes(mapfile, textures, reporter)
+    if not brushset.models[0]:
+        raise BrushworkError("the world has no brushes", str(map_path))
+
+    # the world ------------------------------------------------------------------------------
+    world_tree = build_tree(brushset.models[0], brushset.planes, reporter, "tree")
+    outside = make_portals(world_tree, reporter, "portals")
+    _number(world_tree)
+    flood = flood_outside(world_tree, outside, mapfile.entities, reporter)
+    if flood.leaked:
+        occ = flood.leak_entity
+        where = f"at ({occ.origin[0]:g} {occ.origin[1]:g} {occ.origin[2]:g})"
+        reporter.warning(f"the level leaks: {occ.classname} (entity {occ.entity}) {where} "
+                         f"reaches the void; point file {pts_path.name} traces the leak")
+        write_pts(pts_path, flood.leak_points)
+    elif pts_path.exists():
+        pts_path.unlink()  # an old trail would mislead the editor
+    world_portals = all_portals(world_tree.leaves)
+    faces, missing = make_faces(world_portals, brushset.planes, reporter,
+                                outside_is_empty=flood.leaked)
+    model_faces: list[list[Face]] = [faces]
+    trees = [world_tree]
+    # sub-models -------------------------------------------------------------------------------
+    for mi in range(1, len(brushset.models)):
+        tree = build_tree(brushset.models[mi], brushset.planes, Reporter(), "tree")
+        make_portals(tree, Reporter())
+        _number(tree, start=_next_index(trees))
+        f, m = make_faces(all_portals(tree.leaves), brushset.planes, Reporter(),
+                          outside_is_empty=True)
+        missing += m
+        model_faces.append(f)
+        trees.append(tree)
+    prune_tree(world_tree.head)
+
+    reporter.begin("merge", len(model_faces))
+    merged: list[list[Face]] = []
+    for f in model_faces:
+        merged.append(subdivide_faces(merge_faces(f, brushset.planes), brushset.planes,
+                                      brushset.texinfo))
+        reporter.advance()
+    reporter.end()
+
+    all_faces: list[Face] = []
+    models: list[ModelData] = []
+    for mi, (tree, flist) in enumerate(zip(trees, merged)):
+        start = len(all_faces)
+        all_faces.extend(flist)
+        origin = brushset.model_origins[mi]
+        mins, maxs = tree.mins.copy(), tree.maxs.copy()
+        # clip hulls: until expanded hulls are built the drawing tree stands in for them
+        hulls = (None, None) if opts.noclip else (tree.head, tree.head)
+        models.append(ModelData(head=tree.head, faces=list(range(start, len(all_faces))),
+                                mins=mins, maxs=maxs, origin=origin, hulls=hulls))
+
+    reporter.begin("tjunc")
+    edges = build_edges(all_faces)
+    reporter.end()
+
+    reporter.begin("write")
+    entities = _entities_text(brushset)
+    bsp, leaf_number = assemble(models, all_faces, edges, brushset.planes, brushset.texinfo,
+                                entities)
+    version, reason = bspfile.choose_version(bsp)
+    if opts.bsp2:
+        version, reason = bspfile.BSP2, "asked for with --bsp2"
+    if version == bspfile.BSP2:
+        reporter.info(f"writing BSP2: the level exceeds the BSP29 limit on {reason}")
+    bsp.version = version
+    data = bspfile.encode_bsp(bsp)
+    prt = _portal_file(world_tree, world_portals, leaf_number, int(bsp.models[0]["visleafs"]))
+    bspfile.atomic_write(bsp_path, data)
+    write_prt(prt_path, prt)
+    reporter.end()
+
+    counts = {
+        "entities": len(mapfile.entities),
+        "brushes": brushset.brush_count,
+        "dropped brushes": brushset.dropped,
+        "planes": len(bsp.planes),
+        "texinfo": len(bsp.texinfo),
+        "textures": len(bsp.textures),
+        "faces": len(bsp.faces),
+        "nodes": len(bsp.nodes),
+        "leaves": len(bsp.leaves),
+        "vis leaves": int(bsp.models[0]["visleafs"]),
+        "portals": len(prt.portals),
+        "clip nodes": len(bsp.clipnodes),
+        "vertices": len(bsp.vertices),
+        "edges": len(bsp.edges),
+        "models": len(bsp.models),
+        "filled leaves": flood.filled,
+        "tjunctions fixed": edges.tjunctions_fixed,
+    }
+    summary = Summary(f"bsp: {map_path.name}")
+    for k, v in counts.items():
+        summary.add(k, v)
+    summary.add("leak", f"yes: {flood.leak_entity.classname}" if flood.leaked else "no")
+    summary.add("BSP version", bsp.version_name)
+    for step, t in reporter.step_times.items():
+        summary.add(f"time {step}", f"{t:.2f} s")
+    summary.add("time total", f"{time.perf_counter() - t_start:.2f} s")
+    if textures.missing:
+        summary.add("missing textures", len(textures.missing))
+    return QbspResult(bsp_path=bsp_path, prt_path=prt_path,
+                      pts_path=pts_path if flood.leaked else None, leaked=flood.leaked,
+                      leak_entity=flood.leak_entity.classname if flood.leaked else None,
+                      bsp=bsp, summary=summary, counts=counts, trees=trees)
+
+
+def _next_index(trees: list[Tree]) -> int:
+    return max(n.index for t in trees for n in iter_nodes(t.head)) + 1
+
+
+def _number(tree: Tree, start: int = 0) -> None:
+    """Give every node and leaf a unique index (faces refer to nodes and leaves by it)."""
+    for i, node in enumerate(iter_nodes(tree.head)):
+        node.index = start + i
+
+
+def _portal_file(tree: Tree, portals, leaf_number: dict[int, int],
+                 visleafs: int) -> PortalFile:
+    """Portals between world leaves that vis can see through (not solid, not sky)."""
+    out = []
+    for p in portals:
+        if len(p.nodes) != 2:
+            continue
+        a, b = p.nodes
+        if a.is_outside_node or b.is_outside_node:
+            continue
+        if a.contents in (C.SOLID, C.SKY) or b.contents in (C.SOLID, C.SKY):
+            continue
+        la = leaf_number.get(a.index)
+        lb = leaf_number.get(b.index)
+        if la is None or lb is None:
+            continue
+        out.append((la - 1, lb - 1, p.winding))
+    return PortalFile(num_leafs=visleafs, portals=out)
+
+
+WORLD_ONLY = ("func_group", "func_detail", "func_detail_wall", "func_detail_fence",
+              "func_detail_illusionary")
+
+
+def _entities_text(brushset: BrushSet) -> str:
+    model_of = {ei: mi for mi, ei in enumerate(brushset.model_entities) if mi > 0}
+    ents = []
+    for ei, ent in enumerate(brushset.entities):
+        classname = ent.keys.get("classname", "")
+        if ei > 0 and classname in WORLD_ONLY:
+            continue
+        keys = dict(ent.keys)
+        if ei in model_of:
+            mi = model_of[ei]
+            keys["model"] = f"*{mi}"
+            origin = brushset.model_origins[mi]
+            if np.any(origin != 0):
+                keys["origin"] = " ".join(f"{v:g}" for v in origin)
+        elif ent.brushes and ei > 0:
+            continue
+        ents.append(keys)
+    return bspfile.unparse_entities(ents)
+
+
+# command line ---------------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("map", type=Path, help="the .map file to compile")
+    parser.add_argument("output", type=Path, nargs="?", help="the .bsp to write "
+                        "(default: beside the map)")
+    parser.add_argument("--wadpath", "-wadpath", action="append", type=Path, default=[],
+                        metavar="DIR", help="a folder to look for wads in (repeatable)")
+    parser.add_argument("--noclip", "-noclip", action="store_true",
+                        help="leave out the clip hulls")
+    parser.add_argument("--bsp2", "-bsp2", action="store_true",
+                        help="write BSP2 even when the level fits BSP29")
+    parser.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
+
+
+def run(args: argparse.Namespace, reporter: Reporter) -> int:
+    result = compile_map(args.map, wadpath=args.wadpath, reporter=reporter,
+                         output=args.output, noclip=args.noclip, bsp2=args.bsp2)
+    if hasattr(reporter, "summary"):
+        reporter.summary(result.summary)
+    return 0

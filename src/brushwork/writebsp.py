@@ -1,0 +1,261 @@
+"""The write stage: lay the trees, faces and tables out as the lumps of a Quake BSP.
+
+Nodes are numbered depth first, front before back, world first, then each sub-model.
+All solid leaves share leaf 0, as Quake engines expect; the other leaves of the world are
+its vis leaves, numbered from 1 in the same order. Faces are stored on the node whose plane
+they lie on, so the engine can draw a node's faces from the side the camera is on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from brushwork import bspfile
+from brushwork import contents as C
+from brushwork.brushes import PlaneTable, TexInfoTable
+from brushwork.merge import Face
+from brushwork.tjunc import EdgeData
+from brushwork.tree import Node
+
+
+@dataclass
+class ModelData:
+    """One model ready to write: its tree (hull 0), its faces and where it sits."""
+
+    head: Node
+    faces: list[int]                 # indices into the list of all faces
+    mins: np.ndarray
+    maxs: np.ndarray
+    origin: np.ndarray
+    hulls: tuple[Node | None, Node | None] = (None, None)  # clip hulls 1 and 2
+
+
+class _Planes:
+    """Output planes: only the positive plane of each pair that something uses."""
+
+    def __init__(self, table: PlaneTable) -> None:
+        self.table = table
+        self.index: dict[int, int] = {}
+        self.rows: list[tuple] = []
+
+    def out(self, pn: int) -> tuple[int, int]:
+        """(output plane number, side) for a plane of the table."""
+        pair = pn >> 1
+        i = self.index.get(pair)
+        if i is None:
+            i = len(self.rows)
+            self.index[pair] = i
+            k = pair << 1
+            self.rows.append((self.table.normals[k], self.table.dists[k], self.table.types[k]))
+        return i, pn & 1
+
+
+def assemble(models: list[ModelData], all_faces: list[Face], edges: EdgeData,
+             planes: PlaneTable, texinfo: TexInfoTable,
+             entities: str) -> tuple[bspfile.Bsp, dict[int, int]]:
+    """Build the Bsp of the whole level in the wide in-memory layout.
+
+    Also returns the BSP leaf number given to each tree leaf (by its index), which the
+    portal file needs."""
+    out_planes = _Planes(planes)
+    faces_by_node: dict[int, list[int]] = {}
+    for fi, face in enumerate(all_faces):
+        faces_by_node.setdefault(face.node, []).append(fi)
+
+    nodes: list[tuple] = []
+    leaves: list[tuple] = [(C.SOLID, np.zeros(3), np.zeros(3), [])]
+    face_order: list[int] = []           # output face -> index into all_faces
+    leaf_of_id: dict[int, int] = {}
+    model_rows = []
+    clipnodes: list[tuple] = []
+
+    for mi, model in enumerate(models):
+        first_face = len(face_order)
+        head_index = len(nodes)
+        first_leaf = len(leaves)
+        if model.head.is_leaf:
+            # a model needs a node at its head: give it one with both sides the same leaf
+            _emit_single_leaf_model(model, nodes, leaves, leaf_of_id, out_planes)
+        else:
+            _emit_nodes(model.head, nodes, leaves, leaf_of_id, face_order, faces_by_node,
+                        out_planes)
+        visleafs = len(leaves) - first_leaf
+        headnodes = [head_index, 0, 0, 0]
+        for h, hull in enumerate(model.hulls):
+            if hull is not None:
+                headnodes[h + 1] = len(clipnodes)
+                _emit_clipnodes(hull, clipnodes, out_planes)
+        model_rows.append((model.mins, model.maxs, model.origin, headnodes, visleafs,
+                           first_face, len(face_order) - first_face))
+
+    bsp = bspfile.Bsp(version=bspfile.BSP29)
+    bsp.entities = entities
+    # planes
+    bsp.planes = bspfile.empty("planes", len(out_planes.rows))
+    if out_planes.rows:
+        bsp.planes["normal"] = [r[0] for r in out_planes.rows]
+        bsp.planes["dist"] = [r[1] for r in out_planes.rows]
+        bsp.planes["type"] = [r[2] for r in out_planes.rows]
+    # faces, in node order
+    nf = len(face_order)
+    bsp.faces = bspfile.empty("faces", nf)
+    new_index = np.empty(len(all_faces), dtype=np.int64)
+    new_index.fill(-1)
+    for out_i, fi in enumerate(face_order):
+        new_index[fi] = out_i
+    if nf:
+        order = np.array(face_order)
+        pn_side = [out_planes.out(all_faces[fi].planenum) for fi in face_order]
+        bsp.faces["planenum"] = [p for p, _ in pn_side]
+        bsp.faces["side"] = [s for _, s in pn_side]
+        bsp.faces["firstedge"] = edges.face_first[order]
+        bsp.faces["numedges"] = edges.face_count[order]
+        bsp.faces["texinfo"] = [all_faces[fi].texinfo for fi in face_order]
+        bsp.faces["styles"] = 255
+        bsp.faces["lightofs"] = -1
+    # nodes
+    bsp.nodes = bspfile.empty("nodes", len(nodes))
+    for i, (plane, children, mins, maxs, firstface, numfaces) in enumerate(nodes):
+        row = bsp.nodes[i]
+        row["planenum"] = plane
+        row["children"] = children
+        row["mins"] = mins
+        row["maxs"] = maxs
+        row["firstface"] = firstface
+        row["numfaces"] = numfaces
+    # leaves and marksurfaces
+    marks: list[int] = []
+    bsp.leaves = bspfile.empty("leaves", len(leaves))
+    faces_of_leaf: dict[int, list[int]] = {}
+    for fi, face in enumerate(all_faces):
+        if new_index[fi] < 0:
+            continue
+        for lid in face.leaves:
+            faces_of_leaf.setdefault(lid, []).append(int(new_index[fi]))
+    for i, (contents, mins, maxs, ids) in enumerate(leaves):
+        row = bsp.leaves[i]
+        row["contents"] = contents
+        row["visofs"] = -1
+        row["mins"] = mins
+        row["maxs"] = maxs
+        row["firstmarksurface"] = len(marks)
+        mine: list[int] = []
+        for lid in ids:
+            mine.extend(faces_of_leaf.get(lid, ()))
+        mine = sorted(set(mine))
+        marks.extend(mine)
+        row["nummarksurfaces"] = len(mine)
+    bsp.marksurfaces = np.array(marks, dtype=bspfile.MARKSURFACE)
+    # clip nodes
+    bsp.clipnodes = bspfile.empty("clipnodes", len(clipnodes))
+    if clipnodes:
+        bsp.clipnodes["planenum"] = [c[0] for c in clipnodes]
+        bsp.clipnodes["children"] = [c[1] for c in clipnodes]
+    # texinfo and textures
+    bsp.texinfo = bspfile.empty("texinfo", len(texinfo.vecs))
+    if texinfo.vecs:
+        bsp.texinfo["vecs"] = np.array(texinfo.vecs).reshape(-1, 2, 4)
+        bsp.texinfo["miptex"] = texinfo.miptex
+        bsp.texinfo["flags"] = texinfo.flags
+    bsp.textures = list(texinfo.textures)
+    # vertices, edges
+    bsp.vertices = bspfile.empty("vertices", len(edges.vertices))
+    bsp.vertices["point"] = edges.vertices
+    bsp.edges = bspfile.empty("edges", len(edges.edges))
+    bsp.edges["v"] = edges.edges
+    bsp.surfedges = np.asarray(edges.surfedges, dtype=bspfile.SURFEDGE)
+    # models
+    bsp.models = bspfile.empty("models", len(model_rows))
+    for i, (mins, maxs, origin, headnodes, visleafs, firstface, numfaces) in enumerate(
+            model_rows):
+        row = bsp.models[i]
+        row["mins"] = mins
+        row["maxs"] = maxs
+        row["origin"] = origin
+        row["headnode"] = headnodes
+        row["visleafs"] = visleafs
+        row["firstface"] = firstface
+        row["numfaces"] = numfaces
+    return bsp, leaf_of_id
+
+
+def _leaf_child(leaf: Node, leaves: list, leaf_of_id: dict[int, int]) -> int:
+    if leaf.contents == C.SOLID:
+        return -1
+    idx = leaf_of_id.get(leaf.index)
+    if idx is None:
+        idx = len(leaves)
+        leaf_of_id[leaf.index] = idx
+        leaves.append((leaf.contents, leaf.mins, leaf.maxs, [leaf.index]))
+    return -(idx + 1)
+
+
+def _emit_nodes(head: Node, nodes: list, leaves: list, leaf_of_id: dict[int, int],
+                face_order: list[int], faces_by_node: dict[int, list[int]],
+                out_planes: _Planes) -> None:
+    # pass 1: number the nodes depth first, front before back
+    order: list[Node] = []
+    stack = [head]
+    while stack:
+        node = stack.pop()
+        if node.is_leaf:
+            continue
+        order.append(node)
+        stack.append(node.children[1])
+        stack.append(node.children[0])
+    base = len(nodes)
+    number = {id(n): base + i for i, n in enumerate(order)}
+    for node in order:
+        plane, side = out_planes.out(node.planenum)
+        kids = node.children if side == 0 else node.children[::-1]
+        children = []
+        for child in kids:
+            if child.is_leaf:
+                children.append(_leaf_child(child, leaves, leaf_of_id))
+            else:
+                children.append(number[id(child)])
+        mine = faces_by_node.get(node.index, [])
+        firstface = len(face_order)
+        face_order.extend(mine)
+        nodes.append((plane, children, node.mins, node.maxs, firstface, len(mine)))
+
+
+def _emit_single_leaf_model(model: ModelData, nodes: list, leaves: list,
+                            leaf_of_id: dict[int, int], out_planes: _Planes) -> None:
+    leaf = model.head
+    child = _leaf_child(leaf, leaves, leaf_of_id)
+    plane, _ = out_planes.out(0) if len(out_planes.table) else (0, 0)
+    nodes.append((plane, [child, child], model.mins, model.maxs, 0, 0))
+
+
+def _emit_clipnodes(head: Node, clipnodes: list, out_planes: _Planes) -> None:
+    """A tree whose leaves are solid or empty, as clip nodes (children < 0 are contents)."""
+    if head.is_leaf:
+        # a lone leaf still needs one clip node: a plane with the same contents both sides
+        c = C.SOLID if head.contents in (C.SOLID, C.SKY) else C.EMPTY
+        plane, _ = out_planes.out(0)
+        clipnodes.append((plane, [c, c]))
+        return
+    order: list[Node] = []
+    stack = [head]
+    while stack:
+        node = stack.pop()
+        if node.is_leaf:
+            continue
+        order.append(node)
+        stack.append(node.children[1])
+        stack.append(node.children[0])
+    base = len(clipnodes)
+    number = {id(n): base + i for i, n in enumerate(order)}
+    for node in order:
+        plane, side = out_planes.out(node.planenum)
+        kids = node.children if side == 0 else node.children[::-1]
+        children = []
+        for child in kids:
+            if child.is_leaf:
+                children.append(C.SOLID if child.contents in (C.SOLID, C.SKY) else C.EMPTY)
+            else:
+                children.append(number[id(child)])
+        clipnodes.append((plane, children))
