@@ -100,8 +100,9 @@ def run(args: argparse.Namespace, reporter: Reporter) -> int:
     from brushwork.viewer.window import open_window
 
     size = args.size or (1280, 720)
-    return open_window(level, _camera(args, level.scene, size), size=size, mode=args.mode,
-                       cull=not args.nocull)
+    open_window(level, _camera(args, level.scene, size), size=size, mode=args.mode,
+                cull=not args.nocull)
+    return 0
 
 
 def _is_macos() -> bool:

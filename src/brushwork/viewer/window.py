@@ -1,0 +1,248 @@
+"""The pyglet window: a fly camera over the Renderer, keys for the views, a line of stats.
+
+Keys: WASD move, E / Q up / down, Shift faster, Ctrl slower, mouse (click to capture, Esc to
+release) or arrow keys to look; C culling on/off, L lock the PVS where it is, Tab or 1-5
+the view (textured, lightmap, texture, wireframe, portals), H help, Esc twice to quit.
+The stats line is drawn from a Pillow-rendered texture, so no pyglet drawing shares the
+moderngl state.
+"""
+
+from __future__ import annotations
+
+import time
+
+import moderngl
+import numpy as np
+
+from brushwork.viewer.camera import Camera
+from brushwork.viewer.level import Level
+from brushwork.viewer.render import MODES, FrameStats, Renderer
+
+HELP = ("WASD move  E/Q up/down  Shift fast  Ctrl slow  mouse/arrows look  C cull  "
+        "L lock PVS  Tab/1-5 view  Esc release mouse / quit")
+
+SPEED = 320.0  # units per second, Quake's running speed
+TURN = 120.0  # degrees per second with the arrow keys
+MOUSE = 0.15  # degrees per pixel
+
+_TEXT_VS = """
+#version 330
+uniform vec4 u_rect;  // x, y, w, h in clip space
+in vec2 in_corner;
+out vec2 v_uv;
+void main() {
+    v_uv = vec2(in_corner.x, 1.0 - in_corner.y);
+    gl_Position = vec4(u_rect.xy + in_corner * u_rect.zw, 0.0, 1.0);
+}
+"""
+_TEXT_FS = """
+#version 330
+uniform sampler2D u_tex;
+in vec2 v_uv;
+out vec4 f_color;
+void main() { f_color = texture(u_tex, v_uv); }
+"""
+
+
+class TextLine:
+    """One line of text on screen: rendered by Pillow into a texture when it changes."""
+
+    def __init__(self, ctx: moderngl.Context) -> None:
+        from PIL import ImageFont
+
+        self.ctx = ctx
+        self.font = ImageFont.load_default()
+        self.prog = ctx.program(vertex_shader=_TEXT_VS, fragment_shader=_TEXT_FS)
+        corners = np.array([0, 0, 1, 0, 0, 1, 1, 1], dtype="f4")
+        self.vao = ctx.vertex_array(self.prog, [(ctx.buffer(corners.tobytes()), "2f",
+                                                 "in_corner")])
+        self.tex: moderngl.Texture | None = None
+        self.text = ""
+
+    def set(self, text: str) -> None:
+        if text == self.text and self.tex is not None:
+            return
+        from PIL import Image, ImageDraw
+
+        self.text = text
+        _, _, right, bottom = self.font.getbbox(text or " ")
+        img = Image.new("RGBA", (right + 8, bottom + 6), (0, 0, 0, 160))
+        ImageDraw.Draw(img).text((4, 3), text, font=self.font, fill=(255, 255, 255, 255))
+        if self.tex is not None:
+            self.tex.release()
+        self.tex = self.ctx.texture(img.size, 4, img.tobytes())
+        self.tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+
+    def draw(self, screen_w: int, screen_h: int, line: int = 0) -> None:
+        if self.tex is None:
+            return
+        w, h = self.tex.size
+        ctx = self.ctx
+        ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        ctx.enable(moderngl.BLEND)
+        ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+        x0 = -1.0
+        y0 = 1.0 - 2.0 * h * (line + 1) / screen_h
+        self.prog["u_rect"].value = (x0, y0, 2.0 * w / screen_w, 2.0 * h / screen_h)
+        self.tex.use(0)
+        self.vao.render(moderngl.TRIANGLE_STRIP)
+        ctx.disable(moderngl.BLEND)
+
+
+class Viewer:
+    """The window's state: camera, view mode, culling switches, and the per-frame update."""
+
+    def __init__(self, level: Level, camera: Camera, mode: str = "textured",
+                 cull: bool = True) -> None:
+        self.level = level
+        self.camera = camera
+        self.mode = mode
+        self.cull = cull
+        self.locked_leaf: int | None = None
+        self.stats: FrameStats | None = None
+        self.t0 = time.perf_counter()
+        self.frame_times: list[float] = []  # seconds between frames
+        self.frames = 0
+        self.last_frame: np.ndarray | None = None
+
+    def toggle_lock(self) -> None:
+        if self.locked_leaf is None:
+            from brushwork.viewer.culling import find_leaf
+
+            self.locked_leaf = find_leaf(self.level.bsp, self.camera.pos)
+        else:
+            self.locked_leaf = None
+
+    def next_mode(self) -> None:
+        self.mode = MODES[(MODES.index(self.mode) + 1) % len(MODES)]
+
+    def status(self) -> str:
+        s = self.stats
+        if s is None:
+            return ""
+        frame = np.mean(self.frame_times[-30:]) * 1000.0 if self.frame_times else 0.0
+        parts = [f"frame {frame:6.2f} ms", f"draw {s.frame_ms:5.2f} ms", f"leaf {s.leaf}",
+                 f"leaves {s.leaves}", f"faces {s.faces}", self.mode]
+        if not self.cull:
+            parts.append("NO CULL")
+        if self.locked_leaf is not None:
+            parts.append(f"PVS locked at leaf {self.locked_leaf}")
+        p = self.camera.pos
+        parts.append(f"at {p[0]:.0f} {p[1]:.0f} {p[2]:.0f}")
+        return "  ".join(parts)
+
+
+def open_window(level: Level, camera: Camera, *, size: tuple[int, int] = (1280, 720),
+                mode: str = "textured", cull: bool = True, max_frames: int | None = None,
+                headless: bool = False) -> Viewer:
+    """Run the window until it is closed (or for `max_frames` frames, which is how tests and
+    `headless` runs use it); returns the viewer's final state."""
+    import pyglet
+
+    if headless:
+        pyglet.options["headless"] = True
+    from pyglet.window import key, mouse
+
+    config = pyglet.gl.Config(major_version=3, minor_version=3, forward_compatible=True,
+                              depth_size=24, double_buffer=True)
+    window = pyglet.window.Window(size[0], size[1], caption=f"brushwork view - {level.path.name}",
+                                  resizable=True, config=config, visible=not headless)
+    ctx = moderngl.create_context()
+    renderer = Renderer(ctx, level.scene, level.culler, level.portals, level.leak)
+    text = TextLine(ctx)
+    helpline = TextLine(ctx)
+    helpline.set(HELP)
+    viewer = Viewer(level, camera, mode, cull)
+    keys = key.KeyStateHandler()
+    window.push_handlers(keys)
+    state = {"frames": 0, "captured": False, "last_text": 0.0, "show_help": True,
+             "last_draw": 0.0}
+
+    @window.event
+    def on_draw() -> None:
+        w, h = window.get_framebuffer_size()
+        ctx.screen.use()
+        ctx.viewport = (0, 0, w, h)
+        viewer.camera.aspect = w / max(h, 1)
+        t = time.perf_counter()
+        viewer.stats = renderer.draw(viewer.camera, mode=viewer.mode, cull=viewer.cull,
+                                     pvs_leaf=viewer.locked_leaf, time_s=t - viewer.t0)
+        if state["last_draw"]:
+            viewer.frame_times.append(t - state["last_draw"])
+            del viewer.frame_times[:-120]
+        state["last_draw"] = t
+        if t - state["last_text"] > 0.25:
+            text.set(viewer.status())
+            state["last_text"] = t
+        text.draw(w, h, 0)
+        if state["show_help"]:
+            helpline.draw(w, h, 1)
+        state["frames"] += 1
+        viewer.frames = state["frames"]
+        if max_frames is not None and state["frames"] >= max_frames:
+            viewer.last_frame = np.frombuffer(ctx.screen.read(components=3, alignment=1),
+                                              np.uint8).reshape(h, w, 3)[::-1].copy()
+
+    @window.event
+    def on_key_press(symbol: int, modifiers: int):
+        if symbol == key.ESCAPE:
+            if state["captured"]:
+                window.set_exclusive_mouse(False)
+                state["captured"] = False
+            else:
+                window.close()
+            return pyglet.event.EVENT_HANDLED
+        if symbol == key.C:
+            viewer.cull = not viewer.cull
+        elif symbol == key.L:
+            viewer.toggle_lock()
+        elif symbol == key.TAB:
+            viewer.next_mode()
+        elif key._1 <= symbol <= key._5:
+            viewer.mode = MODES[symbol - key._1]
+        elif symbol == key.H:
+            state["show_help"] = not state["show_help"]
+        return None
+
+    @window.event
+    def on_mouse_press(x: int, y: int, button: int, modifiers: int) -> None:
+        if button == mouse.LEFT and not state["captured"]:
+            window.set_exclusive_mouse(True)
+            state["captured"] = True
+
+    @window.event
+    def on_mouse_motion(x: int, y: int, dx: int, dy: int) -> None:
+        if state["captured"]:
+            viewer.camera.turn(-dy * MOUSE, -dx * MOUSE)
+
+    def update(dt: float) -> None:
+        dt = min(dt, 0.1)
+        speed = SPEED * dt
+        if keys[key.LSHIFT] or keys[key.RSHIFT]:
+            speed *= 3.0
+        if keys[key.LCTRL] or keys[key.RCTRL]:
+            speed *= 0.25
+        fwd = (keys[key.W] - keys[key.S]) * speed
+        right = (keys[key.D] - keys[key.A]) * speed
+        up = (keys[key.E] - keys[key.Q]) * speed
+        if fwd or right or up:
+            viewer.camera.move(fwd, right, up)
+        turn = TURN * dt
+        dyaw = (keys[key.LEFT] - keys[key.RIGHT]) * turn
+        dpitch = (keys[key.DOWN] - keys[key.UP]) * turn
+        if dyaw or dpitch:
+            viewer.camera.turn(dpitch, dyaw)
+        if max_frames is not None and state["frames"] >= max_frames:
+            _ = ctx.error  # pyglet checks glGetError on close; clear what moderngl left
+            window.close()
+            pyglet.app.exit()
+
+    pyglet.clock.schedule_interval(update, 1 / 120)
+
+    @window.event
+    def on_close() -> None:
+        _ = ctx.error  # pyglet checks glGetError on close; clear what moderngl left
+        pyglet.clock.unschedule(update)
+
+    pyglet.app.run(interval=0 if max_frames is not None else 1 / 120)
+    return viewer
