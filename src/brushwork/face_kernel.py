@@ -15,7 +15,6 @@ from numba import njit
 
 from brushwork.winding import split_winding
 
-
 # ---------------------------------------------------------------------------------------
 # uniform grid in a hash table
 
@@ -400,7 +399,6 @@ def mend_tjunctions(verts: np.ndarray, vgroup: np.ndarray, ids: np.ndarray,
 
     Returns (new ids, new starts, new counts, number of inserted vertices).
     """
-    nv = verts.shape[0]
     keys, used, start, count, order = build_grid(verts, vgroup, cell)
     nf = fstart.shape[0]
     out = np.empty(ids.shape[0] + 16, dtype=np.int64)

@@ -43,6 +43,17 @@ def _flatten(faces: list[Face]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return pts, starts, counts
 
 
+def _add(wpts: dict, wids: dict, edge_map: dict, fid: int, p: np.ndarray,
+         ids: np.ndarray) -> None:
+    """Put a polygon in the group's tables, its directed edges in the edge map."""
+    wpts[fid] = p
+    wids[fid] = ids
+    il = ids.tolist()
+    n = len(il)
+    for k in range(n):
+        edge_map[(il[k], il[(k + 1) % n])].append(fid)
+
+
 def merge_faces(faces: list[Face], planes) -> list[Face]:
     """Join faces of one node, plane, texture and contents that share an edge, as long as
     the joined polygon stays convex; repeat until nothing more joins.
@@ -72,17 +83,9 @@ def merge_faces(faces: list[Face], planes) -> list[Face]:
         leaves: dict[int, set[int]] = {}
         edge_map: dict[tuple[int, int], list[int]] = defaultdict(list)
 
-        def add(fid: int, p: np.ndarray, ids: np.ndarray) -> None:
-            wpts[fid] = p
-            wids[fid] = ids
-            il = ids.tolist()
-            n = len(il)
-            for k in range(n):
-                edge_map[(il[k], il[(k + 1) % n])].append(fid)
-
         for i in members:
             s, c = starts[i], counts[i]
-            add(i, pts[s:s + c], pids[s:s + c])
+            _add(wpts, wids, edge_map, i, pts[s:s + c], pids[s:s + c])
             rank[i] = i
             leaves[i] = set(faces[i].leaves)
         next_id = len(faces)
@@ -111,7 +114,7 @@ def merge_faces(faces: list[Face], planes) -> list[Face]:
                     rank[h] = min(rank[f], rank[g])
                     leaves[h] = leaves[f] | leaves[g]
                     del wpts[f], wids[f], wpts[g], wids[g]
-                    add(h, mp, mi)
+                    _add(wpts, wids, edge_map, h, mp, mi)
                     merged_into = h
                     break
                 if merged_into >= 0:
