@@ -1,0 +1,693 @@
+"""Numba kernels of the light stage: sample points, visibility, light gathering, resampling.
+
+Everything here works on flat numpy arrays that `brushwork.light` prepares: faces are groups
+of samples (`first`, `count` into a (n, 3) array of points), lights are rows of a float
+array whose columns are named by the L_* constants. Parallel kernels loop over faces with
+`prange`, in an order the caller shuffles so both cores get a fair share of the work.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from brushwork.raytrace import STACK_DEPTH, first_hit, point_leaf
+
+# Columns of the light table -----------------------------------------------------------------
+L_X, L_Y, L_Z = 0, 1, 2          # origin (or patch centre)
+L_R, L_G, L_B = 3, 4, 5          # colour, 0-1 (for patches: radiosity per channel)
+L_VALUE = 6                      # `light` value (patches: 1)
+L_ATTEN = 7                      # distance scale: `wait` x worldspawn `_dist`
+L_ANGLESCALE = 8                 # how much the incidence angle matters (0-1)
+L_FADEDIST = 9                   # beyond this distance the light adds less than the gate
+L_FORMULA = 10                   # F_* below
+L_SPOTX, L_SPOTY, L_SPOTZ = 11, 12, 13   # spotlight direction (unit)
+L_SPOTFALLOFF = 14               # -cos(half cone angle)
+L_SPOTFALLOFF2 = 15              # -cos(half soft angle)
+L_SPOT = 16                      # 1 for a spotlight
+L_SLOT = 17                      # output style slot
+L_NX, L_NY, L_NZ = 18, 19, 20    # patch normal
+L_AREA = 21                      # patch area
+L_LEAF = 22                      # leaf that holds the light
+L_COLS = 23
+
+F_LINEAR, F_INVERSE, F_INVERSE2, F_INFINITE, F_LOCALMIN, F_INVERSE2A, F_AREA = range(7)
+LF_SCALE = 128.0
+
+MODE_ADD = 0
+MODE_MAX = 1
+
+
+# Face geometry --------------------------------------------------------------------------------
+@njit(cache=True)
+def face_geometry(f_plane, f_side, f_firstedge, f_numedges, f_texinfo, surfedges, edge_v,
+                  verts, pnormal, pdist, tex_vecs, tex_flags, special_flag,
+                  out_normal, out_dist, out_centroid, out_area, out_texmins, out_extents,
+                  out_mid, out_inv, out_valid):
+    """Per face: plane (facing out), centroid, area, lightmap extents and texture->world map.
+
+    `out_valid` is 0 for faces that get no lightmap (special textures), 2 for faces whose
+    texture axes lie in the plane (no usable mapping), 1 otherwise.
+    """
+    nf = f_plane.shape[0]
+    for f in range(nf):
+        p = f_plane[f]
+        sgn = -1.0 if f_side[f] != 0 else 1.0
+        nx = pnormal[p, 0] * sgn
+        ny = pnormal[p, 1] * sgn
+        nz = pnormal[p, 2] * sgn
+        out_normal[f, 0] = nx
+        out_normal[f, 1] = ny
+        out_normal[f, 2] = nz
+        out_dist[f] = pdist[p] * sgn
+        ti = f_texinfo[f]
+        if tex_flags[ti] & special_flag:
+            out_valid[f] = 0
+        else:
+            out_valid[f] = 1
+        n = f_numedges[f]
+        first = f_firstedge[f]
+        smin = 1e30
+        smax = -1e30
+        tmin = 1e30
+        tmax = -1e30
+        # centroid by fan triangles
+        cx = 0.0
+        cy = 0.0
+        cz = 0.0
+        area = 0.0
+        e0 = surfedges[first]
+        v0 = edge_v[e0, 0] if e0 >= 0 else edge_v[-e0, 1]
+        ax = verts[v0, 0]
+        ay = verts[v0, 1]
+        az = verts[v0, 2]
+        for k in range(n):
+            e = surfedges[first + k]
+            v = edge_v[e, 0] if e >= 0 else edge_v[-e, 1]
+            x = verts[v, 0]
+            y = verts[v, 1]
+            z = verts[v, 2]
+            s = x * tex_vecs[ti, 0, 0] + y * tex_vecs[ti, 0, 1] + z * tex_vecs[ti, 0, 2] \
+                + tex_vecs[ti, 0, 3]
+            t = x * tex_vecs[ti, 1, 0] + y * tex_vecs[ti, 1, 1] + z * tex_vecs[ti, 1, 2] \
+                + tex_vecs[ti, 1, 3]
+            smin = min(smin, s)
+            smax = max(smax, s)
+            tmin = min(tmin, t)
+            tmax = max(tmax, t)
+            if 0 < k < n - 1:
+                e2 = surfedges[first + k + 1]
+                w = edge_v[e2, 0] if e2 >= 0 else edge_v[-e2, 1]
+                ux = x - ax
+                uy = y - ay
+                uz = z - az
+                wx = verts[w, 0] - ax
+                wy = verts[w, 1] - ay
+                wz = verts[w, 2] - az
+                crx = uy * wz - uz * wy
+                cry = uz * wx - ux * wz
+                crz = ux * wy - uy * wx
+                a = 0.5 * math.sqrt(crx * crx + cry * cry + crz * crz)
+                area += a
+                cx += a * (ax + x + verts[w, 0]) / 3.0
+                cy += a * (ay + y + verts[w, 1]) / 3.0
+                cz += a * (az + z + verts[w, 2]) / 3.0
+        if area > 0.0:
+            cx /= area
+            cy /= area
+            cz /= area
+        else:
+            cx = ax
+            cy = ay
+            cz = az
+        out_centroid[f, 0] = cx
+        out_centroid[f, 1] = cy
+        out_centroid[f, 2] = cz
+        out_area[f] = area
+        out_texmins[f, 0] = math.floor(smin / 16.0)
+        out_texmins[f, 1] = math.floor(tmin / 16.0)
+        out_extents[f, 0] = math.ceil(smax / 16.0) - math.floor(smin / 16.0)
+        out_extents[f, 1] = math.ceil(tmax / 16.0) - math.floor(tmin / 16.0)
+        out_mid[f, 0] = cx * tex_vecs[ti, 0, 0] + cy * tex_vecs[ti, 0, 1] \
+            + cz * tex_vecs[ti, 0, 2] + tex_vecs[ti, 0, 3]
+        out_mid[f, 1] = cx * tex_vecs[ti, 1, 0] + cy * tex_vecs[ti, 1, 1] \
+            + cz * tex_vecs[ti, 1, 2] + tex_vecs[ti, 1, 3]
+        # Inverse of the rows (S, T, N): world = inv @ (s - s0, t - t0, dist + offset).
+        m00 = tex_vecs[ti, 0, 0]
+        m01 = tex_vecs[ti, 0, 1]
+        m02 = tex_vecs[ti, 0, 2]
+        m10 = tex_vecs[ti, 1, 0]
+        m11 = tex_vecs[ti, 1, 1]
+        m12 = tex_vecs[ti, 1, 2]
+        m20 = nx
+        m21 = ny
+        m22 = nz
+        det = (m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20)
+               + m02 * (m10 * m21 - m11 * m20))
+        slen = math.sqrt(m00 * m00 + m01 * m01 + m02 * m02)
+        tlen = math.sqrt(m10 * m10 + m11 * m11 + m12 * m12)
+        if abs(det) < 1e-6 * max(slen * tlen, 1e-12):
+            if out_valid[f] == 1:
+                out_valid[f] = 2
+            det = 1.0
+        out_inv[f, 0, 0] = (m11 * m22 - m12 * m21) / det
+        out_inv[f, 0, 1] = (m02 * m21 - m01 * m22) / det
+        out_inv[f, 0, 2] = (m01 * m12 - m02 * m11) / det
+        out_inv[f, 1, 0] = (m12 * m20 - m10 * m22) / det
+        out_inv[f, 1, 1] = (m00 * m22 - m02 * m20) / det
+        out_inv[f, 1, 2] = (m02 * m10 - m00 * m12) / det
+        out_inv[f, 2, 0] = (m10 * m21 - m11 * m20) / det
+        out_inv[f, 2, 1] = (m01 * m20 - m00 * m21) / det
+        out_inv[f, 2, 2] = (m00 * m11 - m01 * m10) / det
+
+
+@njit(cache=True)
+def _tex_to_world(inv, f, s0, t0, dist, s, t, out, k):
+    a = s - s0
+    b = t - t0
+    out[k, 0] = inv[f, 0, 0] * a + inv[f, 0, 1] * b + inv[f, 0, 2] * dist
+    out[k, 1] = inv[f, 1, 0] * a + inv[f, 1, 1] * b + inv[f, 1, 2] * dist
+    out[k, 2] = inv[f, 2, 0] * a + inv[f, 2, 1] * b + inv[f, 2, 2] * dist
+
+
+@njit(parallel=True, cache=True)
+def sample_points(faces, first, texmins, extents, mid, inv, fdist, normal, tex_vecs,
+                  f_texinfo, oversample, tree, head, out_pos, out_fixed):
+    """World points of every sample of the given faces, one unit in front of the face.
+
+    Samples lie on the texture-aligned grid that the engine uses for the lightmap, so
+    points at the grid's edges can fall outside the face and inside a wall. Such a point is
+    pulled back along the line from the face's middle until that line is clear, so a
+    sample never sits in solid and never sees through a wall. `out_fixed` counts them.
+    """
+    step = 16.0 / oversample
+    for j in prange(faces.shape[0]):
+        f = faces[j]
+        ti = f_texinfo[f]
+        s0 = tex_vecs[ti, 0, 3]
+        t0 = tex_vecs[ti, 1, 3]
+        dist = fdist[f] + 1.0
+        w = (extents[f, 0] + 1) * oversample
+        h = (extents[f, 1] + 1) * oversample
+        starts = (texmins[f, 0] - 0.5 + 0.5 / oversample) * 16.0
+        startt = (texmins[f, 1] - 0.5 + 0.5 / oversample) * 16.0
+        midp = np.empty((1, 3))
+        _tex_to_world(inv, f, s0, t0, dist, mid[f, 0], mid[f, 1], midp, 0)
+        mx = midp[0, 0]
+        my = midp[0, 1]
+        mz = midp[0, 2]
+        mid_leaf = point_leaf(tree, head, mx, my, mz)
+        mid_ok = tree[4][mid_leaf] != -2
+        sn = np.empty(STACK_DEPTH, np.int32)
+        sf = np.empty(2 * STACK_DEPTH, np.float64)
+        base = first[j]
+        fixed = 0
+        for t in range(h):
+            for s in range(w):
+                k = base + t * w + s
+                _tex_to_world(inv, f, s0, t0, dist, starts + s * step, startt + t * step,
+                              out_pos, k)
+                if not mid_ok:
+                    continue
+                px = out_pos[k, 0]
+                py = out_pos[k, 1]
+                pz = out_pos[k, 2]
+                c, fr = first_hit(tree, head, mx, my, mz, px, py, pz, sn, sf)
+                if c != 0:
+                    dx = px - mx
+                    dy = py - my
+                    dz = pz - mz
+                    ln = math.sqrt(dx * dx + dy * dy + dz * dz)
+                    back = max(fr - 1.0 / ln if ln > 0 else 0.0, 0.0)
+                    out_pos[k, 0] = mx + dx * back
+                    out_pos[k, 1] = my + dy * back
+                    out_pos[k, 2] = mz + dz * back
+                    fixed += 1
+        out_fixed[j] = fixed
+
+
+@njit(cache=True)
+def inside_face(faces, first, texmins, extents, f_firstedge, f_numedges, f_texinfo,
+                surfedges, edge_v, verts, tex_vecs, out_inside):
+    """1 for each luxel whose texture-space centre lies inside its face's polygon."""
+    for j in range(faces.shape[0]):
+        f = faces[j]
+        ti = f_texinfo[f]
+        n = f_numedges[f]
+        ss = np.empty(n)
+        tt = np.empty(n)
+        for k in range(n):
+            e = surfedges[f_firstedge[f] + k]
+            v = edge_v[e, 0] if e >= 0 else edge_v[-e, 1]
+            x = verts[v, 0]
+            y = verts[v, 1]
+            z = verts[v, 2]
+            ss[k] = x * tex_vecs[ti, 0, 0] + y * tex_vecs[ti, 0, 1] + z * tex_vecs[ti, 0, 2]
+            tt[k] = x * tex_vecs[ti, 1, 0] + y * tex_vecs[ti, 1, 1] + z * tex_vecs[ti, 1, 2]
+        # orientation of the polygon in texture space
+        area2 = 0.0
+        for k in range(n):
+            k2 = (k + 1) % n
+            area2 += ss[k] * tt[k2] - ss[k2] * tt[k]
+        sgn = 1.0 if area2 >= 0 else -1.0
+        w = extents[f, 0] + 1
+        h = extents[f, 1] + 1
+        for t in range(h):
+            for s in range(w):
+                ps = (texmins[f, 0] + s) * 16.0 - tex_vecs[ti, 0, 3]
+                pt = (texmins[f, 1] + t) * 16.0 - tex_vecs[ti, 1, 3]
+                inside = 1
+                for k in range(n):
+                    k2 = (k + 1) % n
+                    ex = ss[k2] - ss[k]
+                    ey = tt[k2] - tt[k]
+                    cr = (ex * (pt - tt[k]) - ey * (ps - ss[k])) * sgn
+                    ln = math.sqrt(ex * ex + ey * ey)
+                    if cr < -0.01 * ln:
+                        inside = 0
+                        break
+                out_inside[first[j] + t * w + s] = inside
+
+
+# Visibility -----------------------------------------------------------------------------------
+@njit(parallel=True, cache=True)
+def sample_leaves(pos, tree, head, out_leaf):
+    for i in prange(pos.shape[0]):
+        out_leaf[i] = point_leaf(tree, head, pos[i, 0], pos[i, 1], pos[i, 2])
+
+
+@njit(parallel=True, cache=True)
+def face_visibility(first, count, sleaf, vis, visofs, nvis, out_bits, out_all):
+    """For each face, the leaves that any of its samples' leaves can see (bit per leaf).
+
+    A face whose samples are in leaves without vis data (or only in solid) sees everything.
+    """
+    rowbytes = (nvis + 7) // 8
+    for j in prange(first.shape[0]):
+        seen = np.empty(count[j], np.int32)
+        nseen = 0
+        for k in range(count[j]):
+            leaf = sleaf[first[j] + k]
+            if leaf == 0:
+                continue
+            dup = False
+            for q in range(nseen):
+                if seen[q] == leaf:
+                    dup = True
+                    break
+            if dup:
+                continue
+            seen[nseen] = leaf
+            nseen += 1
+            if leaf > nvis or visofs[leaf] < 0:
+                out_all[j] = 1
+                continue
+            out_bits[j, leaf >> 3] |= np.uint8(1 << (leaf & 7))
+            i = visofs[leaf]
+            byte = 0
+            while byte < rowbytes and i < vis.shape[0]:
+                b = vis[i]
+                if b != 0:
+                    for bit in range(8):
+                        if b & (1 << bit):
+                            lf = byte * 8 + bit + 1
+                            out_bits[j, lf >> 3] |= np.uint8(1 << (lf & 7))
+                    byte += 1
+                    i += 1
+                else:
+                    if i + 1 >= vis.shape[0]:
+                        break
+                    byte += vis[i + 1]
+                    i += 2
+        if nseen == 0:
+            out_all[j] = 1
+
+
+@njit(cache=True)
+def _sees(bits, allvis, j, leaf, nvis):
+    if allvis[j] or leaf <= 0 or leaf > nvis:
+        return True
+    return (bits[j, leaf >> 3] >> (leaf & 7)) & 1 == 1
+
+
+@njit(parallel=True, cache=True)
+def count_light_lists(bmin, bmax, normal, fdist, bits, allvis, nvis, L, out_count):
+    """How many lights may reach each face (first pass of building the lists)."""
+    for j in prange(bmin.shape[0]):
+        c = 0
+        for li in range(L.shape[0]):
+            if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
+                c += 1
+        out_count[j] = c
+
+
+@njit(parallel=True, cache=True)
+def fill_light_lists(bmin, bmax, normal, fdist, bits, allvis, nvis, L, start, out_idx):
+    for j in prange(bmin.shape[0]):
+        c = start[j]
+        for li in range(L.shape[0]):
+            if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
+                out_idx[c] = li
+                c += 1
+
+
+@njit(cache=True)
+def _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
+    x = L[li, L_X]
+    y = L[li, L_Y]
+    z = L[li, L_Z]
+    # in front of the face's plane (a little slack for samples pushed off the surface)
+    if normal[j, 0] * x + normal[j, 1] * y + normal[j, 2] * z - fdist[j] <= 0.0:
+        return False
+    # within range of the face's samples
+    dx = max(bmin[j, 0] - x, 0.0, x - bmax[j, 0])
+    dy = max(bmin[j, 1] - y, 0.0, y - bmax[j, 1])
+    dz = max(bmin[j, 2] - z, 0.0, z - bmax[j, 2])
+    if dx * dx + dy * dy + dz * dz > L[li, L_FADEDIST] * L[li, L_FADEDIST]:
+        return False
+    if L[li, L_FORMULA] == F_AREA:
+        # some corner of the face's box must be in front of the patch
+        front = False
+        for cx in (bmin[j, 0], bmax[j, 0]):
+            for cy in (bmin[j, 1], bmax[j, 1]):
+                for cz in (bmin[j, 2], bmax[j, 2]):
+                    if (L[li, L_NX] * (cx - x) + L[li, L_NY] * (cy - y)
+                            + L[li, L_NZ] * (cz - z)) > 0.0:
+                        front = True
+        if not front:
+            return False
+    return _sees(bits, allvis, j, int(L[li, L_LEAF]), nvis)
+
+
+# Gathering light -------------------------------------------------------------------------------
+@njit(cache=True)
+def light_value(formula, value, dist):
+    """The Quake light formulas: `dist` is already scaled by `wait` and `_dist`."""
+    if formula == F_INFINITE or formula == F_LOCALMIN:
+        return value
+    if formula == F_LINEAR:
+        if value > 0:
+            return value - dist if value - dist > 0 else 0.0
+        return value + dist if value + dist < 0 else 0.0
+    d = max(dist, 1e-3)
+    if formula == F_INVERSE:
+        return value * LF_SCALE / d
+    if formula == F_INVERSE2A:
+        d += LF_SCALE
+    return value * (LF_SCALE * LF_SCALE) / (d * d)
+
+
+@njit(parallel=True, cache=True)
+def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx, L,
+           tree, head, mode, gate, out, out_rays):
+    """Add (or, in MODE_MAX, raise to) every light's contribution at every sample.
+
+    `order` lists the groups (faces) to do; group j's samples are pos[g_first[j]:+g_count[j]]
+    and face g_face[j] gives the normal. out has shape (slots, samples, 3).
+    """
+    for oi in prange(order.shape[0]):
+        j = order[oi]
+        f = g_face[j]
+        nx = normal[f, 0]
+        ny = normal[f, 1]
+        nz = normal[f, 2]
+        sn = np.empty(STACK_DEPTH, np.int32)
+        sf = np.empty(2 * STACK_DEPTH, np.float64)
+        rays = 0
+        for q in range(l_start[j], l_start[j] + l_count[j]):
+            li = l_idx[q]
+            lx = L[li, L_X]
+            ly = L[li, L_Y]
+            lz = L[li, L_Z]
+            formula = int(L[li, L_FORMULA])
+            slot = int(L[li, L_SLOT])
+            fade = L[li, L_FADEDIST]
+            cr = L[li, L_R]
+            cg = L[li, L_G]
+            cb = L[li, L_B]
+            cmax = max(abs(cr), abs(cg), abs(cb))
+            for i in range(g_first[j], g_first[j] + g_count[j]):
+                px = pos[i, 0]
+                py = pos[i, 1]
+                pz = pos[i, 2]
+                dx = lx - px
+                dy = ly - py
+                dz = lz - pz
+                dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+                if dist > fade or dist < 1e-6:
+                    continue
+                rx = dx / dist
+                ry = dy / dist
+                rz = dz / dist
+                cos_r = rx * nx + ry * ny + rz * nz
+                if formula == F_AREA:
+                    if cos_r <= 0.0:
+                        continue
+                    cos_e = -(rx * L[li, L_NX] + ry * L[li, L_NY] + rz * L[li, L_NZ])
+                    if cos_e <= 0.0:
+                        continue
+                    a = L[li, L_AREA]
+                    add = L[li, L_VALUE] * a * cos_e * cos_r / (math.pi * dist * dist + a)
+                else:
+                    spotscale = 1.0
+                    if L[li, L_SPOT] != 0.0:
+                        fall = L[li, L_SPOTX] * rx + L[li, L_SPOTY] * ry + L[li, L_SPOTZ] * rz
+                        if fall > L[li, L_SPOTFALLOFF]:
+                            continue
+                        if fall > L[li, L_SPOTFALLOFF2]:
+                            spotscale = 1.0 - (fall - L[li, L_SPOTFALLOFF2]) / (
+                                L[li, L_SPOTFALLOFF] - L[li, L_SPOTFALLOFF2])
+                    a_s = L[li, L_ANGLESCALE]
+                    angle = (1.0 - a_s) + a_s * cos_r
+                    add = light_value(formula, L[li, L_VALUE], dist * L[li, L_ATTEN]) \
+                        * angle * spotscale
+                if abs(add) * cmax < gate:
+                    continue
+                if mode == MODE_MAX and (out[slot, i, 0] >= add * cr
+                                         and out[slot, i, 1] >= add * cg
+                                         and out[slot, i, 2] >= add * cb):
+                    continue
+                rays += 1
+                c, _fr = first_hit(tree, head, px, py, pz, lx, ly, lz, sn, sf)
+                if c != 0:
+                    continue
+                if mode == MODE_ADD:
+                    out[slot, i, 0] += add * cr
+                    out[slot, i, 1] += add * cg
+                    out[slot, i, 2] += add * cb
+                else:
+                    out[slot, i, 0] = max(out[slot, i, 0], add * cr)
+                    out[slot, i, 1] = max(out[slot, i, 1], add * cg)
+                    out[slot, i, 2] = max(out[slot, i, 2], add * cb)
+        out_rays[j] += rays
+
+
+@njit(parallel=True, cache=True)
+def gather_sun(order, g_first, g_count, g_face, normal, pos, suns, skydist, tree, head,
+               out, out_rays):
+    """Sunlight: a sample is lit when the ray from it toward the sun first meets sky.
+
+    suns rows: direction toward the sun (3), value, colour (3), anglescale, slot.
+    """
+    for oi in prange(order.shape[0]):
+        j = order[oi]
+        f = g_face[j]
+        nx = normal[f, 0]
+        ny = normal[f, 1]
+        nz = normal[f, 2]
+        sn = np.empty(STACK_DEPTH, np.int32)
+        sf = np.empty(2 * STACK_DEPTH, np.float64)
+        rays = 0
+        for si in range(suns.shape[0]):
+            vx = suns[si, 0]
+            vy = suns[si, 1]
+            vz = suns[si, 2]
+            cosv = vx * nx + vy * ny + vz * nz
+            if cosv < -0.001:
+                continue
+            a_s = suns[si, 7]
+            add = suns[si, 3] * ((1.0 - a_s) + a_s * cosv)
+            slot = int(suns[si, 8])
+            for i in range(g_first[j], g_first[j] + g_count[j]):
+                px = pos[i, 0]
+                py = pos[i, 1]
+                pz = pos[i, 2]
+                rays += 1
+                c, _fr = first_hit(tree, head, px, py, pz, px + vx * skydist,
+                                   py + vy * skydist, pz + vz * skydist, sn, sf)
+                if c != -6:
+                    continue
+                out[slot, i, 0] += add * suns[si, 4]
+                out[slot, i, 1] += add * suns[si, 5]
+                out[slot, i, 2] += add * suns[si, 6]
+        out_rays[j] += rays
+
+
+# Resampling -----------------------------------------------------------------------------------
+@njit(parallel=True, cache=True)
+def downsample(faces, s_first, l_first, extents, oversample, src, dst):
+    """Average each oversample x oversample block of samples into its luxel."""
+    o2 = oversample * oversample
+    for j in prange(faces.shape[0]):
+        f = faces[j]
+        w = extents[f, 0] + 1
+        h = extents[f, 1] + 1
+        sw = w * oversample
+        for slot in range(src.shape[0]):
+            for t in range(h):
+                for s in range(w):
+                    acc0 = 0.0
+                    acc1 = 0.0
+                    acc2 = 0.0
+                    for a in range(oversample):
+                        for b in range(oversample):
+                            k = s_first[j] + (t * oversample + a) * sw + s * oversample + b
+                            acc0 += src[slot, k, 0]
+                            acc1 += src[slot, k, 1]
+                            acc2 += src[slot, k, 2]
+                    q = l_first[j] + t * w + s
+                    dst[slot, q, 0] = acc0 / o2
+                    dst[slot, q, 1] = acc1 / o2
+                    dst[slot, q, 2] = acc2 / o2
+
+
+@njit(cache=True)
+def coarse_axis(n):
+    """Luxel indices kept on one axis of the coarse grid: every other one, and the last."""
+    m = (n - 1) // 2 + 1
+    if (n - 1) % 2 == 1:
+        m += 1
+    out = np.empty(m, np.int64)
+    for i in range((n - 1) // 2 + 1):
+        out[i] = 2 * i
+    if (n - 1) % 2 == 1:
+        out[m - 1] = n - 1
+    return out
+
+
+@njit(cache=True)
+def coarse_size(n):
+    return (n - 1) // 2 + 1 + (1 if (n - 1) % 2 == 1 else 0)
+
+
+@njit(parallel=True, cache=True)
+def pick_coarse(faces, l_first, c_first, extents, lpos, out_pos):
+    """The points of the coarse grid (half resolution) on which bounced light is gathered."""
+    for j in prange(faces.shape[0]):
+        f = faces[j]
+        w = extents[f, 0] + 1
+        h = extents[f, 1] + 1
+        cs = coarse_axis(w)
+        ct = coarse_axis(h)
+        cw = cs.shape[0]
+        for a in range(ct.shape[0]):
+            for b in range(cw):
+                src = l_first[j] + ct[a] * w + cs[b]
+                dst = c_first[j] + a * cw + b
+                out_pos[dst, 0] = lpos[src, 0]
+                out_pos[dst, 1] = lpos[src, 1]
+                out_pos[dst, 2] = lpos[src, 2]
+
+
+@njit(cache=True)
+def _axis_weights(i, n):
+    """Coarse indices and weights for luxel i on an axis of n luxels."""
+    if i % 2 == 0:
+        return i // 2, i // 2, 1.0
+    if i == n - 1:
+        c = (n - 1) // 2 + 1
+        return c, c, 1.0
+    return i // 2, i // 2 + 1, 0.5
+
+
+@njit(parallel=True, cache=True)
+def upsample(faces, l_first, c_first, extents, src, dst):
+    """Spread the coarse grid's values back over every luxel (bilinear), adding to dst."""
+    for j in prange(faces.shape[0]):
+        f = faces[j]
+        w = extents[f, 0] + 1
+        h = extents[f, 1] + 1
+        cw = coarse_size(w)
+        for t in range(h):
+            ta, tb, tw = _axis_weights(t, h)
+            for s in range(w):
+                sa, sb, sw = _axis_weights(s, w)
+                q = l_first[j] + t * w + s
+                for c in range(3):
+                    v = (tw * (sw * src[c_first[j] + ta * cw + sa, c]
+                               + (1 - sw) * src[c_first[j] + ta * cw + sb, c])
+                         + (1 - tw) * (sw * src[c_first[j] + tb * cw + sa, c]
+                                       + (1 - sw) * src[c_first[j] + tb * cw + sb, c]))
+                    dst[q, c] += v
+
+
+@njit(cache=True)
+def make_patches(faces, l_first, extents, lpos, inside, light, face_area, centroid, normal,
+                 block, out_pos, out_light, out_area, out_face):
+    """Cut faces into patches of block x block luxels; returns how many patches were made.
+
+    A patch sits at the mean of its luxels that lie on the face, carries their mean light,
+    and has the share of the face's area that those luxels cover. A face too small to hold
+    a luxel centre becomes one patch at its centroid.
+    """
+    npatch = 0
+    for j in range(faces.shape[0]):
+        f = faces[j]
+        w = extents[f, 0] + 1
+        h = extents[f, 1] + 1
+        base = l_first[j]
+        total_in = 0
+        for k in range(w * h):
+            total_in += inside[base + k]
+        if total_in == 0:
+            acc0 = 0.0
+            acc1 = 0.0
+            acc2 = 0.0
+            for k in range(w * h):
+                acc0 += light[base + k, 0]
+                acc1 += light[base + k, 1]
+                acc2 += light[base + k, 2]
+            out_pos[npatch, 0] = centroid[f, 0] + normal[f, 0]
+            out_pos[npatch, 1] = centroid[f, 1] + normal[f, 1]
+            out_pos[npatch, 2] = centroid[f, 2] + normal[f, 2]
+            out_light[npatch, 0] = acc0 / (w * h)
+            out_light[npatch, 1] = acc1 / (w * h)
+            out_light[npatch, 2] = acc2 / (w * h)
+            out_area[npatch] = face_area[f]
+            out_face[npatch] = f
+            npatch += 1
+            continue
+        for bt in range(0, h, block):
+            for bs in range(0, w, block):
+                n_in = 0
+                px = 0.0
+                py = 0.0
+                pz = 0.0
+                acc0 = 0.0
+                acc1 = 0.0
+                acc2 = 0.0
+                for t in range(bt, min(bt + block, h)):
+                    for s in range(bs, min(bs + block, w)):
+                        k = base + t * w + s
+                        if inside[k]:
+                            n_in += 1
+                            px += lpos[k, 0]
+                            py += lpos[k, 1]
+                            pz += lpos[k, 2]
+                            acc0 += light[k, 0]
+                            acc1 += light[k, 1]
+                            acc2 += light[k, 2]
+                if n_in == 0:
+                    continue
+                out_pos[npatch, 0] = px / n_in
+                out_pos[npatch, 1] = py / n_in
+                out_pos[npatch, 2] = pz / n_in
+                out_light[npatch, 0] = acc0 / n_in
+                out_light[npatch, 1] = acc1 / n_in
+                out_light[npatch, 2] = acc2 / n_in
+                out_area[npatch] = face_area[f] * n_in / total_in
+                out_face[npatch] = f
+                npatch += 1
+    return npatch

@@ -1,0 +1,124 @@
+"""Rays through the BSP tree (hull 0): what a segment hits first, and where.
+
+The light stage asks millions of questions of one kind: does the segment from a sample point
+to a light pass through solid or sky? The BSP tree answers it by walking the segment through
+the nodes front to back; the first leaf whose contents block (solid or sky) ends the walk.
+Liquids let light through, as they do in Quake's tools. The walk needs no acceleration
+structure beyond the tree the level already has, so there is nothing to build.
+
+The tree is handed to the kernels as a plain tuple of arrays (see `tree_arrays`) so numba can
+take it; every function here is `@njit` and meant to be called from other kernels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from brushwork.bspfile import Bsp
+from brushwork.contents import SKY, SOLID
+
+STACK_DEPTH = 256
+
+
+def tree_arrays(bsp: Bsp) -> tuple:
+    """(node planes, node children, plane normals, plane dists, leaf contents) as numba wants."""
+    return (np.ascontiguousarray(bsp.nodes["planenum"], dtype=np.int32),
+            np.ascontiguousarray(bsp.nodes["children"], dtype=np.int32),
+            np.ascontiguousarray(bsp.planes["normal"], dtype=np.float64),
+            np.ascontiguousarray(bsp.planes["dist"], dtype=np.float64),
+            np.ascontiguousarray(bsp.leaves["contents"], dtype=np.int32))
+
+
+@njit(cache=True)
+def point_leaf(tree, head, x, y, z):
+    """The leaf index that contains the point."""
+    node_plane, node_children, pnormal, pdist, _contents = tree
+    node = head
+    while node >= 0:
+        p = node_plane[node]
+        d = pnormal[p, 0] * x + pnormal[p, 1] * y + pnormal[p, 2] * z - pdist[p]
+        node = node_children[node, 0] if d >= 0.0 else node_children[node, 1]
+    return -(node + 1)
+
+
+@njit(cache=True)
+def first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
+    """Walk the segment start->end front to back.
+
+    Returns (contents, fraction): the contents of the first solid or sky leaf the segment
+    enters and the fraction along the segment where it enters it, or (0, 1.0) when the whole
+    segment stays in open space or liquid. `stack_node` (int32) and `stack_f` (float64,
+    2 per entry) are scratch arrays of STACK_DEPTH entries that the caller owns.
+    """
+    node_plane, node_children, pnormal, pdist, contents = tree
+    dx = ex - sx
+    dy = ey - sy
+    dz = ez - sz
+    sp = 0
+    node = head
+    f1 = 0.0
+    f2 = 1.0
+    while True:
+        # Descend to a leaf, pushing the far part of every segment that a plane splits.
+        while node >= 0:
+            p = node_plane[node]
+            nx = pnormal[p, 0]
+            ny = pnormal[p, 1]
+            nz = pnormal[p, 2]
+            ds = nx * sx + ny * sy + nz * sz - pdist[p]
+            dd = nx * dx + ny * dy + nz * dz
+            d1 = ds + f1 * dd
+            d2 = ds + f2 * dd
+            if d1 >= 0.0 and d2 >= 0.0:
+                node = node_children[node, 0]
+            elif d1 < 0.0 and d2 < 0.0:
+                node = node_children[node, 1]
+            else:
+                fm = f1 + (f2 - f1) * (d1 / (d1 - d2))
+                if d1 >= 0.0:
+                    near = node_children[node, 0]
+                    far = node_children[node, 1]
+                else:
+                    near = node_children[node, 1]
+                    far = node_children[node, 0]
+                if sp < STACK_DEPTH:
+                    stack_node[sp] = far
+                    stack_f[2 * sp] = fm
+                    stack_f[2 * sp + 1] = f2
+                    sp += 1
+                node = near
+                f2 = fm
+        c = contents[-(node + 1)]
+        if c == SOLID or c == SKY:
+            return c, f1
+        if sp == 0:
+            return 0, 1.0
+        sp -= 1
+        node = stack_node[sp]
+        f1 = stack_f[2 * sp]
+        f2 = stack_f[2 * sp + 1]
+
+
+@njit(cache=True)
+def blocked(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
+    """True when solid or sky lies between the two points."""
+    c, _f = first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f)
+    return c != 0
+
+
+def make_stack() -> tuple[np.ndarray, np.ndarray]:
+    """Scratch arrays for `first_hit` (one pair per thread)."""
+    return np.empty(STACK_DEPTH, np.int32), np.empty(2 * STACK_DEPTH, np.float64)
+
+
+@njit(cache=True)
+def trace_many(tree, head, starts, ends, out_contents, out_frac):
+    """`first_hit` for many segments (serial; used by tests and the benchmark)."""
+    sn = np.empty(STACK_DEPTH, np.int32)
+    sf = np.empty(2 * STACK_DEPTH, np.float64)
+    for i in range(starts.shape[0]):
+        c, f = first_hit(tree, head, starts[i, 0], starts[i, 1], starts[i, 2],
+                         ends[i, 0], ends[i, 1], ends[i, 2], sn, sf)
+        out_contents[i] = c
+        out_frac[i] = f

@@ -1,0 +1,604 @@
+"""The light stage: falloff formulas, shadows, sun, spotlights, glowing textures, bounce,
+styles, the files it writes.
+
+Levels here are built directly as BSP files from a grid of cells (solid, empty or sky), so
+every wall sits where the test says and the expected light can be worked out by hand.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from brushwork import bspfile
+from brushwork.bspfile import Bsp, read_bsp, unparse_entities, write_bsp
+from brushwork.cli import main as cli_main
+from brushwork.contents import EMPTY, SKY, SOLID, TEX_SPECIAL
+from brushwork.light import light_bsp
+from brushwork.litfile import read_lit
+from brushwork.miptex import MipTexture, make_mips
+
+CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
+
+S, E, K = 0, 1, 2          # cell codes: solid, empty, sky
+# Quake's axial texture projections (s axis, t axis) for a face whose normal is mostly on
+# the given axis.
+BASE_AXES = {0: ((0, 1, 0), (0, 0, -1)), 1: ((1, 0, 0), (0, 0, -1)), 2: ((1, 0, 0), (0, -1, 0))}
+
+
+def _texture(name: str, index: int) -> MipTexture:
+    pixels = bytes([index]) * (16 * 16)
+    return MipTexture(name=name, width=16, height=16, mips=make_mips(16, 16, pixels))
+
+
+def grid_level(grid: np.ndarray, cell: float = 64.0, origin=(0.0, 0.0, 0.0),
+               entities: list[dict] | None = None,
+               texture_of=None) -> Bsp:
+    """A BSP whose hull 0 is the grid: code S solid, E empty, K sky.
+
+    Every boundary between an empty cell and a solid or sky one is a face facing the empty
+    cell. `texture_of(cell_index, axis, sign)` names the face's texture (default: "wall";
+    sky faces are "sky1").
+    """
+    grid = np.asarray(grid)
+    org = np.asarray(origin, float)
+    names: list[str] = ["wall", "sky1"]
+    bsp = Bsp()
+    planes: dict[tuple[int, float], int] = {}
+    plane_rows = []
+
+    def plane(axis: int, dist: float) -> int:
+        key = (axis, dist)
+        if key not in planes:
+            planes[key] = len(plane_rows)
+            normal = [0.0, 0.0, 0.0]
+            normal[axis] = 1.0
+            plane_rows.append((normal, dist, axis))
+        return planes[key]
+
+    verts: dict[tuple, int] = {}
+    vert_rows: list[tuple] = []
+    edges = [(0, 0)]
+    surfedges: list[int] = []
+    faces = []
+    texinfos: dict[tuple, int] = {}
+    texinfo_rows = []
+
+    def vert(p) -> int:
+        key = tuple(float(x) for x in p)
+        if key not in verts:
+            verts[key] = len(vert_rows)
+            vert_rows.append(key)
+        return verts[key]
+
+    def texinfo(axis: int, name: str) -> int:
+        if name not in names:
+            names.append(name)
+        mt = names.index(name)
+        key = (axis, mt)
+        if key not in texinfos:
+            texinfos[key] = len(texinfo_rows)
+            s, t = BASE_AXES[axis]
+            flags = TEX_SPECIAL if name.startswith(("sky", "*")) else 0
+            texinfo_rows.append(([*s, 0.0], [*t, 0.0], mt, flags))
+        return texinfos[key]
+
+    for idx in np.ndindex(grid.shape):
+        if grid[idx] != E:
+            continue
+        for axis in range(3):
+            for sign in (-1, 1):
+                nb = list(idx)
+                nb[axis] += sign
+                if not (0 <= nb[axis] < grid.shape[axis]):
+                    other = S
+                else:
+                    other = grid[tuple(nb)]
+                if other == E:
+                    continue
+                # boundary plane coordinate
+                coord = org[axis] + cell * (idx[axis] + (1 if sign > 0 else 0))
+                pn = plane(axis, coord)
+                # face normal points into the empty cell: -sign along axis
+                side = 1 if sign > 0 else 0
+                lo = org + cell * np.array(idx, float)
+                corners = []
+                a1, a2 = [a for a in range(3) if a != axis]
+                for u, v in ((0, 0), (1, 0), (1, 1), (0, 1)):
+                    p = lo.copy()
+                    p[axis] = coord
+                    p[a1] += cell * u
+                    p[a2] += cell * v
+                    corners.append(p)
+                first = len(surfedges)
+                for k in range(4):
+                    a, b = vert(corners[k]), vert(corners[(k + 1) % 4])
+                    edges.append((a, b))
+                    surfedges.append(len(edges) - 1)
+                if other == K:
+                    name = "sky1"
+                elif texture_of is not None:
+                    name = texture_of(idx, axis, -sign)
+                else:
+                    name = "wall"
+                faces.append((pn, side, first, 4, texinfo(axis, name)))
+
+    # BSP tree over cell ranges
+    nodes = []
+    leaves = [(SOLID, (0, 0, 0), (0, 0, 0))]
+
+    def build(lo, hi) -> int:
+        block = grid[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+        if (block == block.flat[0]).all():
+            code = block.flat[0]
+            if code == S:
+                return -1
+            mins = org + cell * np.array(lo)
+            maxs = org + cell * np.array(hi)
+            leaves.append((EMPTY if code == E else SKY, mins, maxs))
+            return -(len(leaves))
+        axis = int(np.argmax(np.array(hi) - np.array(lo)))
+        mid = (lo[axis] + hi[axis]) // 2
+        me = len(nodes)
+        nodes.append(None)
+        hi_back = list(hi)
+        hi_back[axis] = mid
+        lo_front = list(lo)
+        lo_front[axis] = mid
+        front = build(lo_front, hi)
+        back = build(lo, hi_back)
+        nodes[me] = (plane(axis, org[axis] + cell * mid), front, back,
+                     org + cell * np.array(lo), org + cell * np.array(hi))
+        return me
+
+    root = build([0, 0, 0], list(grid.shape))
+    assert root >= 0, "grid must mix solid and empty cells"
+
+    bsp.planes = bspfile.empty("planes", len(plane_rows))
+    for i, (n, d, t) in enumerate(plane_rows):
+        bsp.planes[i] = (n, d, t)
+    bsp.vertices = bspfile.empty("vertices", len(vert_rows))
+    bsp.vertices["point"] = np.array(vert_rows)
+    bsp.edges = bspfile.empty("edges", len(edges))
+    bsp.edges["v"] = np.array(edges)
+    bsp.surfedges = np.array(surfedges, dtype="<i4")
+    bsp.texinfo = bspfile.empty("texinfo", len(texinfo_rows))
+    for i, (s, t, mt, flags) in enumerate(texinfo_rows):
+        bsp.texinfo[i]["vecs"] = np.array([s, t])
+        bsp.texinfo[i]["miptex"] = mt
+        bsp.texinfo[i]["flags"] = flags
+    bsp.faces = bspfile.empty("faces", len(faces))
+    for i, (pn, side, first, n, ti) in enumerate(faces):
+        bsp.faces[i] = (pn, side, first, n, ti, (0, 255, 255, 255), -1)
+    bsp.nodes = bspfile.empty("nodes", len(nodes))
+    for i, (pn, front, back, mins, maxs) in enumerate(nodes):
+        bsp.nodes[i] = (pn, (front, back), mins, maxs, 0, 0)
+    bsp.leaves = bspfile.empty("leaves", len(leaves))
+    for i, (c, mins, maxs) in enumerate(leaves):
+        bsp.leaves[i] = (c, -1, mins, maxs, 0, 0, (0, 0, 0, 0))
+    bsp.models = bspfile.empty("models", 1)
+    bsp.models[0] = (org, org + cell * np.array(grid.shape), (0, 0, 0), (root, 0, 0, 0),
+                     len(leaves) - 1, 0, len(faces))
+    # white-ish walls (palette index 15), sky, then any others
+    bsp.textures = [_texture(n, 15 if n != "sky1" else 0) for n in names]
+    ents = [{"classname": "worldspawn"}] + list(entities or [])
+    bsp.entities = unparse_entities(ents)
+    return bsp
+
+
+def room(nx: int, ny: int, nz: int) -> np.ndarray:
+    """A closed box of empty cells with a one-cell solid shell."""
+    g = np.zeros((nx + 2, ny + 2, nz + 2), int)
+    g[1:-1, 1:-1, 1:-1] = E
+    return g
+
+
+def lightmaps(bsp: Bsp, lit: np.ndarray | None = None):
+    """Yield (face index, luxel world points one unit off the face, mono values (styles, n),
+    colour values) for every lit face, computed the way engines size lightmaps."""
+    for f in range(len(bsp.faces)):
+        face = bsp.faces[f]
+        if face["lightofs"] < 0:
+            continue
+        ti = bsp.texinfo[face["texinfo"]]
+        vecs = ti["vecs"].astype(float)
+        pts = bsp.face_vertices(f)
+        s = pts @ vecs[0, :3] + vecs[0, 3]
+        t = pts @ vecs[1, :3] + vecs[1, 3]
+        smin, tmin = math.floor(s.min() / 16), math.floor(t.min() / 16)
+        w = math.ceil(s.max() / 16) - smin + 1
+        h = math.ceil(t.max() / 16) - tmin + 1
+        pl = bsp.planes[face["planenum"]]
+        n = pl["normal"].astype(float) * (-1 if face["side"] else 1)
+        d = float(pl["dist"]) * (-1 if face["side"] else 1)
+        m = np.array([vecs[0, :3], vecs[1, :3], n])
+        ss, tt = np.meshgrid((smin + np.arange(w)) * 16.0, (tmin + np.arange(h)) * 16.0)
+        rhs = np.stack([ss.ravel() - vecs[0, 3], tt.ravel() - vecs[1, 3],
+                        np.full(w * h, d + 1.0)], axis=1)
+        world = np.linalg.solve(m, rhs.T).T
+        nstyles = int((face["styles"] != 255).sum())
+        ofs = int(face["lightofs"])
+        mono = np.frombuffer(bsp.lighting, np.uint8)[ofs:ofs + w * h * nstyles]
+        mono = mono.reshape(nstyles, w * h).astype(float)
+        col = None if lit is None else lit[ofs:ofs + w * h * nstyles].reshape(nstyles, w * h, 3)
+        yield f, world, mono, col
+
+
+def face_normal(bsp: Bsp, f: int) -> np.ndarray:
+    face = bsp.faces[f]
+    return bsp.planes[face["planenum"]]["normal"].astype(float) * (-1 if face["side"] else 1)
+
+
+def floor_luxels(bsp: Bsp, z_floor: float, lit=None):
+    """All floor luxels: (points, mono style 0, colour style 0)."""
+    pts, vals, cols = [], [], []
+    for f, world, mono, col in lightmaps(bsp, lit):
+        if face_normal(bsp, f)[2] > 0.99 and abs(world[0, 2] - (z_floor + 1)) < 1e-3:
+            pts.append(world)
+            vals.append(mono[0])
+            if col is not None:
+                cols.append(col[0])
+    return np.concatenate(pts), np.concatenate(vals), (np.concatenate(cols) if cols else None)
+
+
+def write_level(tmp_path: Path, bsp: Bsp, name: str = "level") -> Path:
+    path = tmp_path / f"{name}.bsp"
+    write_bsp(path, bsp)
+    return path
+
+
+def expected_linear(light: float, dist: np.ndarray, cosang: np.ndarray, wait=1.0,
+                    anglescale=0.5) -> np.ndarray:
+    return np.maximum(light - dist * wait, 0) * ((1 - anglescale) + anglescale * cosang) * 0.5
+
+
+# Tests ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("delay,light,wait", [(0, 300, 1.0), (0, 250, 0.5), (1, 150, 1.0),
+                                              (2, 200, 1.0), (3, 180, 1.0), (5, 300, 1.0)])
+def test_point_light_falloff(tmp_path, delay, light, wait):
+    # a 768 x 768 x 320 room; light 160 units over the middle of the floor
+    g = room(12, 12, 5)
+    lp = np.array([64 + 384.0, 64 + 384.0, 64 + 160.0])
+    ent = {"classname": "light", "origin": " ".join(f"{x:g}" for x in lp),
+           "light": str(light), "delay": str(delay), "wait": str(wait)}
+    path = write_level(tmp_path, grid_level(g, entities=[ent]))
+    res = light_bsp(path, bounce=0)
+    bsp = read_bsp(path)
+    pts, vals, _ = floor_luxels(bsp, 64.0)
+    # away from the walls, where no sample needed moving
+    keep = ((pts[:, 0] > 80) & (pts[:, 0] < 64 + 768 - 16)
+            & (pts[:, 1] > 80) & (pts[:, 1] < 64 + 768 - 16))
+    pts, vals = pts[keep], vals[keep]
+    d = np.linalg.norm(lp - pts, axis=1)
+    cosang = (lp[2] - pts[:, 2]) / d
+    angle = 0.5 + 0.5 * cosang
+    x = d * wait
+    if delay == 0:
+        raw = np.maximum(light - x, 0)
+    elif delay == 1:
+        raw = light * 128 / x
+    elif delay == 2:
+        raw = light * 128 ** 2 / x ** 2
+    elif delay == 3:
+        raw = np.full_like(x, light)
+    else:
+        raw = light * 128 ** 2 / (x + 128) ** 2
+    expect = np.minimum(raw * angle * 0.5, 255)
+    assert res.lit_faces == len(bsp.faces) and res.rays > 0
+    assert len(vals) > 500
+    err = np.abs(vals - expect)
+    assert np.all(err <= np.maximum(0.02 * expect, 1.0)), (
+        f"worst luxel off by {err.max():.2f} (expected {expect[err.argmax()]:.1f})")
+    # and the falloff really is visible: the middle is the brightest spot
+    assert vals.max() == pytest.approx(expect.max(), abs=1)
+
+
+def _segment_hits_box(p, q, lo, hi):
+    """Slab test: does the segment p->q pass through the box [lo, hi]?"""
+    t0, t1 = 0.0, 1.0
+    d = q - p
+    for a in range(3):
+        if abs(d[a]) < 1e-12:
+            if p[a] < lo[a] or p[a] > hi[a]:
+                return False
+            continue
+        ta, tb = (lo[a] - p[a]) / d[a], (hi[a] - p[a]) / d[a]
+        if ta > tb:
+            ta, tb = tb, ta
+        t0, t1 = max(t0, ta), min(t1, tb)
+        if t0 > t1:
+            return False
+    return True
+
+
+def test_wall_casts_geometric_shadow(tmp_path):
+    # 16 x 8 x 4 room of 32-unit cells; a wall 2 cells thick, 2 cells high, spanning the
+    # room's width except the last two cells, between the light and the far end.
+    cell = 32.0
+    g = room(16, 8, 4)
+    g[7:9, 1:7, 1:3] = S
+    lp = np.array([cell * 3.5, cell * 4.5, cell * 4.2])
+    ent = {"classname": "light", "origin": " ".join(f"{x:g}" for x in lp), "light": "600"}
+    path = write_level(tmp_path, grid_level(g, cell=cell, entities=[ent]))
+    light_bsp(path, bounce=0)
+    bsp = read_bsp(path)
+    pts, vals, _ = floor_luxels(bsp, cell)
+    lo = np.array([7 * cell, 1 * cell, cell])
+    hi = np.array([9 * cell, 7 * cell, 3 * cell])
+    shadowed = lit = 0
+    for p, v in zip(pts, vals):
+        if lo[0] - 1 <= p[0] <= hi[0] + 1 and p[1] <= hi[1] + 1:
+            continue            # on top of / against the wall's foot
+        if p[0] < cell + 8 or p[0] > 17 * cell - 8 or p[1] < cell + 8 or p[1] > 9 * cell - 8:
+            continue            # against the room's walls
+        # decide with the box grown and shrunk by a unit: skip luxels on the penumbra line
+        grown = _segment_hits_box(p, lp, lo - 1.0, hi + 1.0)
+        shrunk = _segment_hits_box(p, lp, lo + 1.0, hi - 1.0)
+        if grown != shrunk:
+            continue
+        d = np.linalg.norm(lp - p)
+        expect = expected_linear(600, d, (lp[2] - p[2]) / d)
+        if grown:
+            assert v == 0, f"luxel at {p} should be in shadow, has {v}"
+            shadowed += 1
+        else:
+            assert abs(v - expect) <= max(0.02 * expect, 1.0), (p, v, expect)
+            lit += 1
+    assert shadowed > 50 and lit > 200
+
+
+def test_sunlight_through_sky(tmp_path):
+    # room whose ceiling has a 2x2-cell sky hole; sun straight down
+    g = room(8, 8, 3)
+    g[:, :, -1] = S
+    g[3:5, 3:5, -1] = K
+    ents = []
+    bsp = grid_level(g, entities=ents)
+    bsp.entities = unparse_entities([{"classname": "worldspawn", "_sunlight": "200",
+                                      "_sunlight_mangle": "0 -90 0"}])
+    path = write_level(tmp_path, bsp)
+    light_bsp(path, bounce=0)
+    bsp = read_bsp(path)
+    pts, vals, _ = floor_luxels(bsp, 64.0)
+    # sky cells 3 and 4 on x and y: world 192..320
+    under = ((pts[:, 0] > 3 * 64 + 1) & (pts[:, 0] < 5 * 64 - 1)
+             & (pts[:, 1] > 3 * 64 + 1) & (pts[:, 1] < 5 * 64 - 1))
+    outside = ((pts[:, 0] < 3 * 64 - 1) | (pts[:, 0] > 5 * 64 + 1)
+               | (pts[:, 1] < 3 * 64 - 1) | (pts[:, 1] > 5 * 64 + 1))
+    assert under.sum() >= 36
+    assert np.all(vals[under] == 100)        # 200 x (0.5 + 0.5 cos 0) x range 0.5
+    assert np.all(vals[outside] == 0)
+    # sky faces get no lightmap
+    sky_ti = [i for i in range(len(bsp.texinfo)) if bsp.texinfo[i]["flags"] & TEX_SPECIAL]
+    for f in range(len(bsp.faces)):
+        if bsp.faces[f]["texinfo"] in sky_ti:
+            assert bsp.faces[f]["lightofs"] == -1
+            assert tuple(bsp.faces[f]["styles"]) == (255, 255, 255, 255)
+
+
+def test_spotlight_cone(tmp_path):
+    g = room(10, 10, 4)
+    lp = np.array([64 + 320.0, 64 + 320.0, 64 + 200.0])
+    ent = {"classname": "light", "origin": " ".join(f"{x:g}" for x in lp), "light": "400",
+           "mangle": "0 -90 0", "angle": "60"}
+    path = write_level(tmp_path, grid_level(g, entities=[ent]))
+    light_bsp(path, bounce=0)
+    bsp = read_bsp(path)
+    pts, vals, _ = floor_luxels(bsp, 64.0)
+    d = np.linalg.norm(lp - pts, axis=1)
+    cosang = (lp[2] - pts[:, 2]) / d
+    half = math.radians(30)
+    inside = cosang > math.cos(half) + 0.01
+    outside = cosang < math.cos(half) - 0.01
+    assert inside.sum() > 20 and outside.sum() > 100
+    expect = expected_linear(400, d, cosang)
+    assert np.all(np.abs(vals[inside] - expect[inside]) <= np.maximum(0.02 * expect[inside], 1))
+    assert np.all(vals[outside] == 0)
+
+
+def test_colour_and_lit_file(tmp_path):
+    g = room(6, 6, 3)
+    ent = {"classname": "light", "origin": "224 224 160", "light": "300",
+           "_color": "255 128 0"}
+    path = write_level(tmp_path, grid_level(g, entities=[ent]))
+    light_bsp(path, bounce=0)
+    bsp = read_bsp(path)
+    lit = read_lit(path.with_suffix(".lit"))
+    assert len(lit) == len(bsp.lighting)
+    _pts, vals, cols = floor_luxels(bsp, 64.0, lit)
+    bright = cols[:, 0] > 20
+    assert bright.sum() > 50
+    c = cols[bright].astype(float)
+    assert np.all(np.abs(c[:, 1] - c[:, 0] * 128 / 255) <= 1.01)
+    assert np.all(c[:, 2] == 0)
+    # the 8-bit lightmap is the mean of red, green and blue
+    assert np.all(np.abs(vals[bright] - c.sum(axis=1) / 3) <= 1.0)
+
+
+def _glow_room():
+    g = room(6, 6, 3)
+
+    def tex(idx, axis, normal_sign):
+        return "glow1" if axis == 2 and normal_sign < 0 else "wall"   # ceiling faces
+    return g, tex
+
+
+def test_glowing_texture_lights_closed_room(tmp_path):
+    g, tex = _glow_room()
+    path = write_level(tmp_path, grid_level(g, texture_of=tex))
+    dark = tmp_path / "dark.bsp"
+    shutil.copy(path, dark)
+    light_bsp(dark, bounce=0)
+    _p, dark_vals, _ = floor_luxels(read_bsp(dark), 64.0)
+    assert dark_vals.max() == 0              # no light entity, no lights file: black
+
+    (tmp_path / "lights.rad").write_text("// ceiling panels\nGLOW1 255 255 255 300\n")
+    res = light_bsp(path, bounce=0)
+    assert res.glow_patches > 0
+    pts, vals, _ = floor_luxels(read_bsp(path), 64.0)
+    middle = (np.abs(pts[:, 0] - 256) < 100) & (np.abs(pts[:, 1] - 256) < 100)
+    assert vals[middle].min() > 40            # lit from the whole ceiling
+    assert vals[middle].mean() > vals[~middle].mean()   # brighter under the middle
+    # an explicit lights file replaces lights.rad
+    other = tmp_path / "other.rad"
+    other.write_text("nothing 255 255 255 300\n")
+    light_bsp(path, bounce=0, lights_file=other)
+    _p, vals2, _ = floor_luxels(read_bsp(path), 64.0)
+    assert vals2.max() == 0
+
+
+def _corner_level():
+    # Two rooms joined by an L-shaped corridor: the light is in room A, and room B's far
+    # floor sees nothing that the light sees directly but walls that it lights.
+    g = np.zeros((14, 14, 4), int)
+    g[1:6, 1:6, 1:3] = E        # room A
+    g[6:9, 2:4, 1:3] = E        # corridor east
+    g[7:9, 4:12, 1:3] = E       # corridor north
+    g[9:13, 9:13, 1:3] = E      # room B
+    ent = {"classname": "light", "origin": "300 192 96", "light": "800"}
+    return g, ent
+
+
+def test_bounce_lights_round_the_corner(tmp_path):
+    g, ent = _corner_level()
+    p0 = write_level(tmp_path, grid_level(g, entities=[ent]), "nobounce")
+    p1 = tmp_path / "bounce.bsp"
+    shutil.copy(p0, p1)
+    r0 = light_bsp(p0, bounce=0)
+    r1 = light_bsp(p1, bounce=1)
+    assert r0.bounce_patches == 0 and r1.bounce_patches > 0
+    _q, v0, _ = floor_luxels(read_bsp(p0), 64.0)
+    q, v1, _ = floor_luxels(read_bsp(p1), 64.0)
+    # the corridor's north leg, round the corner from room A
+    corner = (q[:, 0] > 7 * 64 + 8) & (q[:, 0] < 9 * 64 - 8) & (q[:, 1] > 6 * 64 + 8) \
+        & (q[:, 1] < 8 * 64)
+    assert corner.sum() > 10
+    assert v0[corner].max() == 0
+    assert v1[corner].mean() > 1.0
+    assert np.all(v1 >= v0)
+    # a second bounce adds more
+    p2 = tmp_path / "bounce2.bsp"
+    shutil.copy(p0, p2)
+    light_bsp(p2, bounce=2)
+    _q, v2, _ = floor_luxels(read_bsp(p2), 64.0)
+    assert v2[corner].sum() > v1[corner].sum()
+
+
+def test_styles_and_switchable_lights(tmp_path):
+    g = room(12, 4, 3)
+    ents = [{"classname": "light", "origin": "128 160 128", "light": "300"},
+            {"classname": "light", "origin": "700 160 128", "light": "300", "style": "5"},
+            {"classname": "light", "origin": "400 160 128", "light": "300",
+             "targetname": "switch1"}]
+    path = write_level(tmp_path, grid_level(g, entities=ents))
+    light_bsp(path, bounce=0)
+    bsp = read_bsp(path)
+    styles = {tuple(int(x) for x in s) for s in bsp.faces["styles"]}
+    assert (0, 255, 255, 255) in styles
+    assert any(5 in s for s in styles) and any(32 in s for s in styles)
+    assert all(s[0] == 0 for s in styles)
+    # the switchable light got style 32, written into the entities
+    ents_out = bsp.entity_list()
+    switch = next(e for e in ents_out if e.get("targetname") == "switch1")
+    assert switch["style"] == "32"
+    # a face near the style-5 light has that light only in its second map
+    for f, world, mono, _c in lightmaps(bsp):
+        st = list(bsp.faces[f]["styles"])
+        if 5 in st and face_normal(bsp, f)[2] > 0.99 and world[:, 0].min() > 600:
+            k = st.index(5)
+            assert mono[k].max() > 50
+            assert mono[0].max() < mono[k].max()
+            break
+    else:
+        pytest.fail("no floor face with style 5")
+
+
+def test_minlight_and_extra(tmp_path):
+    g = room(6, 6, 3)
+    bsp = grid_level(g, entities=[{"classname": "light", "origin": "100 100 100",
+                                   "light": "200"}])
+    bsp.entities = bsp.entities.replace('"worldspawn"', '"worldspawn"\n"light" "40"', 1)
+    path = write_level(tmp_path, bsp)
+    light_bsp(path, bounce=0)
+    _p, vals, _ = floor_luxels(read_bsp(path), 64.0)
+    assert vals.min() == 20                  # 40 x range 0.5
+    r = light_bsp(path, bounce=0, extra=True)
+    _p, vals_x, _ = floor_luxels(read_bsp(path), 64.0)
+    assert r.luxels == len(_p) or r.luxels > 0
+    assert vals_x.min() == 20
+    assert np.corrcoef(vals, vals_x)[0, 1] > 0.99
+
+
+def _check_offsets(path: Path):
+    """Every face's lightmap fits the lump and the .lit; vgio reads the file."""
+    vgio_bsp = pytest.importorskip("vgio.quake.bsp")
+    bsp = read_bsp(path)
+    lit = read_lit(path.with_suffix(".lit"))
+    assert len(lit) == len(bsp.lighting)
+    total = 0
+    for f in range(len(bsp.faces)):
+        face = bsp.faces[f]
+        if face["lightofs"] < 0:
+            assert tuple(face["styles"]) == (255, 255, 255, 255)
+            continue
+        vecs = bsp.texinfo[face["texinfo"]]["vecs"].astype(float)
+        pts = bsp.face_vertices(f)
+        ext = []
+        for a in range(2):
+            c = pts @ vecs[a, :3] + vecs[a, 3]
+            ext.append(math.ceil(c.max() / 16) - math.floor(c.min() / 16) + 1)
+        n = int((face["styles"] != 255).sum())
+        assert face["styles"][0] == 0
+        size = ext[0] * ext[1] * n
+        assert face["lightofs"] + size <= len(bsp.lighting)
+        total += size
+    assert total == len(bsp.lighting)
+    with open(path, "rb") as fh:
+        vb = vgio_bsp.Bsp.open(fh)
+        assert len(vb.faces) == len(bsp.faces)
+        assert bytes(vb.lighting) == bsp.lighting
+        assert [f.light_offset for f in vb.faces] == [int(x) for x in bsp.faces["lightofs"]]
+        vb.close()
+
+
+def test_offsets_fit_and_vgio_reads(tmp_path):
+    g, ent = _corner_level()
+    path = write_level(tmp_path, grid_level(g, entities=[ent]))
+    light_bsp(path)
+    _check_offsets(path)
+
+
+def test_cli(tmp_path, capsys):
+    g = room(4, 4, 2)
+    path = write_level(tmp_path, grid_level(g, entities=[{"classname": "light",
+                                                          "origin": "160 160 100"}]))
+    assert cli_main(["light", str(path), "--bounce", "0", "--threads", "1", "--quiet"]) == 0
+    assert path.with_suffix(".lit").is_file()
+    assert len(read_bsp(path).lighting) > 0
+    assert cli_main(["light", str(tmp_path / "missing.bsp")]) == 2
+    assert "error" in capsys.readouterr().err
+    bad = tmp_path / "bad.rad"
+    bad.write_text("lamp 1 2\n")
+    assert cli_main(["light", str(path), "--lights", str(bad)]) == 2
+    assert "bad.rad:1:" in capsys.readouterr().err
+
+
+def test_relight_reference_level(tmp_path):
+    src = CORPUS / "reference_bsp" / "d3_house.bsp"
+    if not src.is_file():
+        pytest.skip("../shared/corpus not present")
+    path = tmp_path / "d3_house.bsp"
+    shutil.copy(src, path)
+    before = read_bsp(path)
+    res = light_bsp(path, bounce=1)
+    after = read_bsp(path)
+    assert res.lit_faces > 300 and res.rays > 10000
+    # geometry is untouched; only light changed
+    assert np.array_equal(before.planes, after.planes)
+    assert np.array_equal(before.faces["texinfo"], after.faces["texinfo"])
+    assert np.frombuffer(after.lighting, np.uint8).max() > 100
+    _check_offsets(path)
