@@ -176,66 +176,55 @@ def _corner(prev: np.ndarray, q: np.ndarray, nxt: np.ndarray, normal: np.ndarray
 
 
 @njit(cache=True)
-def try_merge(p1: np.ndarray, id1: np.ndarray, p2: np.ndarray, id2: np.ndarray,
-              normal: np.ndarray, eps: float):
-    """Two convex polygons sharing an edge (walked in opposite directions) as one convex
-    polygon, or empty arrays when they share no edge or the union is not convex."""
-    n1 = p1.shape[0]
-    n2 = p2.shape[0]
+def merge_into(P: np.ndarray, I: np.ndarray, s1: int, n1: int, s2: int, n2: int,
+               normal: np.ndarray, eps: float, out: int) -> int:
+    """Join polygons P[s1:s1+n1] and P[s2:s2+n2] (point ids in I) if they share an edge
+    walked in opposite directions and their union is convex.
+
+    The union is written at P[out:], I[out:] (room for n1 + n2 - 2 points is needed);
+    returns its point count, or 0 when they do not join. Corners at the ends of the
+    shared edge that come out straight are dropped.
+    """
     fi = -1
     fj = -1
     for i in range(n1):
-        a = id1[i]
-        b = id1[(i + 1) % n1]
+        a = I[s1 + i]
+        b = I[s1 + (i + 1) % n1]
         for j in range(n2):
-            if id2[j] == b and id2[(j + 1) % n2] == a:
+            if I[s2 + j] == b and I[s2 + (j + 1) % n2] == a:
                 fi = i
                 fj = j
                 break
         if fi >= 0:
             break
     if fi < 0:
-        return np.empty((0, 3)), np.empty(0, dtype=np.int64)
-    m = n1 + n2 - 2
-    pts = np.empty((m, 3))
-    ids = np.empty(m, dtype=np.int64)
-    # f1 from the edge's far end (b) round to its near end (a), then f2's other points
-    for k in range(n1):
-        src = (fi + 1 + k) % n1
-        pts[k] = p1[src]
-        ids[k] = id1[src]
-    for k in range(n2 - 2):
-        src = (fj + 2 + k) % n2
-        pts[n1 + k] = p2[src]
-        ids[n1 + k] = id2[src]
-    ia = n1 - 1  # a
-    ib = 0       # b
-    ca = _corner(pts[ia - 1], pts[ia], pts[(ia + 1) % m], normal, eps)
+        return 0
+    # the union runs: f1 from b (after the edge) round to a, then f2 after a round to
+    # before b. Corner at a: f1's point before a, a, f2's point after a.
+    ia = s1 + fi
+    ib = s1 + (fi + 1) % n1
+    ca = _corner(P[s1 + (fi - 1 + n1) % n1], P[ia], P[s2 + (fj + 2) % n2], normal, eps)
     if ca < 0:
-        return np.empty((0, 3)), np.empty(0, dtype=np.int64)
-    cb = _corner(pts[m - 1], pts[ib], pts[1], normal, eps)
+        return 0
+    cb = _corner(P[s2 + (fj - 1 + n2) % n2], P[ib], P[s1 + (fi + 2) % n1], normal, eps)
     if cb < 0:
-        return np.empty((0, 3)), np.empty(0, dtype=np.int64)
-    keep = np.ones(m, dtype=np.bool_)
-    if ca == 0:
-        keep[ia] = False
-    if cb == 0:
-        keep[ib] = False
-    nk = 0
-    for k in range(m):
-        if keep[k]:
-            nk += 1
-    if nk < 3:
-        return np.empty((0, 3)), np.empty(0, dtype=np.int64)
-    out = np.empty((nk, 3))
-    oid = np.empty(nk, dtype=np.int64)
-    c = 0
-    for k in range(m):
-        if keep[k]:
-            out[c] = pts[k]
-            oid[c] = ids[k]
-            c += 1
-    return out, oid
+        return 0
+    m = 0
+    for k in range(n1):
+        src = s1 + (fi + 1 + k) % n1
+        if (k == 0 and cb == 0) or (k == n1 - 1 and ca == 0):
+            continue
+        P[out + m] = P[src]
+        I[out + m] = I[src]
+        m += 1
+    for k in range(n2 - 2):
+        src = s2 + (fj + 2 + k) % n2
+        P[out + m] = P[src]
+        I[out + m] = I[src]
+        m += 1
+    if m < 3:
+        return 0
+    return m
 
 
 # ---------------------------------------------------------------------------------------
@@ -577,3 +566,166 @@ def pair_edges(use_a: np.ndarray, use_b: np.ndarray, order: np.ndarray, same: np
         else:
             surf[u] = -rank[-s - 1]
     return edges, surf
+
+
+# ---------------------------------------------------------------------------------------
+# merging a whole level
+
+
+@njit(cache=True)
+def _edge_slot(tk, tused, a: int, b: int, g: int, create: bool) -> int:
+    mask = tused.shape[0] - 1
+    s = _hash(a, b, g, 1) & mask
+    while tused[s]:
+        if tk[s, 0] == a and tk[s, 1] == b and tk[s, 2] == g:
+            return s
+        s = (s + 1) & mask
+    if not create:
+        return -1
+    tused[s] = True
+    tk[s, 0] = a
+    tk[s, 1] = b
+    tk[s, 2] = g
+    return s
+
+
+@njit(cache=True)
+def _grow_pts(arr: np.ndarray, need: int) -> np.ndarray:
+    if need <= arr.shape[0]:
+        return arr
+    out = np.empty((max(need, arr.shape[0] * 2), 3))
+    out[:arr.shape[0]] = arr
+    return out
+
+
+@njit(cache=True)
+def _grow_int(arr: np.ndarray, need: int) -> np.ndarray:
+    if need <= arr.shape[0]:
+        return arr
+    out = np.empty(max(need, arr.shape[0] * 2), dtype=arr.dtype)
+    out[:arr.shape[0]] = arr
+    return out
+
+
+@njit(cache=True)
+def merge_all(pts: np.ndarray, pids: np.ndarray, starts: np.ndarray, counts: np.ndarray,
+              group: np.ndarray, normals: np.ndarray, eps: float):
+    """Merge faces of the same group that share an edge (walked in opposite directions)
+    while the union stays convex, until nothing more merges.
+
+    Faces of a group are tried in input order; a merged face is tried again at once.
+    Returns (points, starts, counts) of all faces made, whether each is still whole
+    (`alive`), and `parent`: the face each one was merged into (itself when none).
+    Face ids 0..F-1 are the input faces; merged faces follow.
+    """
+    nf0 = starts.shape[0]
+    cap_f = 2 * nf0 + 1
+    fstart = np.empty(cap_f, dtype=np.int64)
+    flen = np.empty(cap_f, dtype=np.int64)
+    fgroup = np.empty(cap_f, dtype=np.int64)
+    alive = np.zeros(cap_f, dtype=np.bool_)
+    parent = np.arange(cap_f)
+    total = 0
+    for f in range(nf0):
+        total += counts[f]
+    P = np.empty((total + 1024, 3))
+    I = np.empty(total + 1024, dtype=np.int64)
+    npts = 0
+    for f in range(nf0):
+        fstart[f] = npts
+        flen[f] = counts[f]
+        fgroup[f] = group[f]
+        alive[f] = True
+        for k in range(counts[f]):
+            P[npts] = pts[starts[f] + k]
+            I[npts] = pids[starts[f] + k]
+            npts += 1
+    nfaces = nf0
+    # directed edges (a, b, group) -> chain of faces having them
+    size = 16
+    while size < 2 * (total + 2 * nf0) + 1:
+        size *= 2
+    tk = np.empty((size, 3), dtype=np.int64)
+    tused = np.zeros(size, dtype=np.bool_)
+    thead = np.full(size, -1, dtype=np.int64)
+    ent_face = np.empty(total + 1024, dtype=np.int64)
+    ent_next = np.empty(total + 1024, dtype=np.int64)
+    nent = 0
+    for f in range(nf0):
+        n = flen[f]
+        s0 = fstart[f]
+        for k in range(n):
+            s = _edge_slot(tk, tused, I[s0 + k], I[s0 + (k + 1) % n], fgroup[f], True)
+            ent_face[nent] = f
+            ent_next[nent] = thead[s]
+            thead[s] = nent
+            nent += 1
+    order = np.argsort(group, kind="mergesort")
+    stack = np.empty(cap_f, dtype=np.int64)
+    gi = 0
+    while gi < nf0:
+        gj = gi
+        while gj < nf0 and group[order[gj]] == group[order[gi]]:
+            gj += 1
+        g = group[order[gi]]
+        normal = normals[order[gi]]
+        if gj - gi > 1:
+            top = 0
+            for k in range(gj - 1, gi - 1, -1):
+                stack[top] = order[k]
+                top += 1
+            while top > 0:
+                top -= 1
+                f = stack[top]
+                if not alive[f]:
+                    continue
+                n = flen[f]
+                s0 = fstart[f]
+                merged = -1
+                for k in range(n):
+                    a = I[s0 + k]
+                    b = I[s0 + (k + 1) % n]
+                    slot = _edge_slot(tk, tused, b, a, g, False)
+                    if slot < 0:
+                        continue
+                    e = thead[slot]
+                    while e >= 0:
+                        h = ent_face[e]
+                        e = ent_next[e]
+                        if h == f or not alive[h]:
+                            continue
+                        P = _grow_pts(P, npts + n + flen[h])
+                        I = _grow_int(I, npts + n + flen[h])
+                        m = merge_into(P, I, s0, n, fstart[h], flen[h], normal, eps, npts)
+                        if m == 0:
+                            continue
+                        nid = nfaces
+                        nfaces += 1
+                        fstart[nid] = npts
+                        flen[nid] = m
+                        fgroup[nid] = g
+                        alive[nid] = True
+                        alive[f] = False
+                        alive[h] = False
+                        parent[f] = nid
+                        parent[h] = nid
+                        npts += m
+                        ent_face = _grow_int(ent_face, nent + m)
+                        ent_next = _grow_int(ent_next, nent + m)
+                        for q in range(m):
+                            s = _edge_slot(tk, tused, I[npts - m + q],
+                                           I[npts - m + (q + 1) % m], g, True)
+                            ent_face[nent] = nid
+                            ent_next[nent] = thead[s]
+                            thead[s] = nent
+                            nent += 1
+                        merged = nid
+                        break
+                    if merged >= 0:
+                        break
+                if merged >= 0:
+                    stack[top] = merged
+                    top += 1
+        gi = gj
+    return (P[:npts].copy(), fstart[:nfaces].copy(), flen[:nfaces].copy(),
+            alive[:nfaces].copy(), parent[:nfaces].copy())

@@ -9,13 +9,12 @@ face is cut along lines of constant s and t until its lightmap stays within the 
 
 from __future__ import annotations
 
-from collections import defaultdict
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from brushwork import contents as C
-from brushwork.face_kernel import lightmap_widths, subdivide_winding, try_merge, weld_points
+from brushwork.face_kernel import lightmap_widths, merge_all, subdivide_winding, weld_points
 
 POINT_EPSILON = 0.01        # points closer than this are the same point
 CONTINUOUS_EPSILON = 0.001  # a corner this close to straight is dropped when merging
@@ -38,20 +37,9 @@ def _flatten(faces: list[Face]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     starts = np.zeros(len(faces), dtype=np.int64)
     if len(faces) > 1:
         np.cumsum(counts[:-1], out=starts[1:])
-    pts = (np.concatenate([np.asarray(f.winding, dtype=np.float64).reshape(-1, 3) for f in faces])
+    pts = (np.concatenate([f.winding for f in faces]).astype(np.float64, copy=False)
            if faces else np.zeros((0, 3)))
     return pts, starts, counts
-
-
-def _add(wpts: dict, wids: dict, edge_map: dict, fid: int, p: np.ndarray,
-         ids: np.ndarray) -> None:
-    """Put a polygon in the group's tables, its directed edges in the edge map."""
-    wpts[fid] = p
-    wids[fid] = ids
-    il = ids.tolist()
-    n = len(il)
-    for k in range(n):
-        edge_map[(il[k], il[(k + 1) % n])].append(fid)
 
 
 def merge_faces(faces: list[Face], planes) -> list[Face]:
@@ -59,77 +47,47 @@ def merge_faces(faces: list[Face], planes) -> list[Face]:
     the joined polygon stays convex; repeat until nothing more joins.
 
     The result keeps the input's order: a merged face stands where the earliest of its
-    pieces stood, so faces that were grouped by node stay grouped.
+    pieces stood, so faces that were grouped by node stay grouped. Faces that merge with
+    nothing are returned as they came.
     """
     if not faces:
         return []
+    nf = len(faces)
     pts, starts, counts = _flatten(faces)
     pids, _reps = weld_points(pts, np.zeros(len(pts), dtype=np.int64), POINT_EPSILON)
-
-    groups: dict[tuple, list[int]] = defaultdict(list)
-    for i, f in enumerate(faces):
-        groups[(f.node, f.planenum, f.texinfo, f.contents)].append(i)
-
-    results: list[tuple[int, Face]] = []  # (rank, face)
-    for (_node, planenum, _ti, _c), members in groups.items():
-        if len(members) == 1:
-            i = members[0]
-            results.append((i, faces[i]))
-            continue
-        normal = np.ascontiguousarray(planes.normal(planenum), dtype=np.float64)
-        wpts: dict[int, np.ndarray] = {}
-        wids: dict[int, np.ndarray] = {}
-        rank: dict[int, int] = {}
-        leaves: dict[int, set[int]] = {}
-        edge_map: dict[tuple[int, int], list[int]] = defaultdict(list)
-
-        for i in members:
-            s, c = starts[i], counts[i]
-            _add(wpts, wids, edge_map, i, pts[s:s + c], pids[s:s + c])
-            rank[i] = i
-            leaves[i] = set(faces[i].leaves)
-        next_id = len(faces)
-        queue = list(reversed(members))  # used as a stack: merge results first
-        while queue:
-            f = queue.pop()
-            if f not in wpts:
-                continue
-            il = wids[f].tolist()
-            n = len(il)
-            merged_into = -1
-            for k in range(n):
-                a, b = il[k], il[(k + 1) % n]
-                cands = edge_map.get((b, a))
-                if not cands:
-                    continue
-                for g in cands:
-                    if g == f or g not in wpts:
-                        continue
-                    mp, mi = try_merge(wpts[f], wids[f], wpts[g], wids[g], normal,
-                                       CONTINUOUS_EPSILON)
-                    if len(mi) == 0:
-                        continue
-                    h = next_id
-                    next_id += 1
-                    rank[h] = min(rank[f], rank[g])
-                    leaves[h] = leaves[f] | leaves[g]
-                    del wpts[f], wids[f], wpts[g], wids[g]
-                    _add(wpts, wids, edge_map, h, mp, mi)
-                    merged_into = h
-                    break
-                if merged_into >= 0:
-                    break
-            if merged_into >= 0:
-                queue.append(merged_into)
-        proto = faces[members[0]]
-        for fid, p in wpts.items():
-            if fid < len(faces):
-                results.append((rank[fid], faces[fid]))
-            else:
-                results.append((rank[fid], replace(proto, winding=np.array(p, dtype=np.float64),
-                                                   leaves=sorted(leaves[fid]))))
-    results.sort(key=lambda r: r[0])
-    return [f for _r, f in results]
+    keys: dict[tuple, int] = {}
+    group = np.fromiter((keys.setdefault((f.node, f.planenum, f.texinfo, f.contents), len(keys))
+                         for f in faces), dtype=np.int64, count=nf)
+    pnums = np.fromiter((f.planenum for f in faces), dtype=np.int64, count=nf)
+    normals = np.ascontiguousarray(np.asarray(planes.normal_array, dtype=np.float64)[pnums])
+    mpts, mstart, mlen, _alive, parent = merge_all(pts, pids, starts, counts, group, normals,
+                                                  CONTINUOUS_EPSILON)
+    if len(parent) == nf:
+        return list(faces)
+    # the face each input face ended up in
+    root = parent.copy()
+    while True:
+        nxt = root[root]
+        if np.array_equal(nxt, root):
+            break
+        root = nxt
+    root = root[:nf]
+    out: list[tuple[int, Face]] = []
+    firsts: dict[int, int] = {}
+    members: dict[int, list[int]] = {}
+    for i in np.flatnonzero(root != np.arange(nf)).tolist():
+        r = int(root[i])
+        members.setdefault(r, []).append(i)
+        firsts.setdefault(r, i)
+    for i in np.flatnonzero(root == np.arange(nf)).tolist():
+        out.append((i, faces[i]))
+    for r, idx in members.items():
+        leaves = sorted({leaf for i in idx for leaf in faces[i].leaves})
+        s, c = mstart[r], mlen[r]
+        out.append((firsts[r], replace(faces[idx[0]], winding=mpts[s:s + c].copy(),
+                                       leaves=leaves)))
+    out.sort(key=lambda r: r[0])
+    return [f for _r, f in out]
 
 
 def subdivide_faces(faces: list[Face], planes, texinfo, max_luxels: int = 16) -> list[Face]:

@@ -56,7 +56,7 @@ def build_edges(faces: list[Face], model: Sequence[int] | np.ndarray | None = No
     counts = np.fromiter((len(f.winding) for f in faces), dtype=np.int64, count=nf)
     starts = np.zeros(nf, dtype=np.int64)
     np.cumsum(counts[:-1], out=starts[1:])
-    pts = np.concatenate([np.asarray(f.winding, dtype=np.float64).reshape(-1, 3) for f in faces])
+    pts = np.concatenate([f.winding for f in faces]).astype(np.float64, copy=False)
     fgroup = (np.zeros(nf, dtype=np.int64) if model is None
               else np.asarray(model, dtype=np.int64).reshape(nf))
     pgroup = np.repeat(fgroup, counts)
