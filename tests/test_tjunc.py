@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from brushwork import contents as C
 from brushwork.brushes import PlaneTable
@@ -232,3 +234,54 @@ def test_empty_input():
     data = build_edges([])
     assert data.edges.shape == (1, 2)
     assert len(data.surfedges) == 0
+
+
+CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
+
+
+def reference_faces(name: str):
+    from brushwork.bspfile import read_bsp
+
+    path = CORPUS / "reference_bsp" / name
+    if not path.exists():
+        pytest.skip("../shared/corpus not present")
+    bsp = read_bsp(path)
+    node_of = np.full(len(bsp.faces), -1)
+    for i, n in enumerate(bsp.nodes):
+        node_of[n["firstface"]:n["firstface"] + n["numfaces"]] = i
+    model_of = np.zeros(len(bsp.faces), dtype=np.int64)
+    for m, mod in enumerate(bsp.models):
+        model_of[mod["firstface"]:mod["firstface"] + mod["numfaces"]] = m
+    faces = [Face(int(f["planenum"]) * 2 + int(f["side"]), int(f["texinfo"]),
+                  bsp.face_vertices(i).astype(np.float64), int(node_of[i]), [], 0)
+             for i, f in enumerate(bsp.faces)]
+    return bsp, faces, model_of
+
+
+def test_reference_level_edges_come_out_as_the_original_tools_made_them():
+    # d3_house's faces already carry the original qbsp's T-junction vertices: welding and
+    # sharing them again must give the same vertex, edge and surfedge counts
+    bsp, faces, model = reference_faces("d3_house.bsp")
+    data = build_edges(faces, model)
+    assert data.tjunctions_fixed == 0
+    assert len(data.vertices) == len(bsp.vertices)
+    assert len(data.edges) == len(bsp.edges)
+    assert len(data.surfedges) == len(bsp.surfedges)
+    for i, f in enumerate(faces):
+        assert np.allclose(face_points(data, i), f.winding, atol=1e-3)
+
+
+def test_reference_level_mending_only_adds_points_on_edges():
+    bsp, faces, model = reference_faces("d4_office.bsp")
+    data = build_edges(faces, model)
+    assert len(data.vertices) == len(bsp.vertices)
+    for i, f in enumerate(faces):
+        pts = face_points(data, i)
+        # every original corner is kept, in order; anything added lies on an edge
+        assert len(pts) >= len(f.winding)
+        a = f.winding
+        for p in pts:
+            p0, p1 = a, np.roll(a, -1, axis=0)
+            d = p1 - p0
+            t = np.clip(((p - p0) * d).sum(axis=1) / (d * d).sum(axis=1), 0, 1)
+            assert np.linalg.norm(p0 + t[:, None] * d - p, axis=1).min() < 0.02
