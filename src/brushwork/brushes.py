@@ -52,7 +52,7 @@ class PlaneTable:
         return self._arr[:, 3]
 
     def _refresh(self) -> None:
-        if self._arr is None or len(self._arr) != len(self.dists):
+        if self._arr is None:
             arr = np.empty((len(self.dists), 4))
             if self.dists:
                 arr[:, :3] = self.normals
@@ -60,7 +60,8 @@ class PlaneTable:
             self._arr = arr
 
     def normal(self, i: int) -> np.ndarray:
-        self._refresh()
+        if self._arr is None:
+            self._refresh()
         return self._arr[i, :3]
 
     def dist(self, i: int) -> float:
@@ -179,6 +180,7 @@ class Side:
     winding: np.ndarray
     kind: str          # texture_kind of its texture: 'solid', 'skip', 'hint', 'sky', 'water' ...
     visible: bool      # can become a face
+    exposed: bool = False  # a face was made from it: its plane separates spaces worth splitting
 
 
 @dataclass

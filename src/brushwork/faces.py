@@ -88,9 +88,11 @@ def make_faces(portals: list[Portal], planes, reporter: Reporter,
             owner, other, pn = (a, b, p.planenum ^ 1) if C.PRIORITY[ca] > C.PRIORITY[cb] \
                 else (b, a, p.planenum)
             side = _find_side(owner, pn) or _nearest_side(owner, planes.normal(pn), planes)
-            if side is None or not side.visible:
-                if side is None:
-                    missing += 1
+            if side is None:
+                missing += 1
+                continue
+            side.exposed = True
+            if not side.visible:
                 continue
             w = p.winding if pn == p.planenum else p.winding[::-1].copy()
             faces.append(Face(planenum=pn, texinfo=side.texinfo, winding=w, node=node_index,
@@ -107,6 +109,7 @@ def make_faces(portals: list[Portal], planes, reporter: Reporter,
             if side is None:
                 missing += 1
                 continue
+            side.exposed = True
             if not side.visible:
                 continue
             # the portal's winding faces nodes[0]; a face seen from nodes[1] is turned round

@@ -165,30 +165,53 @@ def _trail(occ: Occupant, parent, outside: Node, tree: Tree) -> np.ndarray:
 
 
 def prune_tree(head: Node) -> int:
-    """Join the children of nodes whose whole subtree is solid; returns nodes removed."""
+    """Join sibling leaves of the same contents into their parent; returns leaves removed.
+
+    The parent's region is convex, so the joined leaf is a proper leaf; the portal between
+    the two goes, the others now lead to the parent. After the outside is filled this
+    folds away whole solid subtrees, and it also undoes splits that brush planes made
+    through open space, which would only give vis more leaves to work on.
+    """
     removed = 0
-
-    def visit(node: Node) -> bool:
-        nonlocal removed
-        if node.is_leaf:
-            return node.contents == C.SOLID
-        a = visit(node.children[0])
-        b = visit(node.children[1])
-        if a and b:
-            # the children's portals stay with the neighbours; none of them leads anywhere
-            frags = node.children[0].fragments + node.children[1].fragments
-            detail = node.children[0].detail and node.children[1].detail
-            node.planenum = -1
-            node.children = []
-            node.fragments = frags
-            node.contents = C.SOLID
-            node.detail = detail
-            removed += 2
-            return True
-        return False
-
-    visit(head)
+    # children before parents: walk the nodes in reverse depth-first order
+    order = [n for n in _preorder(head) if not n.is_leaf]
+    for node in reversed(order):
+        a, b = node.children
+        if not (a.is_leaf and b.is_leaf):
+            continue
+        if a.contents != b.contents or a.detail != b.detail:
+            continue
+        portals: dict = {}
+        for child in (a, b):
+            for p in list(child.portals):
+                if p.other(child) is (b if child is a else a):
+                    p.remove()
+                    continue
+                child.portals.pop(p, None)
+                p.nodes = [node if n is child else n for n in p.nodes]
+                portals[p] = None
+        node.portals = portals
+        node.planenum = -1
+        node.children = []
+        node.fragments = a.fragments + b.fragments
+        node.contents = a.contents
+        node.detail = a.detail
+        node.outside = a.outside and b.outside
+        node.entity = a.entity if a.entity >= 0 else b.entity
+        node.mins = np.minimum(a.mins, b.mins)
+        node.maxs = np.maximum(a.maxs, b.maxs)
+        removed += 1
     return removed
+
+
+def _preorder(head: Node):
+    stack = [head]
+    while stack:
+        node = stack.pop()
+        yield node
+        if not node.is_leaf:
+            stack.append(node.children[1])
+            stack.append(node.children[0])
 
 
 def write_pts(path, points: np.ndarray) -> None:

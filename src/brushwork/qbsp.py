@@ -37,6 +37,7 @@ class QbspOptions:
     output: Path | None = None       # the .bsp to write; default beside the map
     noclip: bool = False
     bsp2: bool = False               # write BSP2 even when BSP29 would do
+    onepass: bool = False            # build the tree once (faster, more leaves)
 
 
 @dataclass
@@ -54,11 +55,12 @@ class QbspResult:
 
 def compile_map(map_path: str | os.PathLike, *, wadpath=(), reporter: Reporter | None = None,
                 output: str | os.PathLike | None = None, noclip: bool = False,
-                bsp2: bool = False) -> QbspResult:
+                bsp2: bool = False, onepass: bool = False) -> QbspResult:
     """Compile a .map into LEVEL.bsp and LEVEL.prt (and LEVEL.pts when it leaks)."""
     reporter = reporter or Reporter()
     opts = QbspOptions(wadpath=[Path(p) for p in wadpath],
-                       output=Path(output) if output else None, noclip=noclip, bsp2=bsp2)
+                       output=Path(output) if output else None, noclip=noclip, bsp2=bsp2,
+                       onepass=onepass)
     return _compile(Path(map_path), opts, reporter)
 
 
@@ -78,10 +80,15 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
     world = mapfile.entities[0]
 
     reporter.begin("textures")
-    wads, wad_warnings = find_wads(world.keys.get("wad", ""), map_path.parent,
-                                   list(opts.wadpath))
+    wad_key = world.keys.get("wad", "") or world.keys.get("_wad", "")
+    wads, wad_warnings = find_wads(wad_key, map_path.parent, list(opts.wadpath))
     for w in wad_warnings:
         reporter.warning(w)
+    if not wad_key.strip():
+        # no wad key: every wad in the wad folders, in name order, as a mapper would expect
+        wads = sorted({p for d in opts.wadpath if d.is_dir() for p in d.glob("*.wad")})
+        reporter.warning("worldspawn has no \"wad\" key: looking for textures in " +
+                         (", ".join(str(d) for d in opts.wadpath) or "no folder (use --wadpath)"))
     textures = TextureSet(wads, reporter)
     reporter.end()
 
@@ -92,8 +99,17 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
     # the world ------------------------------------------------------------------------------
     world_tree = build_tree(brushset.models[0], brushset.planes, reporter, "tree")
     outside = make_portals(world_tree, reporter, "portals")
-    _number(world_tree)
+    next_index = _number(world_tree)
     flood = flood_outside(world_tree, outside, mapfile.entities, reporter)
+    if not flood.leaked and not opts.onepass:
+        # Second pass, as Quake 2's qbsp does: now that the faces of the first tree show
+        # which sides are seen, split on those first. Sides buried in walls or facing the
+        # void then no longer cut open space into extra leaves.
+        make_faces(all_portals(world_tree.leaves), brushset.planes, Reporter())
+        world_tree = build_tree(brushset.models[0], brushset.planes, reporter, "tree 2")
+        outside = make_portals(world_tree, reporter, "portals 2")
+        next_index = _number(world_tree)
+        flood = flood_outside(world_tree, outside, mapfile.entities, reporter)
     if flood.leaked:
         occ = flood.leak_entity
         where = f"at ({occ.origin[0]:g} {occ.origin[1]:g} {occ.origin[2]:g})"
@@ -102,6 +118,8 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
         write_pts(pts_path, flood.leak_points)
     elif pts_path.exists():
         pts_path.unlink()  # an old trail would mislead the editor
+    prune_tree(world_tree.head)
+    world_tree.leaves = [n for n in iter_nodes(world_tree.head) if n.is_leaf]
     world_portals = all_portals(world_tree.leaves)
     faces, missing = make_faces(world_portals, brushset.planes, reporter,
                                 outside_is_empty=flood.leaked)
@@ -111,13 +129,13 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
     for mi in range(1, len(brushset.models)):
         tree = build_tree(brushset.models[mi], brushset.planes, Reporter(), "tree")
         make_portals(tree, Reporter())
-        _number(tree, start=_next_index(trees))
+        prune_tree(tree.head)
+        next_index = _number(tree, start=next_index)
         f, m = make_faces(all_portals(tree.leaves), brushset.planes, Reporter(),
                           outside_is_empty=True)
         missing += m
         model_faces.append(f)
         trees.append(tree)
-    prune_tree(world_tree.head)
 
     reporter.begin("merge", len(model_faces))
     merged: list[list[Face]] = []
@@ -194,14 +212,14 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
                       bsp=bsp, summary=summary, counts=counts, trees=trees)
 
 
-def _next_index(trees: list[Tree]) -> int:
-    return max(n.index for t in trees for n in iter_nodes(t.head)) + 1
-
-
-def _number(tree: Tree, start: int = 0) -> None:
-    """Give every node and leaf a unique index (faces refer to nodes and leaves by it)."""
-    for i, node in enumerate(iter_nodes(tree.head)):
-        node.index = start + i
+def _number(tree: Tree, start: int = 0) -> int:
+    """Give every node and leaf a unique index (faces refer to nodes and leaves by it);
+    returns the next free index."""
+    i = start
+    for node in iter_nodes(tree.head):
+        node.index = i
+        i += 1
+    return i
 
 
 def _portal_file(tree: Tree, portals, leaf_number: dict[int, int],
@@ -259,12 +277,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="leave out the clip hulls")
     parser.add_argument("--bsp2", "-bsp2", action="store_true",
                         help="write BSP2 even when the level fits BSP29")
+    parser.add_argument("--onepass", action="store_true",
+                        help="build the tree once, not twice: faster, but more leaves")
     parser.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
 
 
 def run(args: argparse.Namespace, reporter: Reporter) -> int:
     result = compile_map(args.map, wadpath=args.wadpath, reporter=reporter,
-                         output=args.output, noclip=args.noclip, bsp2=args.bsp2)
+                         output=args.output, noclip=args.noclip, bsp2=args.bsp2,
+                         onepass=args.onepass)
     if hasattr(reporter, "summary"):
         reporter.summary(result.summary)
     return 0

@@ -177,15 +177,20 @@ class TreeBuilder:
     def choose_plane(self, frags: list[Fragment]) -> int:
         """The splitting plane for a node, or -1 when every side has been used (a leaf)."""
         hint: dict[int, int] = {}
+        exposed: dict[int, int] = {}
         structural: dict[int, int] = {}
         detail: dict[int, int] = {}
         for f in frags:
             b = f.brush
             target = hint if b.hint else (detail if b.detail else structural)
-            for p, o in zip(f.planes, f.onnode):
+            for p, o, s in zip(f.planes, f.onnode, f.sides):
                 if not o:
+                    if s >= 0 and target is structural and b.sides[s].exposed:
+                        exposed[p] = exposed.get(p, 0) + 1
                     target[p] = target.get(p, 0) + 1
-        for cand in (hint, structural, detail):
+        # hints first; then the sides that faces were made from in a first pass, whose
+        # planes divide rooms from walls; then the rest of the structure; detail last
+        for cand in (hint, exposed, structural, detail):
             if cand:
                 return self._best(frags, cand)
         return -1

@@ -200,9 +200,21 @@ def reverse(w: np.ndarray) -> np.ndarray:
     return w[::-1].copy()
 
 
+@njit(cache=True)
 def is_tiny(w: np.ndarray, edge: float = 0.2) -> bool:
     """Fewer than three edges longer than `edge`: too small to keep."""
-    if w.shape[0] < 3:
+    n = w.shape[0]
+    if n < 3:
         return True
-    d = np.linalg.norm(np.roll(w, -1, axis=0) - w, axis=1)
-    return int((d > edge).sum()) < 3
+    edges = 0
+    for i in range(n):
+        j = i + 1 if i + 1 < n else 0
+        d = 0.0
+        for k in range(3):
+            t = w[j, k] - w[i, k]
+            d += t * t
+        if d > edge * edge:
+            edges += 1
+            if edges == 3:
+                return False
+    return True
