@@ -285,3 +285,26 @@ def test_reference_level_mending_only_adds_points_on_edges():
             d = p1 - p0
             t = np.clip(((p - p0) * d).sum(axis=1) / (d * d).sum(axis=1), 0, 1)
             assert np.linalg.norm(p0 + t[:, None] * d - p, axis=1).min() < 0.02
+
+
+def test_merge_subdivide_and_mend_leave_boxes_closed():
+    from brushwork.brushes import TexInfoTable
+    from brushwork.merge import merge_faces, subdivide_faces
+
+    planes = PlaneTable()
+    ti = TexInfoTable()
+    ti.find(np.array([[0.7, 0.5, 0.3, 3.0], [-0.2, 0.6, 0.7, -5.0]]), 0, 0)
+    rng = np.random.default_rng(11)
+    faces = []
+    for k in range(5):
+        lo = np.array([k * 1500, 0, 0])
+        faces += box_faces(planes, lo, lo + rng.integers(300, 1200, 3), rng, pieces=3,
+                           node=k * 6)
+    merged = merge_faces(faces, planes)
+    assert len(merged) == 30  # every side of every box back in one piece
+    cut = subdivide_faces(merged, planes, ti)
+    assert len(cut) > len(merged)
+    data = build_edges(cut)
+    assert data.tjunctions_fixed > 0
+    uses = directed_uses(data)
+    assert all(n == 1 and uses[(b, a)] == 1 for (a, b), n in uses.items())

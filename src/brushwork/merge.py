@@ -42,6 +42,16 @@ def _flatten(faces: list[Face]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return pts, starts, counts
 
 
+def _plane_normals(planes, pnums: np.ndarray) -> np.ndarray:
+    """The front normal of each face's plane, as one (F, 3) array."""
+    arr = getattr(planes, "normal_array", None)
+    if arr is not None:
+        return np.ascontiguousarray(np.asarray(arr, dtype=np.float64)[pnums])
+    uniq, inv = np.unique(pnums, return_inverse=True)
+    table = np.array([planes.normal(int(i)) for i in uniq], dtype=np.float64).reshape(-1, 3)
+    return np.ascontiguousarray(table[inv])
+
+
 def merge_faces(faces: list[Face], planes) -> list[Face]:
     """Join faces of one node, plane, texture and contents that share an edge, as long as
     the joined polygon stays convex; repeat until nothing more joins.
@@ -59,7 +69,7 @@ def merge_faces(faces: list[Face], planes) -> list[Face]:
     group = np.fromiter((keys.setdefault((f.node, f.planenum, f.texinfo, f.contents), len(keys))
                          for f in faces), dtype=np.int64, count=nf)
     pnums = np.fromiter((f.planenum for f in faces), dtype=np.int64, count=nf)
-    normals = np.ascontiguousarray(np.asarray(planes.normal_array, dtype=np.float64)[pnums])
+    normals = _plane_normals(planes, pnums)
     mpts, mstart, mlen, _alive, parent = merge_all(pts, pids, starts, counts, group, normals,
                                                   CONTINUOUS_EPSILON)
     if len(parent) == nf:
