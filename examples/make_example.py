@@ -17,35 +17,9 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 
+from brushwork.mapbuild import WALL, box, entity  # noqa: E402
 from brushwork.miptex import MipTexture, make_mips  # noqa: E402
 from brushwork.wad import write_wad  # noqa: E402
-
-WALL = 16  # wall thickness
-
-
-def face(normal, point, tex: str) -> str:
-    """A Quake standard face line for the plane through `point` with outward `normal`."""
-    n = np.array(normal, dtype=float)
-    a = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    u = a - n * (a @ n)
-    u /= np.linalg.norm(u)
-    v = np.cross(n, u)
-    p1 = np.array(point, dtype=float)
-    p0 = p1 + u * 64
-    p2 = p1 + v * 64
-    pts = " ".join("( " + " ".join(f"{c:g}" for c in p) + " )" for p in (p0, p1, p2))
-    return f"{pts} {tex} 0 0 0 1 1"
-
-
-def box(x0, y0, z0, x1, y1, z1, tex: str, top: str | None = None,
-        bottom: str | None = None) -> str:
-    sides = [
-        ((1, 0, 0), (x1, y0, z0), tex), ((-1, 0, 0), (x0, y0, z0), tex),
-        ((0, 1, 0), (x0, y1, z0), tex), ((0, -1, 0), (x0, y0, z0), tex),
-        ((0, 0, 1), (x0, y0, z1), top or tex), ((0, 0, -1), (x0, y0, z0), bottom or tex),
-    ]
-    return "{\n" + "".join(face(n, p, t) + "\n" for n, p, t in sides) + "}\n"
-
 
 def room(x0, y0, z0, x1, y1, z1, holes=(), wall="brick", floor="floor", ceiling="ceiling",
          sky_hole=None, floor_hole=None) -> list[str]:
@@ -110,11 +84,6 @@ def corridor_y(x0, x1, y0, y1, z0, z1) -> list[str]:
             box(x0 - WALL, y0, z1, x1 + WALL, y1, z1 + WALL, "ceiling"),
             box(x0 - WALL, y0, z0, x0, y1, z1, "metal"),
             box(x1, y0, z0, x1 + WALL, y1, z1, "metal")]
-
-
-def entity(keys: dict[str, str], brushes: list[str] = ()) -> str:
-    body = "".join(f'"{k}" "{v}"\n' for k, v in keys.items())
-    return "{\n" + body + "".join(brushes) + "}\n"
 
 
 def build_map() -> str:
