@@ -116,14 +116,16 @@ def subdivide_faces(faces: list[Face], planes, texinfo, max_luxels: int = 16) ->
         raise ValueError("max_luxels must be at least 3")
     if not faces:
         return []
-    nti = len(texinfo.vecs)
-    all_vecs = np.array(texinfo.vecs, dtype=np.float64).reshape(nti, 2, 4)
-    flags = np.asarray(texinfo.flags, dtype=np.int64)
     tis = np.fromiter((f.texinfo for f in faces), dtype=np.int64, count=len(faces))
+    # only the projections these faces use (a model may be a handful of faces of thousands)
+    used, inv = np.unique(tis, return_inverse=True)
+    used_vecs = np.array([texinfo.vecs[i] for i in used.tolist()],
+                         dtype=np.float64).reshape(len(used), 2, 4)
+    used_flags = np.array([texinfo.flags[i] for i in used.tolist()], dtype=np.int64)
     pts, starts, counts = _flatten(faces)
-    vecs = np.ascontiguousarray(all_vecs[tis])
+    vecs = np.ascontiguousarray(used_vecs[inv])
     widths = lightmap_widths(pts, starts, counts, vecs, LUXEL_TOLERANCE)
-    lit = (flags[tis] & C.TEX_SPECIAL) == 0
+    lit = (used_flags[inv] & C.TEX_SPECIAL) == 0
     need = lit & (widths.max(axis=1) > max_luxels)
     if not need.any():
         return list(faces)
