@@ -306,8 +306,15 @@ def test_close_to_reference(name, tmp_path):
     ref = bspfile.read_bsp(CORPUS / "reference_bsp" / f"{name}.bsp")
     assert abs(len(ours.leaves) - len(ref.leaves)) <= 0.3 * len(ref.leaves)
     assert abs(len(ours.faces) - len(ref.faces)) <= 0.3 * len(ref.faces)
-    assert np.abs(ours.models[0]["mins"] - ref.models[0]["mins"]).max() <= 1
-    assert np.abs(ours.models[0]["maxs"] - ref.models[0]["maxs"]).max() <= 1
+    mins, maxs = ours.models[0]["mins"], ours.models[0]["maxs"]
+    rmins, rmaxs = ref.models[0]["mins"], ref.models[0]["maxs"]
+    if name == "d4_office":
+        # the reference was compiled from this level moved by (-224, 0, -320): compare sizes
+        assert np.abs((maxs - mins) - (rmaxs - rmins)).max() <= 2
+        assert np.abs((mins + (-224, 0, -320)) - rmins).max() <= 1
+    else:
+        assert np.abs(mins - rmins).max() <= 1
+        assert np.abs(maxs - rmaxs).max() <= 1
 
 
 def _ericw_maps() -> list[str]:
