@@ -335,7 +335,7 @@ def subdivide_winding(w: np.ndarray, vecs: np.ndarray, max_luxels: int, tol: flo
 
 
 @njit(cache=True)
-def _collect_on_edge(verts, vgroup, a: int, b: int, slot: int, start, count, order,
+def _collect_on_edge(verts, a: int, b: int, slot: int, start, count, order,
                      line_eps: float, end_eps: float, cand_v, cand_t, nc: int):
     """Add the vertices of one grid cell that lie on segment a-b strictly inside it."""
     ax = verts[a, 0]
@@ -451,7 +451,7 @@ def mend_tjunctions(verts: np.ndarray, vgroup: np.ndarray, ids: np.ndarray,
                         for cz in range(c0z, c1z + 1):
                             s = grid_slot(keys, used, cx, cy, cz, g)
                             if s >= 0:
-                                nc = _collect_on_edge(verts, vgroup, a, b, s, start, count,
+                                nc = _collect_on_edge(verts, a, b, s, start, count,
                                                       order, line_eps, end_eps, cand_v,
                                                       cand_t, nc)
             else:
@@ -478,7 +478,7 @@ def mend_tjunctions(verts: np.ndarray, vgroup: np.ndarray, ids: np.ndarray,
                             for cz in range(qz - 1, qz + 2):
                                 s = grid_slot(keys, used, cx, cy, cz, g)
                                 if s >= 0:
-                                    nc = _collect_on_edge(verts, vgroup, a, b, s, start,
+                                    nc = _collect_on_edge(verts, a, b, s, start,
                                                           count, order, line_eps, end_eps,
                                                           cand_v, cand_t, nc)
             if nc == 0:
@@ -622,7 +622,6 @@ def merge_all(pts: np.ndarray, pids: np.ndarray, starts: np.ndarray, counts: np.
     cap_f = 2 * nf0 + 1
     fstart = np.empty(cap_f, dtype=np.int64)
     flen = np.empty(cap_f, dtype=np.int64)
-    fgroup = np.empty(cap_f, dtype=np.int64)
     alive = np.zeros(cap_f, dtype=np.bool_)
     parent = np.arange(cap_f)
     total = 0
@@ -634,7 +633,6 @@ def merge_all(pts: np.ndarray, pids: np.ndarray, starts: np.ndarray, counts: np.
     for f in range(nf0):
         fstart[f] = npts
         flen[f] = counts[f]
-        fgroup[f] = group[f]
         alive[f] = True
         for k in range(counts[f]):
             P[npts] = pts[starts[f] + k]
@@ -655,7 +653,7 @@ def merge_all(pts: np.ndarray, pids: np.ndarray, starts: np.ndarray, counts: np.
         n = flen[f]
         s0 = fstart[f]
         for k in range(n):
-            s = _edge_slot(tk, tused, I[s0 + k], I[s0 + (k + 1) % n], fgroup[f], True)
+            s = _edge_slot(tk, tused, I[s0 + k], I[s0 + (k + 1) % n], group[f], True)
             ent_face[nent] = f
             ent_next[nent] = thead[s]
             thead[s] = nent
@@ -703,7 +701,6 @@ def merge_all(pts: np.ndarray, pids: np.ndarray, starts: np.ndarray, counts: np.
                         nfaces += 1
                         fstart[nid] = npts
                         flen[nid] = m
-                        fgroup[nid] = g
                         alive[nid] = True
                         alive[f] = False
                         alive[h] = False

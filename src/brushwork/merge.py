@@ -4,7 +4,8 @@ The tree cuts faces wherever a splitting plane crosses them, so a wall ends up a
 pieces; merging joins coplanar pieces of one texture back into larger convex polygons (fewer
 faces, edges and lightmaps), as Quake's qbsp does in TryMerge / MergeFaceToList. Quake
 engines then refuse a lightmap wider than 17 luxels (extents over 256 texels), so every lit
-face is cut along lines of constant s and t until its lightmap stays within the limit.
+face is cut along lines of constant s and t until its lightmap is at most 16 luxels a side
+(one to spare for the engine's float32 round-off).
 """
 
 from __future__ import annotations
