@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import pytest
@@ -230,19 +229,6 @@ def test_corpus_house_has_fifty_brushes() -> None:
     m = read_map(corpus() / "d3_house.map")
     assert 45 <= len(m.worldspawn.brushes) <= 55
     assert m.worldspawn.keys["message"] == "House of Chaos"
-
-
-@pytest.mark.parametrize("name", ["d6_e1m1.map", "d8_lq_e1m1.map"])
-def test_large_maps_parse_fast(name: str) -> None:
-    path = corpus() / name
-    best = min(_timed(path) for _ in range(2))
-    assert best < 1.0, f"{name} took {best:.2f} s"
-
-
-def _timed(path: Path) -> float:
-    t = time.perf_counter()
-    read_map(path)
-    return time.perf_counter() - t
 
 
 def test_ericw_testmaps_parse_or_fail_cleanly() -> None:

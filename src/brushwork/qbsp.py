@@ -18,6 +18,7 @@ from brushwork import bspfile
 from brushwork import contents as C
 from brushwork.brushes import BrushSet, load_brushes
 from brushwork.errors import BrushworkError
+from brushwork.external import expand_external_maps
 from brushwork.faces import make_faces
 from brushwork.mapfile import read_map
 from brushwork.merge import Face, merge_faces, subdivide_faces
@@ -75,7 +76,7 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
         raise BrushworkError("the output folder does not exist", str(bsp_path.parent))
 
     reporter.begin("map")
-    mapfile = read_map(map_path)
+    mapfile = expand_external_maps(read_map(map_path), reporter)
     reporter.end()
     world = mapfile.entities[0]
 

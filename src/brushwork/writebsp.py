@@ -160,9 +160,10 @@ def assemble(models: list[ModelData], all_faces: list[Face], edges: EdgeData,
         bsp.texinfo["miptex"] = texinfo.miptex
         bsp.texinfo["flags"] = texinfo.flags
     bsp.textures = list(texinfo.textures)
-    # vertices, edges
-    bsp.vertices = bspfile.empty("vertices", len(edges.vertices))
-    bsp.vertices["point"] = edges.vertices
+    # vertices, edges (edge 0 is a dummy that must still name a real vertex)
+    points = edges.vertices if len(edges.vertices) else np.zeros((1, 3))
+    bsp.vertices = bspfile.empty("vertices", len(points))
+    bsp.vertices["point"] = points
     bsp.edges = bspfile.empty("edges", len(edges.edges))
     bsp.edges["v"] = edges.edges
     bsp.surfedges = np.asarray(edges.surfedges, dtype=bspfile.SURFEDGE)

@@ -1,0 +1,88 @@
+"""`misc_external_map`: brushes brought in from another .map file (an ericw-tools feature).
+
+The entity names a file (`_external_map`, relative to the including map), the class its
+brushes become (`_external_map_classname`, func_group by default, so they join the world),
+and how to place them: `origin`, `_external_map_angle` (yaw, degrees) or
+`_external_map_angles` (pitch yaw roll), and `_external_map_scale`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from brushwork.errors import BrushworkError
+from brushwork.mapfile import MapBrush, MapEntity, MapFile, read_map
+from brushwork.progress import Reporter
+
+
+def _floats(value: str, count: int, default: list[float]) -> list[float]:
+    try:
+        parts = [float(x) for x in value.split()]
+    except ValueError:
+        return default
+    if len(parts) == 1 and count == 3:
+        return parts * 3
+    return parts if len(parts) == count else default
+
+
+def _rotation(keys: dict[str, str]) -> np.ndarray:
+    if "_external_map_angles" in keys:
+        pitch, yaw, roll = _floats(keys["_external_map_angles"], 3, [0.0, 0.0, 0.0])
+    else:
+        pitch, roll = 0.0, 0.0
+        yaw = _floats(keys.get("_external_map_angle", "0"), 1, [0.0])[0]
+    p, y, r = (math.radians(a) for a in (pitch, yaw, roll))
+    rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
+    ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
+    rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
+    return rz @ ry @ rx
+
+
+def _transform(brush: MapBrush, matrix: np.ndarray, origin: np.ndarray,
+               mirrored: bool) -> MapBrush:
+    faces = []
+    for f in brush.faces:
+        pts = [tuple(float(c) for c in matrix @ np.array(p) + origin) for p in f.points]
+        if mirrored:  # a negative scale turns the brush inside out: keep normals outward
+            pts = [pts[2], pts[1], pts[0]]
+        rot = matrix / np.cbrt(abs(np.linalg.det(matrix)))
+        u = tuple(float(c) for c in rot @ np.array(f.uaxis)) if f.uaxis is not None else None
+        v = tuple(float(c) for c in rot @ np.array(f.vaxis)) if f.vaxis is not None else None
+        faces.append(replace(f, points=tuple(pts), uaxis=u, vaxis=v))
+    return MapBrush(faces=faces, line=brush.line, column=brush.column)
+
+
+def expand_external_maps(mapfile: MapFile, reporter: Reporter, depth: int = 0) -> MapFile:
+    """The map with every misc_external_map replaced by the brushes it names."""
+    if not any(e.classname == "misc_external_map" for e in mapfile.entities):
+        return mapfile
+    if depth > 8:
+        raise BrushworkError("misc_external_map includes nest more than 8 deep", mapfile.path)
+    base = Path(mapfile.path).parent
+    out: list[MapEntity] = []
+    for ent in mapfile.entities:
+        if ent.classname != "misc_external_map":
+            out.append(ent)
+            continue
+        name = ent.keys.get("_external_map", "")
+        path = base / name
+        if not name or not path.is_file():
+            raise BrushworkError(f"misc_external_map: cannot find '{name}'", mapfile.path,
+                                 ent.line, ent.column)
+        included = expand_external_maps(read_map(path), reporter, depth + 1)
+        scale = _floats(ent.keys.get("_external_map_scale", "1"), 3, [1.0, 1.0, 1.0])
+        matrix = _rotation(ent.keys) @ np.diag(scale)
+        origin = np.array(_floats(ent.keys.get("origin", "0 0 0"), 3, [0.0, 0.0, 0.0]))
+        mirrored = np.linalg.det(matrix) < 0
+        brushes = [_transform(b, matrix, origin, mirrored)
+                   for b in included.worldspawn.brushes]
+        keys = {k: v for k, v in ent.keys.items() if not k.startswith("_external_map")}
+        keys["classname"] = ent.keys.get("_external_map_classname", "func_group")
+        keys.pop("origin", None) if keys["classname"] == "func_group" else None
+        out.append(MapEntity(keys=keys, brushes=brushes, line=ent.line, column=ent.column))
+        reporter.info(f"misc_external_map: {len(brushes)} brushes from {name}")
+    return MapFile(path=mapfile.path, entities=out)
