@@ -602,3 +602,71 @@ def test_relight_reference_level(tmp_path):
     assert np.array_equal(before.faces["texinfo"], after.faces["texinfo"])
     assert np.frombuffer(after.lighting, np.uint8).max() > 100
     _check_offsets(path)
+
+
+def _compress_row(bits: np.ndarray) -> bytes:
+    """Quake's PVS row compression: zero bytes are run-length coded."""
+    raw = np.packbits(bits.astype(np.uint8), bitorder="little").tobytes()
+    out = bytearray()
+    i = 0
+    while i < len(raw):
+        if raw[i]:
+            out.append(raw[i])
+            i += 1
+            continue
+        j = i
+        while j < len(raw) and raw[j] == 0 and j - i < 255:
+            j += 1
+        out += bytes([0, j - i])
+        i = j
+    return bytes(out)
+
+
+def with_vis(bsp: Bsp, sees) -> Bsp:
+    """Give the level a PVS: sees(leaf_a, leaf_b) decides each pair of vis leaves."""
+    n = int(bsp.models[0]["visleafs"])
+    data = bytearray()
+    for a in range(1, n + 1):
+        row = np.array([sees(a, b) for b in range(1, n + 1)], bool)
+        bsp.leaves[a]["visofs"] = len(data)
+        data += _compress_row(row)
+    bsp.visibility = bytes(data)
+    return bsp
+
+
+def test_pvs_is_used_and_changes_nothing_it_should_not(tmp_path):
+    # two rooms side by side, sealed from each other, a light in each
+    g = np.zeros((12, 6, 4), int)
+    g[1:5, 1:5, 1:3] = E
+    g[6:11, 1:5, 1:3] = E
+    ents = [{"classname": "light", "origin": "160 160 100", "light": "500"},
+            {"classname": "light", "origin": "540 160 100", "light": "500"}]
+    plain = write_level(tmp_path, grid_level(g, entities=ents), "plain")
+    bsp = grid_level(g, entities=ents)
+    mid = [(lf["mins"][0] + lf["maxs"][0]) / 2 for lf in bsp.leaves]
+
+    def same_room(a, b):
+        return (mid[a] < 320) == (mid[b] < 320)
+    vis = write_level(tmp_path, with_vis(bsp, same_room), "vis")
+    r_plain = light_bsp(plain, bounce=1)
+    r_vis = light_bsp(vis, bounce=1)
+    assert read_bsp(plain).lighting == read_bsp(vis).lighting
+    assert r_vis.rays < r_plain.rays            # the PVS spared the rays through the wall
+    # with a doorway between the rooms, light passes; a PVS that hides one room from the
+    # other stops it, which shows the PVS is what decides
+    g[5, 2:4, 1:3] = E
+    door = [{"classname": "light", "origin": "420 192 100", "light": "500"}]
+    open_path = write_level(tmp_path, grid_level(g, entities=door), "open")
+    light_bsp(open_path, bounce=0)
+    bsp = grid_level(g, entities=door)
+    mid = [(lf["mins"][0] + lf["maxs"][0]) / 2 for lf in bsp.leaves]
+    hidden = write_level(tmp_path, with_vis(bsp, lambda a, b: (mid[a] < 320) == (mid[b] < 320)),
+                         "hidden")
+    light_bsp(hidden, bounce=0)
+    q, v_open, _ = floor_luxels(read_bsp(open_path), 64.0)
+    _q, v_hidden, _ = floor_luxels(read_bsp(hidden), 64.0)
+    room_a = q[:, 0] < 4 * 64 - 8          # faces that do not touch the doorway
+    assert v_open[room_a].max() > 50
+    assert v_hidden[room_a].max() == 0
+    assert np.array_equal(v_open[~room_a & (q[:, 0] > 6 * 64 + 8)],
+                          v_hidden[~room_a & (q[:, 0] > 6 * 64 + 8)])

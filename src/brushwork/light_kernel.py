@@ -333,24 +333,80 @@ def _sees(bits, allvis, j, leaf, nvis):
 
 
 @njit(parallel=True, cache=True)
-def count_light_lists(bmin, bmax, normal, fdist, bits, allvis, nvis, L, out_count):
-    """How many lights may reach each face (first pass of building the lists)."""
+def light_lists(bmin, bmax, normal, fdist, bits, allvis, nvis, L, gorg, csize, dims,
+                cell_start, cell_items, rmax, start, out_count, out_idx, fill):
+    """Which lights may reach each face: counts (fill=False) or the lists (fill=True).
+
+    Lights are bucketed in a grid of cubes of side `csize`; a face only looks at the cubes
+    within `rmax` (the longest reach of any light) of its samples, then tests each light's
+    plane side, range, facing and the PVS.
+    """
     for j in prange(bmin.shape[0]):
-        c = 0
-        for li in range(L.shape[0]):
-            if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
-                c += 1
-        out_count[j] = c
+        lo0 = min(max(math.floor((bmin[j, 0] - rmax - gorg[0]) / csize), 0), dims[0] - 1)
+        lo1 = min(max(math.floor((bmin[j, 1] - rmax - gorg[1]) / csize), 0), dims[1] - 1)
+        lo2 = min(max(math.floor((bmin[j, 2] - rmax - gorg[2]) / csize), 0), dims[2] - 1)
+        hi0 = min(max(math.floor((bmax[j, 0] + rmax - gorg[0]) / csize), 0), dims[0] - 1)
+        hi1 = min(max(math.floor((bmax[j, 1] + rmax - gorg[1]) / csize), 0), dims[1] - 1)
+        hi2 = min(max(math.floor((bmax[j, 2] + rmax - gorg[2]) / csize), 0), dims[2] - 1)
+        c = start[j] if fill else 0
+        for c0 in range(lo0, hi0 + 1):
+            for c1 in range(lo1, hi1 + 1):
+                for c2 in range(lo2, hi2 + 1):
+                    cid = (c0 * dims[1] + c1) * dims[2] + c2
+                    for q in range(cell_start[cid], cell_start[cid + 1]):
+                        li = cell_items[q]
+                        if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L,
+                                            j, li):
+                            if fill:
+                                out_idx[c] = li
+                            c += 1
+        if not fill:
+            out_count[j] = c
 
 
 @njit(parallel=True, cache=True)
-def fill_light_lists(bmin, bmax, normal, fdist, bits, allvis, nvis, L, start, out_idx):
+def light_lists_pvs(bmin, bmax, normal, fdist, bits, allvis, nvis, L, leaf_start, leaf_items,
+                    always, start, out_count, out_idx, fill):
+    """Like `light_lists`, but a face only looks at the lights in the leaves it can see.
+
+    Lights are bucketed by leaf (`leaf_start`/`leaf_items`); `always` holds lights outside
+    the vis leaves, which every face considers. Faces that see everything look at all.
+    """
+    nl = L.shape[0]
     for j in prange(bmin.shape[0]):
-        c = start[j]
-        for li in range(L.shape[0]):
-            if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
-                out_idx[c] = li
-                c += 1
+        c = start[j] if fill else 0
+        if allvis[j]:
+            for li in range(nl):
+                if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
+                    if fill:
+                        out_idx[c] = li
+                    c += 1
+        else:
+            for q in range(always.shape[0]):
+                li = always[q]
+                if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
+                    if fill:
+                        out_idx[c] = li
+                    c += 1
+            for byte in range(bits.shape[1]):
+                b = bits[j, byte]
+                if b == 0:
+                    continue
+                for bit in range(8):
+                    if not (b >> bit) & 1:
+                        continue
+                    leaf = byte * 8 + bit
+                    if leaf + 1 >= leaf_start.shape[0]:
+                        continue
+                    for q in range(leaf_start[leaf], leaf_start[leaf + 1]):
+                        li = leaf_items[q]
+                        if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L,
+                                            j, li):
+                            if fill:
+                                out_idx[c] = li
+                            c += 1
+        if not fill:
+            out_count[j] = c
 
 
 @njit(cache=True)
