@@ -464,3 +464,113 @@ def test_window_runs_headless_for_a_few_frames(gl, tmp_path):
     assert viewer.frames >= 3
     assert viewer.last_frame is not None and viewer.last_frame.mean() > 10
     assert "leaf 1" in viewer.status()
+
+
+# Levels compiled by our own stages -------------------------------------------------------------
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def _compile(map_src: Path, folder: Path, *, vis: bool = True, fast: bool = False,
+             light: bool = False) -> Path:
+    import shutil
+
+    try:
+        from brushwork.qbsp import compile_map
+    except ImportError as exc:
+        pytest.skip(f"the bsp stage is not available: {exc}")
+    folder.mkdir(parents=True, exist_ok=True)
+    dst = folder / map_src.name
+    shutil.copyfile(map_src, dst)
+    wads = [CORPUS / "wads"] if (CORPUS / "wads").is_dir() else []
+    result = compile_map(dst, wadpath=wads)
+    assert not result.leaked
+    if vis:
+        from brushwork.vis import vis_bsp
+
+        vis_bsp(result.bsp_path, fast=fast, threads=1)
+    if light:
+        from brushwork.light import light_bsp
+
+        light_bsp(result.bsp_path, threads=1)
+    return Path(result.bsp_path)
+
+
+@pytest.fixture(scope="module")
+def rooms(tmp_path_factory):
+    """tests/data/view_rooms.map compiled twice: bsp + vis, and bsp + vis + light."""
+    base = tmp_path_factory.mktemp("rooms")
+    unlit = _compile(DATA / "view_rooms.map", base / "unlit")
+    lit = _compile(DATA / "view_rooms.map", base / "lit", light=True)
+    return unlit, lit
+
+
+# Room A spans x 0..256, y 0..256, z 0..128 with a light at (200, 128, 100); a corridor leaves
+# its east wall at y 96..160, turns north at x 448..512, then east again at y 448..512 to room
+# B (x 768..1024, y 352..608).
+def test_compiled_rooms_pvs_hides_the_far_room(gl, rooms):
+    unlit, _ = rooms
+    level = load_level(unlit)
+    start = level.scene.camera_pos
+    assert start.tolist() == [64.0, 128.0, 46.0]
+    faces, _ = level.culler.cull(start, None)  # the PVS alone
+    room_b = level.scene.face_mins[:, 0] >= 768
+    assert room_b.any() and not (faces & room_b).any()
+    culled, cstats = shot(gl, unlit, size=(320, 240))
+    full, fstats = shot(gl, unlit, size=(320, 240), cull=False)
+    assert cstats.faces < fstats.faces
+    assert (np.abs(culled - full).max(axis=2) > 16).mean() < 0.001
+
+
+def test_compiled_rooms_lit_wall_brighter_than_shadowed_corridor(gl, rooms):
+    _, lit = rooms
+    near_light, _ = shot(gl, lit, pos=(128, 40, 64), angles=(0, 0))  # room A's east wall
+    corridor, _ = shot(gl, lit, pos=(480, 200, 48), angles=(0, 0))  # the bend's east wall
+    assert centre(near_light).mean() > 2 * centre(corridor).mean() + 5
+
+
+def test_compiled_rooms_lightmap_view_loses_the_texture(gl, rooms):
+    _, lit = rooms
+    textured, _ = shot(gl, lit, mode="textured")
+    lightmap, _ = shot(gl, lit, mode="lightmap")
+    # The brick pattern varies pixel to pixel; the smooth lightmap barely does.
+    def roughness(img):
+        grey = img.sum(axis=2).astype(float)
+        return np.abs(np.diff(grey, axis=1)).mean() / max(grey.mean(), 1.0)
+
+    assert roughness(textured) > 2 * roughness(lightmap)
+    assert np.abs(textured - lightmap).mean() > 10
+
+
+def test_compiled_rooms_without_light_draw_full_bright(gl, rooms):
+    unlit, _ = rooms
+    textured, _ = shot(gl, unlit, mode="textured")
+    texture, _ = shot(gl, unlit, mode="texture")
+    assert load_level(unlit).bsp.lighting == b""
+    assert np.array_equal(textured, texture)
+
+
+@pytest.fixture(scope="module")
+def e1m1(tmp_path_factory):
+    """e1m1 with fast vis: full vis takes most of a minute here, and the PVS of fast vis is a
+    superset of the full one, so what it culls full vis culls too (bench/ shows full vis)."""
+    need_corpus()
+    return _compile(CORPUS / "d6_e1m1.map", tmp_path_factory.mktemp("e1m1"), fast=True)
+
+
+# The start of e1m1: a room at the end of a hall; the camera looks down the hall (north).
+def test_e1m1_culling_draws_far_fewer_faces(gl, e1m1):
+    level = load_level(e1m1)
+    start = level.scene.camera_pos
+    cam = Camera(pos=start, yaw=level.scene.camera_yaw)
+    _, stats = level.culler.cull(cam.pos, cam.frustum())
+    _, every = level.culler.cull(cam.pos, None, use_pvs=False)
+    assert level.bsp.leaves[stats.leaf]["contents"] == EMPTY
+    assert stats.faces * 2 < every.faces
+    img, _ = shot(gl, e1m1, size=(320, 240))
+    assert (img.sum(axis=2) > 30).mean() > 0.5
+
+
+def test_e1m1_culled_and_unculled_screenshots_agree(gl, e1m1):
+    culled, _ = shot(gl, e1m1, size=(320, 240), angles=(0, 90))
+    full, _ = shot(gl, e1m1, size=(320, 240), angles=(0, 90), cull=False)
+    assert (np.abs(culled - full).max(axis=2) > 16).mean() < 0.001

@@ -112,6 +112,29 @@ def _checker(name: str, size: int = 64) -> np.ndarray:
     return img
 
 
+def _is_stand_in(tex) -> bool:
+    from brushwork.miptex import stand_in
+
+    if not tex.mips or tex.width % 8 or tex.height % 8:
+        return False
+    return tex.mips[0] == stand_in(tex.name, tex.width, tex.height).mips[0]
+
+
+def _tinted_checker(name: str, width: int, height: int) -> np.ndarray:
+    import colorsys
+    import zlib
+
+    hue = (zlib.crc32(name.lower().encode("latin-1")) % 360) / 360.0
+    light = np.array(colorsys.hsv_to_rgb(hue, 0.55, 0.85)) * 255
+    dark = light * 0.6
+    y, x = np.mgrid[0:height, 0:width]
+    on = ((x // 8) + (y // 8)) % 2 == 0
+    img = np.empty((height, width, 4), dtype=np.uint8)
+    img[..., :3] = np.where(on[..., None], light, dark).astype(np.uint8)
+    img[..., 3] = 255
+    return img
+
+
 def _override_candidates(level_dir: Path, level_name: str, name: str) -> list[Path]:
     # Engines that take replacement textures spell a leading '*' as '#' in file names.
     names = {name, name.lower(), name.replace("*", "#"), name.lower().replace("*", "#")}
@@ -177,6 +200,11 @@ def build_textures(bsp: Bsp, palette: np.ndarray, level_dir: Path | None = None,
         if rgba is None:
             rgba = _checker(name)
             source = "missing"
+        elif source == "bsp" and tex is not None and _is_stand_in(tex):
+            # The compiler's checkerboard for a texture no wad had: tint it by name so the
+            # surfaces of different textures can be told apart.
+            rgba = _tinted_checker(name, width, height)
+            source = "stand-in"
         if kind == KIND_SKY and front is None:
             front = rgba.copy()
             front[..., 3] = 0
