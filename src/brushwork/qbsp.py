@@ -29,6 +29,7 @@ from brushwork.prtfile import PortalFile, write_prt
 from brushwork.tjunc import build_edges
 from brushwork.tree import Tree, build_tree, iter_nodes
 from brushwork.wad import TextureSet, find_wads
+from brushwork.winding import is_tiny
 from brushwork.writebsp import ModelData, assemble
 
 
@@ -141,25 +142,33 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
     reporter.begin("merge", len(model_faces))
     merged: list[list[Face]] = []
     for f in model_faces:
-        merged.append(subdivide_faces(merge_faces(f, brushset.planes), brushset.planes,
-                                      brushset.texinfo))
+        pieces = subdivide_faces(merge_faces(f, brushset.planes), brushset.planes,
+                                 brushset.texinfo)
+        merged.append([face for face in pieces if not is_tiny(face.winding)])
         reporter.advance()
     reporter.end()
 
     all_faces: list[Face] = []
+    face_model: list[int] = []
     models: list[ModelData] = []
     for mi, (tree, flist) in enumerate(zip(trees, merged)):
-        start = len(all_faces)
         all_faces.extend(flist)
+        face_model.extend([mi] * len(flist))
         origin = brushset.model_origins[mi]
         mins, maxs = tree.mins.copy(), tree.maxs.copy()
         # clip hulls: until expanded hulls are built the drawing tree stands in for them
         hulls = (None, None) if opts.noclip else (tree.head, tree.head)
-        models.append(ModelData(head=tree.head, faces=list(range(start, len(all_faces))),
-                                mins=mins, maxs=maxs, origin=origin, hulls=hulls))
+        models.append(ModelData(head=tree.head, mins=mins, maxs=maxs, origin=origin,
+                                hulls=hulls))
 
     reporter.begin("tjunc")
-    edges = build_edges(all_faces)
+    edges = build_edges(all_faces, model=face_model)
+    if (edges.face_count < 3).any():
+        # welding closed up a sliver: leave it out and share the edges again
+        keep = [i for i in range(len(all_faces)) if edges.face_count[i] >= 3]
+        all_faces = [all_faces[i] for i in keep]
+        face_model = [face_model[i] for i in keep]
+        edges = build_edges(all_faces, model=face_model)
     reporter.end()
 
     reporter.begin("write")

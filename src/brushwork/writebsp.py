@@ -25,7 +25,6 @@ class ModelData:
     """One model ready to write: its tree (hull 0), its faces and where it sits."""
 
     head: Node
-    faces: list[int]                 # indices into the list of all faces
     mins: np.ndarray
     maxs: np.ndarray
     origin: np.ndarray
