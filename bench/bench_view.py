@@ -3,6 +3,7 @@ is no GPU), with and without PVS/frustum culling.
 
     python bench/bench_view.py                      # d6 and d8 if compiled, else reference d4
     python bench/bench_view.py --compile            # compile d6 and d8 first (bsp, vis, light)
+    python bench/bench_view.py --compile d8_lq_e1m1 --vis fast   # one map, fast vis
     python bench/bench_view.py LEVEL.bsp ...        # any levels
 
 Each level is drawn from its start, turning a full circle over --frames frames; a frame is
@@ -25,7 +26,7 @@ CACHE = Path(tempfile.gettempdir()) / "brushwork-bench-view"
 LEVELS = ("d6_e1m1", "d8_lq_e1m1")
 
 
-def compile_level(name: str) -> Path | None:
+def compile_level(name: str, vis: str = "full", light: bool = True) -> Path | None:
     """Compile a corpus map with our own stages into the cache folder; None if it fails."""
     import shutil
 
@@ -44,9 +45,11 @@ def compile_level(name: str) -> Path | None:
         result = compile_map(dst, wadpath=[CORPUS / "wads"], reporter=Reporter())
         print(f"{name}: bsp {time.perf_counter() - t:.1f} s", file=sys.stderr)
         bsp_path = Path(result.bsp_path)
-        for stage in ("vis", "light"):
+        stages = ([("vis", ["--fast"] if vis == "fast" else [])] if vis != "none" else []) + \
+            ([("light", [])] if light else [])
+        for stage, extra in stages:
             t = time.perf_counter()
-            if _run_stage(stage, bsp_path):
+            if _run_stage(stage, bsp_path, extra):
                 print(f"{name}: {stage} {time.perf_counter() - t:.1f} s", file=sys.stderr)
         return bsp_path
     except Exception as exc:  # noqa: BLE001 - a stage not written yet is not the viewer's fault
@@ -54,7 +57,7 @@ def compile_level(name: str) -> Path | None:
         return None
 
 
-def _run_stage(stage: str, bsp_path: Path) -> bool:
+def _run_stage(stage: str, bsp_path: Path, extra: list[str]) -> bool:
     import importlib
 
     from brushwork.cli import build_parser
@@ -65,7 +68,7 @@ def _run_stage(stage: str, bsp_path: Path) -> bool:
         return False
     parser, subparsers = build_parser()
     module.add_arguments(subparsers[stage])
-    args = parser.parse_args([stage, str(bsp_path)])
+    args = parser.parse_args([stage, str(bsp_path), *extra])
     from brushwork.progress import Reporter
 
     return int(module.run(args, Reporter()) or 0) == 0
@@ -120,13 +123,19 @@ def main() -> int:
     ap.add_argument("levels", nargs="*", type=Path)
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--size", default="1280x720")
-    ap.add_argument("--compile", action="store_true",
-                    help=f"compile {' and '.join(LEVELS)} with our tools first")
+    ap.add_argument("--compile", nargs="*", metavar="NAME", default=None,
+                    help=f"compile corpus maps with our tools first (default: "
+                    f"{' '.join(LEVELS)}) into {CACHE}")
+    ap.add_argument("--vis", choices=("full", "fast", "none"), default="full",
+                    help="how --compile runs vis (default full)")
+    ap.add_argument("--nolight", action="store_true", help="--compile without the light stage")
     args = ap.parse_args()
     size = tuple(int(v) for v in args.size.split("x"))
     levels = list(args.levels)
-    if args.compile:
-        levels += [p for p in (compile_level(n) for n in LEVELS) if p is not None]
+    if args.compile is not None:
+        names = args.compile or list(LEVELS)
+        levels += [p for p in (compile_level(n, args.vis, not args.nolight) for n in names)
+                   if p is not None]
     if not levels:
         levels = default_levels()
     if not levels:

@@ -574,3 +574,25 @@ def test_e1m1_culled_and_unculled_screenshots_agree(gl, e1m1):
     culled, _ = shot(gl, e1m1, size=(320, 240), angles=(0, 90))
     full, _ = shot(gl, e1m1, size=(320, 240), angles=(0, 90), cull=False)
     assert (np.abs(culled - full).max(axis=2) > 16).mean() < 0.001
+
+
+def test_bsp2_level_renders_like_bsp29(gl, tmp_path):
+    bsp = make_room({"east": 90})
+    write_bsp(tmp_path / "a.bsp", bsp)
+    bsp.version = bspfile.BSP2
+    write_bsp(tmp_path / "b.bsp", bsp)
+    assert read_bsp(tmp_path / "b.bsp").version == bspfile.BSP2
+    a, _ = shot(gl, tmp_path / "a.bsp")
+    b, _ = shot(gl, tmp_path / "b.bsp")
+    assert np.array_equal(a, b) and a.mean() > 5
+
+
+def test_glowing_colours_ignore_the_lightmap(gl, tmp_path):
+    bsp = make_room({"east": 0})
+    glow = 250  # one of the palette's last 32 colours, which Quake draws full bright
+    bsp.textures[0] = _checker_texture("wall", glow, WALL_B)
+    write_bsp(tmp_path / "glow.bsp", bsp)
+    img, _ = shot(gl, tmp_path / "glow.bsp")
+    colours = {tuple(c) for c in centre(img)}
+    assert tuple(PALETTE[glow].astype(int)) in colours  # the glowing squares as painted
+    assert (0, 0, 0) in colours  # the others unlit

@@ -58,6 +58,7 @@ void main() {
     vec3 light = texture(u_light, v_luv).rgb;
     if (u_mode == 1) { f_color = vec4(light * u_dim, 1.0); return; }
     vec3 col;
+    float glow = 0.0;
     if (u_kind == 1) {
         // Quake's sky: two layers scrolling over a squashed dome around the eye.
         vec3 dir = v_pos - u_eye;
@@ -73,10 +74,15 @@ void main() {
         col = texture(u_tex, w / u_texsize).rgb;
     } else {
         vec4 t = texture(u_tex, v_uv);
-        if (u_kind == 3 && t.a < 0.5) discard;
+        if (u_kind == 3) {
+            if (t.a < 0.5) discard;
+        } else {
+            // alpha 1: lit texel; alpha 0.5: a glowing colour that ignores the lightmap
+            glow = clamp((1.0 - t.a) * 2.0, 0.0, 1.0);
+        }
         col = t.rgb;
     }
-    if (u_mode == 0) col *= light * (255.0 / 128.0);
+    if (u_mode == 0) col *= mix(light * (255.0 / 128.0), vec3(1.0), glow);
     f_color = vec4(col * u_dim, 1.0);
 }
 """

@@ -24,6 +24,8 @@ from brushwork.progress import Reporter
 
 LUXEL = 16  # world units per lightmap sample (texture-space units, as Quake measures them)
 FULLBRIGHT = 128  # the lightmap value that leaves a texture exactly as painted
+FIRST_FULLBRIGHT = 224  # palette entries from here on glow: drawn without the lightmap
+FULLBRIGHT_ALPHA = 127  # just under half, so the shader reads it as wholly glowing
 HIDDEN_KINDS = ("clip", "skip", "trigger", "hint", "origin")
 
 # Draw kinds: how the shader treats a texture.
@@ -175,6 +177,8 @@ def build_textures(bsp: Bsp, palette: np.ndarray, level_dir: Path | None = None,
             for cand in _override_candidates(level_dir, level_name, name):
                 if cand.is_file():
                     rgba = _load_image(cand)
+                    if kind != KIND_FENCE:
+                        rgba[..., 3] = 255
                     source = str(cand)
                     break
         front = None
@@ -187,7 +191,9 @@ def build_textures(bsp: Bsp, palette: np.ndarray, level_dir: Path | None = None,
                     pal = np.frombuffer(tex.palette[:768], dtype=np.uint8).reshape(256, 3)
                 rgba = np.empty((height, width, 4), dtype=np.uint8)
                 rgba[..., :3] = pal[idx]
-                rgba[..., 3] = 255
+                # Alpha tells the shader how a texel takes light: 255 lit, FULLBRIGHT_ALPHA
+                # glowing (Quake's last 32 colours ignore the lightmap), 0 see-through.
+                rgba[..., 3] = np.where(idx >= FIRST_FULLBRIGHT, FULLBRIGHT_ALPHA, 255)
                 if kind == KIND_FENCE:
                     rgba[..., 3] = np.where(idx == 255, 0, 255)
                 if kind == KIND_SKY and width >= 2:
