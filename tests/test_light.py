@@ -670,3 +670,26 @@ def test_pvs_is_used_and_changes_nothing_it_should_not(tmp_path):
     assert v_hidden[room_a].max() == 0
     assert np.array_equal(v_open[~room_a & (q[:, 0] > 6 * 64 + 8)],
                           v_hidden[~room_a & (q[:, 0] > 6 * 64 + 8)])
+
+
+def test_sky_dome_lights_walls_the_sun_misses(tmp_path):
+    # open-topped room under sky; the sun is straight down, so walls get only the dome
+    g = room(6, 6, 3)
+    g[1:-1, 1:-1, -1] = K
+    bsp = grid_level(g)
+    bsp.entities = unparse_entities([{"classname": "worldspawn", "_sunlight": "100",
+                                      "_sunlight2": "200"}])
+    path = write_level(tmp_path, bsp)
+    light_bsp(path, bounce=0)
+    bsp = read_bsp(path)
+    pts, floor, _ = floor_luxels(bsp, 64.0)
+    walls = []
+    for f, world, mono, _c in lightmaps(bsp):
+        if abs(face_normal(bsp, f)[2]) < 0.01:
+            walls.append(mono[0])
+    walls = np.concatenate(walls)
+    middle = (np.abs(pts[:, 0] - 256) < 40) & (np.abs(pts[:, 1] - 256) < 40)
+    corner = (np.abs(pts[:, 0] - 72) < 10) & (np.abs(pts[:, 1] - 72) < 10)
+    assert walls.min() > 0                       # every wall luxel sees some of the dome
+    assert floor[middle].min() > floor[corner].max()   # the middle sees more of the sky
+    assert floor[middle].max() <= 0.5 * (100 + 200) + 1

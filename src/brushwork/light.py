@@ -25,7 +25,7 @@ import numpy as np
 
 from brushwork import light_kernel as K
 from brushwork.bspfile import Bsp, read_bsp, unparse_entities, write_bsp
-from brushwork.contents import TEX_SPECIAL
+from brushwork.contents import SOLID, TEX_SPECIAL
 from brushwork.errors import BrushworkError
 from brushwork.litfile import write_lit
 from brushwork.progress import Reporter, Summary
@@ -38,6 +38,7 @@ GLOW_GATE = 0.1
 BOUNCE_GATE = 0.5
 GLOW_BLOCK = 2        # glowing faces emit from patches of 2 x 2 luxels (32 units)
 BOUNCE_BLOCK = 4      # bounce patches of 4 x 4 luxels (64 units)
+DOME_SUNS = 64        # `_sunlight2`: the sky dome is this many suns over the hemisphere
 CHUNKS = 24           # progress-bar steps per pass
 PALETTE_PATH = Path(__file__).resolve().parent / "data" / "palette.lmp"
 
@@ -93,6 +94,15 @@ def vec_from_mangle(yaw: float, pitch: float) -> np.ndarray:
     """Direction from Quake `mangle` angles (degrees; pitch 90 is straight up)."""
     y, p = math.radians(yaw), math.radians(pitch)
     return np.array([math.cos(y) * math.cos(p), math.sin(y) * math.cos(p), math.sin(p)])
+
+
+def dome_directions(n: int) -> np.ndarray:
+    """n directions spread evenly over the upper hemisphere (a spiral), pointing up."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - k / n                      # evenly in z: evenly in solid angle
+    r = np.sqrt(np.maximum(1.0 - z * z, 0.0))
+    phi = k * math.pi * (3.0 - math.sqrt(5.0))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
 
 
 def _fadedist(formula: int, value: float, atten: float) -> float:
@@ -218,6 +228,12 @@ def parse_lights(ents: list[dict[str, str]], reporter: Reporter) -> LevelLights:
         toward = -vec_from_mangle(mangle[0], mangle[1])
         scolor = _color(world.get("_sunlight_color")) or (1.0, 1.0, 1.0)
         suns.append(np.array([*toward, sunlight, *scolor, anglescale, 0.0]))
+    dome = _float(world, "_sunlight2", 0.0)
+    if dome != 0:
+        dcolor = _color(world.get("_sunlight_color2", world.get("_sunlight2_color"))) \
+            or (1.0, 1.0, 1.0)
+        for toward in dome_directions(DOME_SUNS):
+            suns.append(np.array([*toward, dome / DOME_SUNS, *dcolor, anglescale, 0.0]))
     minlight = _float(world, "light", _float(world, "_minlight", 0.0))
     mcolor = _color(world.get("_minlight_color")) or (1.0, 1.0, 1.0)
     bounce_key = int(_float(world, "_bounce", -1))
@@ -354,11 +370,13 @@ class _Lighter:
             K.sample_leaves(self.lpos, self.tree, self.head, sleaf)
             self.vbits = np.zeros((ng, (len(bsp.leaves) + 8) // 8), np.uint8)
             self.vall = np.zeros(ng, np.uint8)
+            self.has_vis = True
             K.face_visibility(self.lfirst, self.lcount, sleaf,
                               np.frombuffer(bsp.visibility, np.uint8),
                               np.ascontiguousarray(bsp.leaves["visofs"], dtype=np.int64),
                               self.nvis, self.vbits, self.vall)
         else:
+            self.has_vis = False
             self.vbits = np.zeros((max(ng, 1), 1), np.uint8)
             self.vall = np.ones(max(ng, 1), np.uint8)
 
@@ -371,16 +389,44 @@ class _Lighter:
 
     # passes ---------------------------------------------------------------------------------
     def light_lists(self, L: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """CSR lists (start, count, light indices) of the lights that may reach each face."""
         ng = len(self.faces)
         count = np.zeros(ng, np.int64)
         if len(L) == 0 or ng == 0:
             return np.zeros(ng, np.int64), count, np.zeros(0, np.int64)
-        K.count_light_lists(self.bmin, self.bmax, self.g_normal, self.g_dist, self.vbits,
-                            self.vall, self.nvis, L, count)
+        if self.has_vis:
+            leaf = L[:, K.L_LEAF].astype(np.int64)
+            inside = (leaf > 0) & (leaf <= self.nvis)
+            always = np.flatnonzero(~inside).astype(np.int64)
+            sel = np.flatnonzero(inside)
+            items = sel[np.argsort(leaf[sel], kind="stable")].astype(np.int64)
+            leaf_start = np.searchsorted(leaf[items], np.arange(self.nvis + 2)).astype(np.int64)
+            args = (self.bmin, self.bmax, self.g_normal, self.g_dist, self.vbits, self.vall,
+                    self.nvis, L, leaf_start, items, always)
+            start = np.zeros(ng, np.int64)
+            K.light_lists_pvs(*args, start, count, np.zeros(0, np.int64), False)
+            start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+            idx = np.zeros(int(count.sum()), np.int64)
+            K.light_lists_pvs(*args, start, count, idx, True)
+            return start, count, idx
+        pos = L[:, 0:3]
+        rmax = float(min(L[:, K.L_FADEDIST].max(), 1e7))
+        lo = pos.min(axis=0) - 1.0
+        span = float((pos.max(axis=0) + 1.0 - lo).max())
+        # cubes about half the longest reach, at most 64 a side
+        csize = max(rmax / 2.0, span / 64.0, 32.0)
+        dims = np.maximum(np.ceil((pos.max(axis=0) + 1.0 - lo) / csize).astype(np.int64), 1)
+        cell = np.minimum(((pos - lo) / csize).astype(np.int64), dims - 1)
+        cid = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+        items = np.argsort(cid, kind="stable").astype(np.int64)
+        cell_start = np.searchsorted(cid[items], np.arange(int(dims.prod()) + 1)).astype(np.int64)
+        args = (self.bmin, self.bmax, self.g_normal, self.g_dist, self.vbits, self.vall,
+                self.nvis, L, lo, csize, dims, cell_start, items, rmax)
+        start = np.zeros(ng, np.int64)
+        K.light_lists(*args, start, count, np.zeros(0, np.int64), False)
         start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
         idx = np.zeros(int(count.sum()), np.int64)
-        K.fill_light_lists(self.bmin, self.bmax, self.g_normal, self.g_dist, self.vbits,
-                           self.vall, self.nvis, L, start, idx)
+        K.light_lists(*args, start, count, idx, True)
         return start, count, idx
 
     def _chunks(self, step: str, work: np.ndarray):
@@ -468,16 +514,26 @@ def light_bsp(bsp_path: str | os.PathLike, *, bounce: int | None = None, extra: 
     if len(bsp.models) == 0:
         raise BrushworkError("level has no models (not a compiled level?)", str(bsp_path))
     glow = lights_for_level(bsp_path, lights_file)
+    if threads is not None and threads < 1:
+        raise BrushworkError(f"--threads must be at least 1, not {threads}")
+    if bounce is not None and bounce < 0:
+        raise BrushworkError(f"--bounce must be 0 or more, not {bounce}")
+    before = numba.get_num_threads()
     if threads is not None:
-        if threads < 1:
-            raise BrushworkError(f"--threads must be at least 1, not {threads}")
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        return _light(bsp, bsp_path, glow, bounce, extra, reporter, t_start)
+    finally:
+        numba.set_num_threads(before)
+
+
+def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int | None,
+           extra: bool, reporter: Reporter, t_start: float) -> LightResult:
     ents = bsp.entity_list()
     lv = parse_lights(ents, reporter)
     if bounce is None:
         bounce = lv.bounce_key if lv.bounce_key is not None else 1
-    if bounce < 0:
-        raise BrushworkError(f"--bounce must be 0 or more, not {bounce}")
+    bounce = max(bounce, 0)
     if lv.entities_changed:
         bsp.entities = unparse_entities(ents)
 
@@ -513,6 +569,12 @@ def light_bsp(bsp_path: str | os.PathLike, *, bounce: int | None = None, extra: 
         L = np.array(rows)
         L[:, K.L_LEAF] = lt.leaf_of(L[:, 0:3])
         return L
+
+    if lv.rows:
+        where = lt.leaf_of(np.array(lv.rows)[:, 0:3])
+        stuck = int((bsp.leaves["contents"][where] == SOLID).sum())
+        if stuck:
+            reporter.warning(f"{stuck} lights are inside solid and light nothing")
 
     t0 = time.perf_counter()
     lt.gather("direct light", table(positive), lt.sfirst, lt.scount, lt.spos, direct,
@@ -602,7 +664,9 @@ def light_bsp(bsp_path: str | os.PathLike, *, bounce: int | None = None, extra: 
 
     summary = Summary("light")
     summary.add("faces lit", f"{len(lt.faces)} of {len(bsp.faces)}")
-    summary.add("luxels", lt.nlux * (lt.os * lt.os) if lt.os > 1 else lt.nlux)
+    summary.add("luxels", lt.nlux)
+    if lt.os > 1:
+        summary.add("samples (--extra)", nsamp)
     summary.add("lights", len(lv.rows) + len(lv.suns))
     if nglow:
         summary.add("glowing patches", nglow)
