@@ -693,3 +693,37 @@ def test_sky_dome_lights_walls_the_sun_misses(tmp_path):
     assert walls.min() > 0                       # every wall luxel sees some of the dome
     assert floor[middle].min() > floor[corner].max()   # the middle sees more of the sky
     assert floor[middle].max() <= 0.5 * (100 + 200) + 1
+
+
+def test_compiled_map_pillar_shadow(tmp_path):
+    """A level from a .map through `brushwork bsp`: the pillar's shadow where geometry says."""
+    from brushwork.qbsp import compile_map
+
+    src = Path(__file__).resolve().parent / "data" / "light_pillar.map"
+    map_path = tmp_path / src.name
+    shutil.copy(src, map_path)
+    res = compile_map(map_path)
+    path = Path(res.bsp_path)
+    light_bsp(path, bounce=0)
+    bsp = read_bsp(path)
+    lp = np.array([96.0, 256.0, 128.0])
+    lo, hi = np.array([224.0, 224.0, 0.0]), np.array([288.0, 288.0, 256.0])
+    pts, vals, _ = floor_luxels(bsp, 0.0)
+    shadowed = lit = 0
+    for p, v in zip(pts, vals):
+        if not (8 < p[0] < 504 and 8 < p[1] < 504) or np.all((p >= lo - 1) & (p <= hi + 1)):
+            continue
+        grown = _segment_hits_box(p, lp, lo - 1.0, hi + 1.0)
+        if grown != _segment_hits_box(p, lp, lo + 1.0, hi - 1.0):
+            continue
+        d = np.linalg.norm(lp - p)
+        expect = expected_linear(500, d, (lp[2] - p[2]) / d)
+        if grown:
+            assert v == 0, (p, v)
+            shadowed += 1
+        else:
+            assert abs(v - expect) <= max(0.02 * expect, 1.0), (p, v, expect)
+            lit += 1
+    assert shadowed > 30 and lit > 300
+    light_bsp(path, bounce=1, extra=True)
+    _check_offsets(path)
