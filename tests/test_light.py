@@ -727,3 +727,26 @@ def test_compiled_map_pillar_shadow(tmp_path):
     assert shadowed > 30 and lit > 300
     light_bsp(path, bounce=1, extra=True)
     _check_offsets(path)
+
+
+def test_glowing_liquid_without_lightmap_still_emits(tmp_path):
+    g = room(6, 6, 3)
+
+    def tex(idx, axis, normal_sign):
+        return "*lava1" if axis == 2 and normal_sign > 0 else "wall"   # the floor is lava
+    path = write_level(tmp_path, grid_level(g, texture_of=tex))
+    (tmp_path / "lights.rad").write_text("*LAVA1 255 100 0 200\n")
+    res = light_bsp(path, bounce=0)
+    bsp = read_bsp(path)
+    assert res.glow_patches > 0
+    lit = read_lit(path.with_suffix(".lit"))
+    ceiling = []
+    for f, _world, _mono, col in lightmaps(bsp, lit):
+        if face_normal(bsp, f)[2] < -0.99:
+            ceiling.append(col[0])
+    ceiling = np.concatenate(ceiling).astype(float)
+    assert ceiling[:, 0].min() > 10                       # lit from below
+    assert np.all(ceiling[:, 1] <= ceiling[:, 0] * 100 / 255 + 1)   # in the lava's colour
+    lava_ti = {i for i in range(len(bsp.texinfo)) if bsp.texinfo[i]["flags"] & TEX_SPECIAL}
+    assert all(bsp.faces[f]["lightofs"] == -1 for f in range(len(bsp.faces))
+               if bsp.faces[f]["texinfo"] in lava_ti)

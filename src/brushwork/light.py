@@ -320,6 +320,7 @@ class _Lighter:
             self.reporter.warning(f"{len(too_big)} faces have lightmaps wider than 18 luxels, "
                                   f"which classic engines refuse")
         self.faces = np.flatnonzero((valid == 1) & (self.f_numedges >= 3)).astype(np.int64)
+        self.valid = valid
         ex = self.extents[self.faces]
         self.lcount = (ex[:, 0] + 1) * (ex[:, 1] + 1)
         self.lfirst = np.concatenate([[0], np.cumsum(self.lcount)[:-1]]).astype(np.int64) \
@@ -478,6 +479,32 @@ class _Lighter:
                            block, pos, plight, parea, pface)
         return pos[:n], plight[:n], parea[:n], pface[:n]
 
+    def glow_patches(self, face_ids: np.ndarray, rgb: np.ndarray):
+        """Emitting patches over glowing faces, lit or not (lava and water have no lightmap
+        but can glow): sample grids of their own, cut into GLOW_BLOCK patches."""
+        ex = self.extents[face_ids]
+        cnt = (ex[:, 0] + 1) * (ex[:, 1] + 1)
+        first = np.concatenate([[0], np.cumsum(cnt)[:-1]]).astype(np.int64)
+        pos = np.zeros((int(cnt.sum()), 3))
+        fixed = np.zeros(len(face_ids), np.int64)
+        K.sample_points(face_ids, first, self.texmins, self.extents, self.mid, self.inv,
+                        self.fdist, self.normal, self.tex_vecs, self.f_texinfo, 1, self.tree,
+                        self.head, pos, fixed)
+        inside = np.zeros(len(pos), np.uint8)
+        K.inside_face(face_ids, first, self.texmins, self.extents, self.f_firstedge,
+                      self.f_numedges, self.f_texinfo, self.surfedges, self.edge_v,
+                      self.verts, self.tex_vecs, inside)
+        light = np.repeat(rgb, cnt, axis=0)
+        maxp = int((((ex[:, 0] + GLOW_BLOCK) // GLOW_BLOCK)
+                    * ((ex[:, 1] + GLOW_BLOCK) // GLOW_BLOCK)).sum()) + 1
+        ppos = np.zeros((maxp, 3))
+        plight = np.zeros((maxp, 3))
+        parea = np.zeros(maxp)
+        pface = np.zeros(maxp, np.int64)
+        n = K.make_patches(face_ids, first, self.extents, pos, inside, light, self.area,
+                           self.centroid, self.normal, GLOW_BLOCK, ppos, plight, parea, pface)
+        return ppos[:n], plight[:n], parea[:n], pface[:n]
+
     def area_rows(self, pos, radiosity, area, face, gate) -> np.ndarray:
         """Light-table rows for emitting patches."""
         bright = radiosity.max(axis=1) * area
@@ -581,21 +608,23 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
               K.MODE_ADD, GATE)
     if lv.suns:
         lt.gather_sun("sunlight", np.array(lv.suns), direct)
-    # glowing textures
+    # glowing textures: any face with a usable texture projection, lightmapped or not
     names = texture_names(bsp)
-    miptex_of_face = bsp.texinfo["miptex"][lt.f_texinfo[lt.faces]] if len(lt.faces) else []
-    glow_mask = np.zeros(len(lt.faces), bool)
-    glow_rgb = np.zeros((len(lt.faces), 3))
-    for j, mt in enumerate(miptex_of_face):
+    lit_index = np.full(len(bsp.faces), -1, np.int64)
+    lit_index[lt.faces] = np.arange(len(lt.faces))
+    glow_ids, glow_rgb_list = [], []
+    for f in np.flatnonzero((lt.valid != 2) & (lt.f_numedges >= 3)):
+        mt = int(bsp.texinfo["miptex"][lt.f_texinfo[f]])
         name = names[mt].lower() if 0 <= mt < len(names) else ""
         g: GlowTexture | None = glow.get(name)
         if g is not None and g.intensity > 0:
-            glow_mask[j] = True
-            glow_rgb[j] = np.array(g.color) * g.intensity
+            glow_ids.append(f)
+            glow_rgb_list.append(np.array(g.color) * g.intensity)
     nglow = 0
-    if glow_mask.any():
-        per_lux = np.repeat(glow_rgb, lt.lcount, axis=0)
-        gpos, glight, garea, gface = lt.patches(glow_mask, per_lux, GLOW_BLOCK)
+    if glow_ids:
+        gids = np.array(glow_ids, np.int64)
+        grgb = np.array(glow_rgb_list)
+        gpos, glight, garea, gface = lt.glow_patches(gids, grgb)
         G = lt.area_rows(gpos, glight, garea, gface, GLOW_GATE)
         nglow = len(G)
         lt.gather("glowing surfaces", G, lt.sfirst, lt.scount, lt.spos, direct, K.MODE_ADD,
@@ -611,9 +640,13 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     emitted = lux[0].copy()
 
     # minimum light, glowing faces' own light, local minlights, negative lights
-    if glow_mask.any():
-        per_lux = np.repeat(glow_rgb, lt.lcount, axis=0)
-        np.maximum(lux[0], per_lux, out=lux[0])
+    if glow_ids:
+        # a glowing face is at least as bright as its own light
+        own = lit_index[gids]
+        for j, rgb in zip(own, grgb):
+            if j >= 0:
+                seg = lux[0, lt.lfirst[j]:lt.lfirst[j] + lt.lcount[j]]
+                np.maximum(seg, rgb, out=seg)
     if lv.minlight > 0:
         np.maximum(lux[0], lv.minlight * np.array(lv.minlight_color), out=lux[0])
     if localmin:
