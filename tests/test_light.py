@@ -750,3 +750,19 @@ def test_glowing_liquid_without_lightmap_still_emits(tmp_path):
     lava_ti = {i for i in range(len(bsp.texinfo)) if bsp.texinfo[i]["flags"] & TEX_SPECIAL}
     assert all(bsp.faces[f]["lightofs"] == -1 for f in range(len(bsp.faces))
                if bsp.faces[f]["texinfo"] in lava_ti)
+
+
+def test_sun_entity(tmp_path):
+    # ericw-tools' `_sun 1` light entity: a sun in its mangle's direction, in its colour
+    g = room(8, 8, 3)
+    g[3:5, 3:5, -1] = K
+    ents = [{"classname": "light", "origin": "100 100 100", "light": "160", "_sun": "1",
+             "mangle": "0 -90 0", "_color": "0 255 0"}]
+    path = write_level(tmp_path, grid_level(g, entities=ents))
+    light_bsp(path, bounce=0)
+    bsp = read_bsp(path)
+    pts, vals, cols = floor_luxels(bsp, 64.0, read_lit(path.with_suffix(".lit")))
+    under = ((pts[:, 0] > 3 * 64 + 1) & (pts[:, 0] < 5 * 64 - 1)
+             & (pts[:, 1] > 3 * 64 + 1) & (pts[:, 1] < 5 * 64 - 1))
+    assert np.all(cols[under][:, 1] == 80) and np.all(cols[under][:, [0, 2]] == 0)
+    assert vals[~under].max() <= vals[under].min()

@@ -157,6 +157,7 @@ def parse_lights(ents: list[dict[str, str]], reporter: Reporter) -> LevelLights:
         ent["style"] = str(switch_styles[name])
         changed = True
     rows = []
+    suns_from_ents: list[np.ndarray] = []
     for ent in ents:
         if not ent.get("classname", "").startswith("light"):
             continue
@@ -207,6 +208,14 @@ def parse_lights(ents: list[dict[str, str]], reporter: Reporter) -> LevelLights:
             m = _floats(ent["mangle"], 2)
             if m is not None:
                 spot = vec_from_mangle(m[0], m[1])
+        if _float(ent, "_sun", 0.0) == 1.0:
+            # ericw-tools' sun entity: a light with `_sun 1` shines like the sky's sun
+            travel = spot if spot is not None and np.linalg.norm(spot) > 0 \
+                else np.array([0.0, 0.0, -1.0])
+            toward = -travel / np.linalg.norm(travel)
+            suns_from_ents.append(np.array([*toward, value, *color, anglescale,
+                                            float(style)]))
+            continue
         if spot is not None and np.linalg.norm(spot) > 0:
             spot = spot / np.linalg.norm(spot)
             angle = _float(ent, "angle", 40.0)
@@ -220,7 +229,7 @@ def parse_lights(ents: list[dict[str, str]], reporter: Reporter) -> LevelLights:
             row[K.L_SPOTFALLOFF] = -math.cos(math.radians(angle) / 2)
             row[K.L_SPOTFALLOFF2] = -math.cos(math.radians(soft) / 2)
         rows.append(row)
-    suns = []
+    suns = suns_from_ents
     sunlight = _float(world, "_sunlight", 0.0)
     if sunlight != 0:
         mangle = _floats(world.get("_sunlight_mangle", world.get("_sun_mangle")), 2) \
@@ -575,13 +584,14 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
 
     # Style slots: 0 is style 0; others in order of first use.
     styles = [0]
-    for row in lv.rows:
-        s = int(row[K.L_SLOT])
-        if s not in styles:
-            styles.append(s)
-    slot_of = {s: i for i, s in enumerate(styles)}
+    for st in [int(r[K.L_SLOT]) for r in lv.rows] + [int(r[8]) for r in lv.suns]:
+        if st not in styles:
+            styles.append(st)
+    slot_of = {st: i for i, st in enumerate(styles)}
     for row in lv.rows:
         row[K.L_SLOT] = slot_of[int(row[K.L_SLOT])]
+    for row in lv.suns:
+        row[8] = slot_of[int(row[8])]
     nslots = len(styles)
     nsamp = int(lt.scount.sum())
     direct = np.zeros((nslots, nsamp, 3))
