@@ -17,14 +17,14 @@ import pytest
 from brushwork import bspfile
 from brushwork.bspfile import Bsp, read_bsp, unparse_entities, write_bsp
 from brushwork.cli import main as cli_main
-from brushwork.contents import EMPTY, SKY, SOLID, TEX_SPECIAL
+from brushwork.contents import EMPTY, SKY, SOLID, TEX_SPECIAL, WATER
 from brushwork.light import light_bsp
 from brushwork.litfile import read_lit
 from brushwork.miptex import MipTexture, make_mips
 
 CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
 
-S, E, K = 0, 1, 2          # cell codes: solid, empty, sky
+S, E, K, W = 0, 1, 2, 3    # cell codes: solid, empty, sky, water
 # Quake's axial texture projections (s axis, t axis) for a face whose normal is mostly on
 # the given axis.
 BASE_AXES = {0: ((0, 1, 0), (0, 0, -1)), 1: ((1, 0, 0), (0, 0, -1)), 2: ((1, 0, 0), (0, -1, 0))}
@@ -38,7 +38,7 @@ def _texture(name: str, index: int) -> MipTexture:
 def grid_level(grid: np.ndarray, cell: float = 64.0, origin=(0.0, 0.0, 0.0),
                entities: list[dict] | None = None,
                texture_of=None) -> Bsp:
-    """A BSP whose hull 0 is the grid: code S solid, E empty, K sky.
+    """A BSP whose hull 0 is the grid: code S solid, E empty, K sky, W water.
 
     Every boundary between an empty cell and a solid or sky one is a face facing the empty
     cell. `texture_of(cell_index, axis, sign)` names the face's texture (default: "wall";
@@ -88,7 +88,7 @@ def grid_level(grid: np.ndarray, cell: float = 64.0, origin=(0.0, 0.0, 0.0),
         return texinfos[key]
 
     for idx in np.ndindex(grid.shape):
-        if grid[idx] != E:
+        if grid[idx] not in (E, W):
             continue
         for axis in range(3):
             for sign in (-1, 1):
@@ -98,7 +98,7 @@ def grid_level(grid: np.ndarray, cell: float = 64.0, origin=(0.0, 0.0, 0.0),
                     other = S
                 else:
                     other = grid[tuple(nb)]
-                if other == E:
+                if other in (E, W):
                     continue
                 # boundary plane coordinate
                 coord = org[axis] + cell * (idx[axis] + (1 if sign > 0 else 0))
@@ -139,7 +139,7 @@ def grid_level(grid: np.ndarray, cell: float = 64.0, origin=(0.0, 0.0, 0.0),
                 return -1
             mins = org + cell * np.array(lo)
             maxs = org + cell * np.array(hi)
-            leaves.append((EMPTY if code == E else SKY, mins, maxs))
+            leaves.append(({E: EMPTY, K: SKY, W: WATER}[code], mins, maxs))
             return -(len(leaves))
         axis = int(np.argmax(np.array(hi) - np.array(lo)))
         mid = (lo[axis] + hi[axis]) // 2
@@ -766,3 +766,16 @@ def test_sun_entity(tmp_path):
              & (pts[:, 1] > 3 * 64 + 1) & (pts[:, 1] < 5 * 64 - 1))
     assert np.all(cols[under][:, 1] == 80) and np.all(cols[under][:, [0, 2]] == 0)
     assert vals[~under].max() <= vals[under].min()
+
+
+def test_light_reaches_under_water_despite_the_pvs(tmp_path):
+    # the lower cell layer is water; Quake's PVS keeps air and water leaves apart
+    g = room(6, 6, 3)
+    g[1:-1, 1:-1, 1] = W
+    ents = [{"classname": "light", "origin": "224 224 200", "light": "400"}]
+    bsp = grid_level(g, entities=ents)
+    wet = [lf["contents"] == WATER for lf in bsp.leaves]
+    path = write_level(tmp_path, with_vis(bsp, lambda a, b: wet[a] == wet[b]))
+    light_bsp(path, bounce=0)
+    _pts, vals, _ = floor_luxels(read_bsp(path), 64.0)
+    assert vals.max() > 50

@@ -25,7 +25,7 @@ import numpy as np
 
 from brushwork import light_kernel as K
 from brushwork.bspfile import Bsp, read_bsp, unparse_entities, write_bsp
-from brushwork.contents import SOLID, TEX_SPECIAL
+from brushwork.contents import LAVA, SLIME, SOLID, TEX_SPECIAL, WATER
 from brushwork.errors import BrushworkError
 from brushwork.litfile import write_lit
 from brushwork.progress import Reporter, Summary
@@ -373,6 +373,7 @@ class _Lighter:
 
     def visibility(self) -> None:
         bsp = self.bsp
+        self.liquid_leaf = np.isin(bsp.leaves["contents"], (WATER, SLIME, LAVA))
         self.nvis = int(bsp.models[0]["visleafs"]) if len(bsp.models) else 0
         ng = len(self.faces)
         if bsp.visibility and self.nvis > 0 and ng:
@@ -385,6 +386,11 @@ class _Lighter:
                               np.frombuffer(bsp.visibility, np.uint8),
                               np.ascontiguousarray(bsp.leaves["visofs"], dtype=np.int64),
                               self.nvis, self.vbits, self.vall)
+            # Quake's PVS does not see through liquid surfaces (portals join only leaves of
+            # the same contents), but light does: faces in liquid consider every light.
+            liquid = self.liquid_leaf[sleaf].astype(np.uint8)
+            if len(liquid):
+                self.vall |= np.maximum.reduceat(liquid, self.lfirst)
         else:
             self.has_vis = False
             self.vbits = np.zeros((max(ng, 1), 1), np.uint8)
@@ -406,7 +412,8 @@ class _Lighter:
             return np.zeros(ng, np.int64), count, np.zeros(0, np.int64)
         if self.has_vis:
             leaf = L[:, K.L_LEAF].astype(np.int64)
-            inside = (leaf > 0) & (leaf <= self.nvis)
+            # lights in liquid are seen past the PVS, as faces in liquid see past it
+            inside = (leaf > 0) & (leaf <= self.nvis) & ~self.liquid_leaf[leaf]
             always = np.flatnonzero(~inside).astype(np.int64)
             sel = np.flatnonzero(inside)
             items = sel[np.argsort(leaf[sel], kind="stable")].astype(np.int64)
