@@ -596,3 +596,16 @@ def test_glowing_colours_ignore_the_lightmap(gl, tmp_path):
     colours = {tuple(c) for c in centre(img)}
     assert tuple(PALETTE[glow].astype(int)) in colours  # the glowing squares as painted
     assert (0, 0, 0) in colours  # the others unlit
+
+
+def test_command_without_display_writes_a_screenshot_instead(gl, tmp_path):
+    import os
+
+    path = room_file(tmp_path)
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    r = subprocess.run([sys.executable, "-m", "brushwork", "view", str(path), "--size", "64x48"],
+                       check=False, capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    assert "no display" in r.stderr and "room.png" in r.stderr
+    assert path.with_suffix(".png").is_file()
+    assert "leaf 1" in r.stdout

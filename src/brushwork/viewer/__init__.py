@@ -33,7 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("level", help="the compiled level (LEVEL.bsp); LEVEL.lit, LEVEL.prt, "
                         "LEVEL.pts and textures/ beside it are used when present")
     parser.add_argument("--screenshot", metavar="OUT.png",
-                        help="render one frame without a window, write it, print the stats")
+                        help="render one frame without a window, write it, print the stats "
+                        "(without a display this happens anyway, to LEVEL.png)")
     parser.add_argument("--pos", nargs=3, type=float, metavar=("X", "Y", "Z"),
                         help="camera position (default: info_player_start at eye height)")
     parser.add_argument("--angles", nargs=2, type=float, metavar=("PITCH", "YAW"),
@@ -79,7 +80,12 @@ def run(args: argparse.Namespace, reporter: Reporter) -> int:
     if args.mode == "portals" and level.portals is None:
         reporter.warning(f"no {path.with_suffix('.prt').name} beside the level: "
                          "no portals to show")
-    if args.screenshot:
+    screenshot = args.screenshot
+    if not screenshot and not _have_display():
+        # No display (a server, CI): show what the window would have shown, as a file.
+        screenshot = str(path.with_suffix(".png"))
+        reporter.warning(f"no display to open a window on: writing {screenshot} instead")
+    if screenshot:
         from brushwork.viewer.headless import Offscreen, save_png
 
         size = args.size or (640, 480)
@@ -90,19 +96,21 @@ def run(args: argparse.Namespace, reporter: Reporter) -> int:
                                        time_s=args.time)
         finally:
             off.release()
-        save_png(args.screenshot, pixels)
+        save_png(screenshot, pixels)
         print(stats.line())
         return 0
-    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) and \
-            os.name == "posix" and not _is_macos():
-        raise BrushworkError("no display to open a window on; use --screenshot OUT.png to "
-                             "render a frame without one", str(path))
     from brushwork.viewer.window import open_window
 
     size = args.size or (1280, 720)
     open_window(level, _camera(args, level.scene, size), size=size, mode=args.mode,
                 cull=not args.nocull)
     return 0
+
+
+def _have_display() -> bool:
+    if os.name != "posix" or _is_macos():
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 def _is_macos() -> bool:
