@@ -9,6 +9,20 @@ Light units follow Quake's tools: a `light` 300 entity adds 300 at its own posit
 with distance by its `delay` formula), the result is multiplied by worldspawn `_range`
 (default 0.5) and clamped to 255 when it is stored. The 8-bit lightmap is the mean of the
 colour one's red, green and blue, as ericw-tools writes it.
+
+Keys read. Light entities (`light*`): `light` (300), `wait`, `delay` 0 linear, 1 inverse,
+2 inverse square, 3 none, 4 local minimum light, 5 inverse square offset by 128 units (as
+ericw-tools defines them), `_color`, `style` (and switchable lights with a `targetname`
+get styles from 32 up, as id's tool did), spotlights by `target` or `mangle` with `angle`
+(40) and `_softangle`, `_anglescale`, `_sun 1`. Worldspawn: `_sunlight`,
+`_sunlight_mangle` (or `_sun_mangle`, default straight down), `_sunlight_color`, `_sunlight2`
+(a dome of 64 suns over the upper hemisphere), `light` (minimum light), `_minlight_color`,
+`_range`, `_dist`, `_anglescale`, `_bounce`, `_bouncescale`.
+
+Shadows come from rays through the BSP tree (brushwork.raytrace); the PVS, when the level
+has one, decides which lights a face considers. Radiosity cuts faces into 64-unit patches
+that pass on their light times their texture's average colour, gathered on a half-resolution
+grid of each face's luxels and spread back over them.
 """
 
 from __future__ import annotations

@@ -5,6 +5,10 @@ One entry a line: `TEXTURE_NAME red green blue intensity`. Colour components are
 blank lines are ignored. Texture names are matched without regard to case, as Quake's tools
 match texture names, so the table is keyed by the lower-case name. A later entry for the same
 name replaces an earlier one, which lets `LEVEL.rad` override a shared `lights.rad`.
+
+The intensity is in the units of a light entity's `light` value: it is the light that a
+surface facing a large glowing area close by receives from it (less from a small or distant
+one, by the area's form factor).
 """
 
 from __future__ import annotations
