@@ -779,3 +779,34 @@ def test_light_reaches_under_water_despite_the_pvs(tmp_path):
     light_bsp(path, bounce=0)
     _pts, vals, _ = floor_luxels(read_bsp(path), 64.0)
     assert vals.max() > 50
+
+
+def test_matches_the_original_tools_on_d3(tmp_path):
+    """d3_house's reference lighting came from the original tools with a range scale of 1:
+    relit with `_range 1`, our luxels agree with theirs."""
+    src = CORPUS / "reference_bsp" / "d3_house.bsp"
+    if not src.is_file():
+        pytest.skip("../shared/corpus not present")
+    ref = read_bsp(src)
+    bsp = read_bsp(src)
+    bsp.entities = bsp.entities.replace('"classname" "worldspawn"',
+                                        '"classname" "worldspawn"\n"_range" "1"', 1)
+    path = tmp_path / "d3.bsp"
+    write_bsp(path, bsp)
+    light_bsp(path, bounce=0)
+    ours = read_bsp(path)
+    a = np.frombuffer(ref.lighting, np.uint8).astype(float)
+    b = np.frombuffer(ours.lighting, np.uint8).astype(float)
+    ratios = []
+    for f, _world, mono, _c in lightmaps(ours):
+        ofs = int(ref.faces[f]["lightofs"])
+        if ofs < 0:
+            continue
+        theirs = a[ofs:ofs + mono.shape[1]]
+        mine = mono[0]
+        keep = (theirs > 20) & (theirs < 250) & (mine > 10)
+        ratios.append(theirs[keep] / mine[keep])
+    ratios = np.concatenate(ratios)
+    assert len(ratios) > 5000 and b.max() > 200
+    assert np.median(ratios) == pytest.approx(1.0, abs=0.02)
+    assert np.mean(np.abs(ratios - 1) < 0.1) > 0.9
