@@ -198,10 +198,11 @@ def build_textures(bsp: Bsp, palette: np.ndarray, level_dir: Path | None = None,
                     rgba[..., 3] = np.where(idx == 255, 0, 255)
                 if kind == KIND_SKY and width >= 2:
                     # Quake sky: the right half is the far layer, the left half the near one
-                    # with colour 0 see-through.
+                    # with colour 0 see-through (255 too, as newer skies and engines use it).
                     half = width // 2
                     front = rgba[:, :half].copy()
-                    front[..., 3] = np.where(idx[:, :half] == 0, 0, 255)
+                    near = idx[:, :half]
+                    front[..., 3] = np.where((near == 0) | (near == 255), 0, 255)
                     rgba = rgba[:, half:2 * half].copy()
         if rgba is None:
             rgba = _checker(name)
