@@ -90,30 +90,34 @@ def bench(path: Path, frames: int, size: tuple[int, int]) -> list[tuple[str, ...
     level = load_level(path)
     load_s = time.perf_counter() - t
     off = Offscreen(level, size)
-    rows = []
-    for cull in (True, False):
-        cam = Camera(pos=level.scene.camera_pos.copy(), yaw=level.scene.camera_yaw,
-                     aspect=size[0] / size[1])
-        off.fbo.use()
-        off.renderer.draw(cam, cull=cull, finish=True)  # warm up: shaders, first upload
-        times, faces, leaves = [], [], []
-        for i in range(frames):
-            cam.yaw = level.scene.camera_yaw + 360.0 * i / frames
+    off.fbo.use()
+    cam = Camera(pos=level.scene.camera_pos.copy(), yaw=level.scene.camera_yaw,
+                 aspect=size[0] / size[1])
+    modes = (True, False)
+    for cull in modes:  # warm up: shaders, first uploads
+        off.renderer.draw(cam, cull=cull, finish=True)
+    # Culled and unculled frames alternate, so both see the same load on a shared machine.
+    times: dict[bool, list[float]] = {m: [] for m in modes}
+    faces: dict[bool, list[int]] = {m: [] for m in modes}
+    leaves: dict[bool, list[int]] = {m: [] for m in modes}
+    cull_ms: dict[bool, list[float]] = {m: [] for m in modes}
+    for i in range(frames):
+        cam.yaw = level.scene.camera_yaw + 360.0 * i / frames
+        for cull in modes:
             stats = off.renderer.draw(cam, cull=cull, finish=True)
-            times.append(stats.frame_ms)
-            faces.append(stats.faces)
-            leaves.append(stats.leaves)
-        cull_ms = []
-        for i in range(frames):
-            cam.yaw = level.scene.camera_yaw + 360.0 * i / frames
+            times[cull].append(stats.frame_ms)
+            faces[cull].append(stats.faces)
+            leaves[cull].append(stats.leaves)
             t = time.perf_counter()
             off.renderer.cull(cam, cull)
-            cull_ms.append((time.perf_counter() - t) * 1000)
+            cull_ms[cull].append((time.perf_counter() - t) * 1000)
+    rows = []
+    for cull in modes:
+        med = statistics.median(times[cull])
         rows.append((path.stem, f"{len(level.bsp.faces)}", "PVS+frustum" if cull else "none",
-                     f"{np.mean(leaves):.0f}", f"{np.mean(faces):.0f}",
-                     f"{statistics.median(cull_ms):.2f}", f"{statistics.median(times):.2f}",
-                     f"{max(times):.2f}", f"{1000 / statistics.median(times):.0f}",
-                     f"{load_s:.2f}"))
+                     f"{np.mean(leaves[cull]):.0f}", f"{np.mean(faces[cull]):.0f}",
+                     f"{statistics.median(cull_ms[cull]):.2f}", f"{med:.2f}",
+                     f"{max(times[cull]):.2f}", f"{1000 / med:.0f}", f"{load_s:.2f}"))
     off.release()
     return rows
 
