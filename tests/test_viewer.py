@@ -609,3 +609,33 @@ def test_command_without_display_writes_a_screenshot_instead(gl, tmp_path):
     assert "no display" in r.stderr and "room.png" in r.stderr
     assert path.with_suffix(".png").is_file()
     assert "leaf 1" in r.stdout
+
+
+def test_locked_pvs_stays_while_the_camera_moves_on(rooms):
+    from brushwork.viewer.window import Viewer
+
+    unlit, _ = rooms
+    level = load_level(unlit)
+    viewer = Viewer(level, Camera(pos=level.scene.camera_pos.copy()))
+    viewer.toggle_lock()  # in room A
+    locked = viewer.locked_leaf
+    assert locked == find_leaf(level.bsp, level.scene.camera_pos)
+    in_b = np.array([896.0, 480.0, 64.0])
+    room_b = level.scene.face_mins[:, 0] >= 768
+    own, _ = level.culler.cull(in_b, None)
+    kept, stats = level.culler.cull(in_b, None, pvs_leaf=locked)
+    assert (own & room_b).any()  # from room B its own walls are drawn...
+    assert not (kept & room_b).any()  # ...but not with room A's PVS locked
+    assert stats.leaf != locked
+    viewer.toggle_lock()
+    assert viewer.locked_leaf is None
+
+
+def test_replacement_texture_names_spell_star_as_hash(tmp_path):
+    from PIL import Image
+
+    path = room_file(tmp_path, ceiling="*water")
+    (tmp_path / "textures").mkdir()
+    Image.new("RGB", (8, 8), (9, 9, 200)).save(tmp_path / "textures" / "#water.tga")
+    water = load_level(path).scene.textures[2]
+    assert water.source.endswith("#water.tga") and water.kind == KIND_LIQUID
