@@ -756,11 +756,6 @@ def _assemble(bsp: Bsp, lt: _Lighter, lux: np.ndarray, styles: list[int], ranges
     bsp.faces["styles"] = 255
     if lt.nlux == 0:
         return b"", np.zeros((0, 3), np.uint8)
-    col = np.maximum(lux, 0.0) * rangescale
-    peak = col.max(axis=2, keepdims=True)
-    col = np.where(peak > 255.0, col * (255.0 / np.maximum(peak, 1e-9)), col)
-    rgb = np.rint(col).astype(np.uint8)                        # (slots, nlux, 3)
-    mono = np.rint(col.mean(axis=2)).astype(np.uint8)          # (slots, nlux)
     # which slots reach each face (style 0 always)
     used = np.zeros((len(styles), len(lt.faces)), bool)
     used[0] = True
@@ -792,8 +787,12 @@ def _assemble(bsp: Bsp, lt: _Lighter, lux: np.ndarray, styles: list[int], ranges
         n = lt.lcount[faces_with]
         src = np.repeat(lt.lfirst[faces_with], n) + _ramp(n)
         dst = np.repeat(ofs[faces_with] + rank * lt.lcount[faces_with], n) + _ramp(n)
-        out_mono[dst] = mono[slot, src]
-        out_rgb[dst] = rgb[slot, src]
+        # scale, then bring any sample brighter than 255 down with its hue kept
+        col = np.maximum(lux[slot, src], 0.0) * rangescale
+        peak = col.max(axis=1, keepdims=True)
+        col = np.where(peak > 255.0, col * (255.0 / np.maximum(peak, 1e-9)), col)
+        out_mono[dst] = np.rint(col.mean(axis=1)).astype(np.uint8)
+        out_rgb[dst] = np.rint(col).astype(np.uint8)
     bsp.faces["styles"] = face_styles
     lightofs = np.full(nf, -1, np.int64)
     lightofs[lt.faces] = ofs
