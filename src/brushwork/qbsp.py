@@ -20,6 +20,7 @@ from brushwork.brushes import BrushSet, load_brushes
 from brushwork.errors import BrushworkError
 from brushwork.external import expand_external_maps
 from brushwork.faces import make_faces
+from brushwork.hulls import HullBuilder
 from brushwork.mapfile import read_map
 from brushwork.merge import Face, merge_faces, subdivide_faces
 from brushwork.outside import FloodResult, flood_outside, prune_tree, write_pts
@@ -98,6 +99,18 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
     if not brushset.models[0]:
         raise BrushworkError("the world has no brushes", str(map_path))
 
+    # clip hulls 1 and 2 grow in two worker processes while this one builds the drawing hull
+    hulls = None if opts.noclip else HullBuilder(brushset, mapfile.entities)
+    try:
+        return _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, textures,
+                              hulls, bsp_path, prt_path, pts_path)
+    finally:
+        if hulls is not None:
+            hulls.cancel()
+
+
+def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, textures, hulls,
+                   bsp_path, prt_path, pts_path) -> QbspResult:
     # the world ------------------------------------------------------------------------------
     world_tree = build_tree(brushset.models[0], brushset.planes, reporter, "tree")
     outside = make_portals(world_tree, reporter, "portals")
@@ -139,6 +152,13 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
         model_faces.append(f)
         trees.append(tree)
 
+    hull_trees: list[tuple] = [(None, None)] * len(brushset.models)
+    if hulls is not None:
+        reporter.begin("hulls")
+        hull_trees = hulls.result()
+        hulls = None
+        reporter.end()
+
     reporter.begin("merge", len(model_faces))
     merged: list[list[Face]] = []
     for f in model_faces:
@@ -156,10 +176,8 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
         face_model.extend([mi] * len(flist))
         origin = brushset.model_origins[mi]
         mins, maxs = tree.mins.copy(), tree.maxs.copy()
-        # clip hulls: until expanded hulls are built the drawing tree stands in for them
-        hulls = (None, None) if opts.noclip else (tree.head, tree.head)
         models.append(ModelData(head=tree.head, mins=mins, maxs=maxs, origin=origin,
-                                hulls=hulls))
+                                hulls=hull_trees[mi]))
 
     reporter.begin("tjunc")
     edges = build_edges(all_faces, model=face_model)

@@ -182,6 +182,12 @@ class TreeBuilder:
         detail: dict[int, int] = {}
         for f in frags:
             b = f.brush
+            if all(f.onnode) and b.contents == C.SOLID and not b.detail:
+                # the node lies wholly inside a solid brush: splitting it further, on the
+                # sides of brushes buried in this one, could only make more solid leaves
+                return -1
+        for f in frags:
+            b = f.brush
             target = hint if b.hint else (detail if b.detail else structural)
             for p, o, s in zip(f.planes, f.onnode, f.sides):
                 if not o:
@@ -310,10 +316,12 @@ class TreeBuilder:
 
 
 def build_tree(brushes: list[Brush], planes: PlaneTable, reporter: Reporter,
-               step: str = "tree") -> Tree:
-    """The brush BSP of one model. Leaves keep the brush pieces they lie inside."""
+               step: str = "tree", include_clip: bool = False) -> Tree:
+    """The brush BSP of one model. Leaves keep the brush pieces they lie inside.
+
+    Clip brushes only stop movement: they are left out unless `include_clip` (the hulls)."""
     sys.setrecursionlimit(max(sys.getrecursionlimit(), 10000))
-    frags = [Fragment.from_brush(b) for b in brushes if not b.clip]
+    frags = [Fragment.from_brush(b) for b in brushes if include_clip or not b.clip]
     total = sum(len(f.planes) for f in frags)
     reporter.begin(step, total)
     builder = TreeBuilder(planes, reporter, total)

@@ -15,6 +15,7 @@ import numpy as np
 from brushwork import bspfile
 from brushwork import contents as C
 from brushwork.brushes import PlaneTable, TexInfoTable
+from brushwork.hulls import HullData
 from brushwork.merge import Face
 from brushwork.tjunc import EdgeData
 from brushwork.tree import Node
@@ -28,7 +29,7 @@ class ModelData:
     mins: np.ndarray
     maxs: np.ndarray
     origin: np.ndarray
-    hulls: tuple[Node | None, Node | None] = (None, None)  # clip hulls 1 and 2
+    hulls: tuple[HullData | None, HullData | None] = (None, None)  # clip hulls 1 and 2
 
 
 class _Planes:
@@ -230,32 +231,13 @@ def _emit_single_leaf_model(model: ModelData, nodes: list, leaves: list,
     nodes.append((plane, [child, child], model.mins, model.maxs, 0, 0))
 
 
-def _emit_clipnodes(head: Node, clipnodes: list, out_planes: _Planes) -> None:
-    """A tree whose leaves are solid or empty, as clip nodes (children < 0 are contents)."""
-    if head.is_leaf:
-        # a lone leaf still needs one clip node: a plane with the same contents both sides
-        c = C.SOLID if head.contents in (C.SOLID, C.SKY) else C.EMPTY
-        plane, _ = out_planes.out(0)
-        clipnodes.append((plane, [c, c]))
-        return
-    order: list[Node] = []
-    stack = [head]
-    while stack:
-        node = stack.pop()
-        if node.is_leaf:
-            continue
-        order.append(node)
-        stack.append(node.children[1])
-        stack.append(node.children[0])
+def _emit_clipnodes(hull: HullData, clipnodes: list, out_planes: _Planes) -> None:
+    """A clip hull's nodes, numbered after those already written."""
     base = len(clipnodes)
-    number = {id(n): base + i for i, n in enumerate(order)}
-    for node in order:
-        plane, side = out_planes.out(node.planenum)
-        kids = node.children if side == 0 else node.children[::-1]
-        children = []
-        for child in kids:
-            if child.is_leaf:
-                children.append(C.SOLID if child.contents in (C.SOLID, C.SKY) else C.EMPTY)
-            else:
-                children.append(number[id(child)])
-        clipnodes.append((plane, children))
+    table = out_planes.table
+    for k in range(len(hull.dists)):
+        plane, side = out_planes.out(table.find(hull.normals[k], float(hull.dists[k])))
+        kids = [int(c) + base if c >= 0 else int(c) for c in hull.children[k]]
+        if side:
+            kids.reverse()
+        clipnodes.append((plane, kids))

@@ -1,0 +1,216 @@
+"""Clip hulls: the trees Quake engines move boxes through (hull 1 for the player, hull 2 for
+large monsters).
+
+A box of half-size `h` touches a brush exactly when its centre is inside the brush grown
+by the box. Growing a convex brush by a box is moving each of its planes out by the box's
+reach along the normal, after adding *bevel* planes: the axial planes at the brush's bounds
+and the planes through each edge that lean along an axis. Without the bevels a grown
+wedge would stick out past its corners and boxes would snag on air. The grown brushes then
+go through the same tree, portal and flood stages as the drawing hull, with every leaf
+solid or empty.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from brushwork import contents as C
+from brushwork.brushes import Brush, PlaneTable, Side
+from brushwork.outside import flood_outside, prune_tree
+from brushwork.portals import make_portals
+from brushwork.progress import Reporter
+from brushwork.tree import Node, build_tree, iter_nodes
+from brushwork.winding import brush_windings
+
+HULLS = {
+    1: (np.array([-16.0, -16.0, -24.0]), np.array([16.0, 16.0, 32.0])),
+    2: (np.array([-32.0, -32.0, -24.0]), np.array([32.0, 32.0, 64.0])),
+}
+BEVEL_EPSILON = 0.1
+
+
+def _blocks(brush: Brush) -> bool:
+    """Solid, sky and clip brushes stop a moving box; liquids and hints do not."""
+    return brush.contents in (C.SOLID, C.SKY) and not brush.hint
+
+
+def bevel_planes(brush: Brush, planes: PlaneTable) -> list[tuple[np.ndarray, float]]:
+    """The brush's planes plus the bevels that make its growth by a box exact."""
+    out = [(planes.normal(s.planenum).copy(), planes.dist(s.planenum)) for s in brush.sides]
+    verts = np.concatenate([s.winding for s in brush.sides])
+    # axial planes at the bounds
+    for axis in range(3):
+        for sign in (1.0, -1.0):
+            n = np.zeros(3)
+            n[axis] = sign
+            if any(np.allclose(n, o, atol=1e-6) for o, _ in out):
+                continue
+            d = float(brush.maxs[axis]) if sign > 0 else -float(brush.mins[axis])
+            out.append((n, d))
+    # edge bevels: planes through an edge, along an axis, with the whole brush behind them
+    for side in brush.sides:
+        w = side.winding
+        for i in range(len(w)):
+            a, b = w[i], w[(i + 1) % len(w)]
+            edge = b - a
+            length = np.linalg.norm(edge)
+            if length < 0.5:
+                continue
+            edge /= length
+            if np.max(np.abs(edge)) > 1 - 1e-6:
+                continue  # an axial edge is already bevelled by the axial planes
+            for axis in range(3):
+                for sign in (1.0, -1.0):
+                    v = np.zeros(3)
+                    v[axis] = sign
+                    n = np.cross(edge, v)
+                    ln = np.linalg.norm(n)
+                    if ln < 0.5:
+                        continue
+                    n /= ln
+                    if any(np.allclose(n, o, atol=1e-4) for o, _ in out):
+                        continue
+                    d = float(n @ a)
+                    if (verts @ n - d).max() > BEVEL_EPSILON:
+                        continue
+                    out.append((n, d))
+    return out
+
+
+def expand_brush(brush: Brush, planes: PlaneTable, mins: np.ndarray,
+                 maxs: np.ndarray) -> Brush | None:
+    """The brush grown by the box (mins, maxs): the space where the box's origin touches it."""
+    bevelled = bevel_planes(brush, planes)
+    normals = np.array([n for n, _ in bevelled])
+    dists = np.array([d for _, d in bevelled])
+    # the box's origin touches the plane when the box's lowest corner along the normal does
+    reach = -np.where(normals > 0, normals * mins, normals * maxs).sum(axis=1)
+    dists = dists + reach
+    points, counts = brush_windings(normals, dists, 0.01)
+    if (counts >= 3).sum() < 4:
+        return None
+    sides = []
+    start = 0
+    for i in range(len(normals)):
+        cnt = int(counts[i])
+        w = points[start:start + cnt]
+        start += cnt
+        if cnt < 3:
+            continue
+        pn = planes.find(normals[i], dists[i])
+        sides.append(Side(planenum=pn, texinfo=0, winding=w, kind="solid", visible=False))
+    return Brush(sides=sides, contents=C.SOLID, mins=points.min(axis=0),
+                 maxs=points.max(axis=0), entity=brush.entity, number=brush.number)
+
+
+def build_hull(brushes: list[Brush], planes: PlaneTable, hull: int, entities=None,
+               reporter: Reporter | None = None) -> Node:
+    """The tree of hull `hull` (1 or 2) for one model's brushes.
+
+    With `entities` (the world), the hull is flooded from the point entities and the
+    outside filled, as for the drawing hull; a leak there only costs clip nodes.
+    """
+    reporter = reporter or Reporter()
+    mins, maxs = HULLS[hull]
+    grown = [g for b in brushes if _blocks(b)
+             for g in [expand_brush(b, planes, mins, maxs)] if g is not None]
+    tree = build_tree(grown, planes, reporter, f"hull {hull}", include_clip=True)
+    if entities is not None and grown:
+        outside = make_portals(tree, Reporter())
+        flood_outside(tree, outside, entities, Reporter())
+    prune_tree(tree.head)
+    return tree.head
+
+
+@dataclass
+class HullData:
+    """A clip hull as plain arrays: node k splits on the plane (normals[k], dists[k]);
+    children[k] are node numbers (>= 0) or contents (< 0: solid or empty)."""
+
+    normals: np.ndarray
+    dists: np.ndarray
+    children: np.ndarray
+
+
+def hull_data(head: Node, planes: PlaneTable) -> HullData:
+    """The tree as plain arrays (what the BSP writer turns into clip nodes)."""
+    nodes = [n for n in iter_nodes(head) if not n.is_leaf]
+    if not nodes:
+        c = C.SOLID if head.contents in (C.SOLID, C.SKY) else C.EMPTY
+        return HullData(np.array([[0.0, 0.0, 1.0]]), np.zeros(1), np.array([[c, c]]))
+    number = {id(n): i for i, n in enumerate(nodes)}
+    normals = np.array([planes.normal(n.planenum) for n in nodes])
+    dists = np.array([planes.dist(n.planenum) for n in nodes])
+    children = np.empty((len(nodes), 2), dtype=np.int64)
+    for i, n in enumerate(nodes):
+        for k, c in enumerate(n.children):
+            if c.is_leaf:
+                children[i, k] = C.SOLID if c.contents in (C.SOLID, C.SKY) else C.EMPTY
+            else:
+                children[i, k] = number[id(c)]
+    return HullData(normals, dists, children)
+
+
+# Hulls are built in worker processes (forked, so they share the brushes without copying)
+# while the main process builds the drawing hull.
+_JOB: tuple | None = None
+
+
+def _hull_job(hull: int) -> list[HullData]:
+    brushset, entities = _JOB
+    out = []
+    for mi, brushes in enumerate(brushset.models):
+        head = build_hull(brushes, brushset.planes, hull, entities if mi == 0 else None)
+        out.append(hull_data(head, brushset.planes))
+    return out
+
+
+class HullBuilder:
+    """Builds hulls 1 and 2 of every model, in two worker processes when the platform can
+    fork, else in this process when `result()` is asked for."""
+
+    def __init__(self, brushset, entities) -> None:
+        global _JOB
+        _JOB = (brushset, entities)
+        self._futures = None
+        self._pool = None
+        try:
+            ctx = multiprocessing.get_context("fork")
+            self._pool = ProcessPoolExecutor(max_workers=2, mp_context=ctx)
+            self._futures = [self._pool.submit(_hull_job, h) for h in (1, 2)]
+        except (ValueError, OSError):
+            self._pool = None
+
+    def result(self) -> list[tuple[HullData, HullData]]:
+        """(hull 1, hull 2) of each model."""
+        global _JOB
+        try:
+            if self._futures is not None:
+                h1, h2 = (f.result() for f in self._futures)
+            else:
+                h1, h2 = _hull_job(1), _hull_job(2)
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown()
+            _JOB = None
+        return list(zip(h1, h2))
+
+    def cancel(self) -> None:
+        if self._pool is not None:
+            for f in self._futures or ():
+                f.cancel()
+            self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+def hull_contents(head: Node, planes: PlaneTable, point) -> int:
+    """What a hull's tree holds at a point (solid or empty), as the engine would test it."""
+    node = head
+    p = np.asarray(point, dtype=np.float64)
+    while not node.is_leaf:
+        d = float(planes.normal(node.planenum) @ p) - planes.dist(node.planenum)
+        node = node.children[0] if d >= 0 else node.children[1]
+    return C.SOLID if node.contents in (C.SOLID, C.SKY) else C.EMPTY
