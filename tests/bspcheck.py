@@ -64,3 +64,22 @@ def max_plane_distance(bsp: Bsp) -> float:
         d = np.abs(pts @ normals[pn] - dists[pn])
         worst = max(worst, float(d.max()))
     return worst
+
+
+def hull_point_contents(bsp: Bsp, hull: int, point, model: int = 0) -> int:
+    """What the engine finds at a point in hull 0 (nodes) or hull 1/2 (clip nodes)."""
+    p = np.asarray(point, dtype=np.float64)
+    num = int(bsp.models[model]["headnode"][hull])
+    if hull == 0:
+        while num >= 0:
+            node = bsp.nodes[num]
+            pl = bsp.planes[node["planenum"]]
+            d = float(pl["normal"].astype(np.float64) @ p - pl["dist"])
+            num = int(node["children"][0] if d >= 0 else node["children"][1])
+        return int(bsp.leaves[-(num + 1)]["contents"])
+    while num >= 0:
+        cn = bsp.clipnodes[num]
+        pl = bsp.planes[cn["planenum"]]
+        d = float(pl["normal"].astype(np.float64) @ p - pl["dist"])
+        num = int(cn["children"][0] if d >= 0 else cn["children"][1])
+    return num

@@ -284,9 +284,8 @@ CORPUS_LEVELS = ["d1_q1_sunlight", "d2_testshadows", "d3_house", "d4_office", "d
 
 @needs_corpus
 @pytest.mark.parametrize("name", CORPUS_LEVELS)
-def test_corpus_level_compiles(name, tmp_path):
-    r = compile_map(CORPUS / f"{name}.map", wadpath=[CORPUS / "wads"],
-                    output=tmp_path / f"{name}.bsp")
+def test_corpus_level_compiles(name, compiled_corpus):
+    r = compiled_corpus(name)
     bsp = bspfile.read_bsp(r.bsp_path)
     check_indices(bsp)
     assert max_plane_distance(bsp) < 0.1
@@ -299,9 +298,8 @@ def test_corpus_level_compiles(name, tmp_path):
 
 @needs_corpus
 @pytest.mark.parametrize("name", ["d3_house", "d4_office"])
-def test_close_to_reference(name, tmp_path):
-    r = compile_map(CORPUS / f"{name}.map", wadpath=[CORPUS / "wads"],
-                    output=tmp_path / f"{name}.bsp")
+def test_close_to_reference(name, compiled_corpus):
+    r = compiled_corpus(name)
     ours = bspfile.read_bsp(r.bsp_path)
     ref = bspfile.read_bsp(CORPUS / "reference_bsp" / f"{name}.bsp")
     assert abs(len(ours.leaves) - len(ref.leaves)) <= 0.3 * len(ref.leaves)
