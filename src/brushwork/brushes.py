@@ -36,32 +36,20 @@ class PlaneTable:
         self.dists: list[float] = []
         self.types: list[int] = []
         self._buckets: dict[int, list[int]] = {}
-        self._arr: np.ndarray | None = None
+        self._arr = np.empty((64, 4))  # the same planes as rows (nx, ny, nz, dist)
 
     def __len__(self) -> int:
         return len(self.dists)
 
     @property
     def normal_array(self) -> np.ndarray:
-        self._refresh()
-        return self._arr[:, :3]
+        return self._arr[:len(self.dists), :3]
 
     @property
     def dist_array(self) -> np.ndarray:
-        self._refresh()
-        return self._arr[:, 3]
-
-    def _refresh(self) -> None:
-        if self._arr is None:
-            arr = np.empty((len(self.dists), 4))
-            if self.dists:
-                arr[:, :3] = self.normals
-                arr[:, 3] = self.dists
-            self._arr = arr
+        return self._arr[:len(self.dists), 3]
 
     def normal(self, i: int) -> np.ndarray:
-        if self._arr is None:
-            self._refresh()
         return self._arr[i, :3]
 
     def dist(self, i: int) -> float:
@@ -89,13 +77,17 @@ class PlaneTable:
         pos = (-nx, -ny, -nz, -dist) if flip else (nx, ny, nz, dist)
         neg = (-pos[0], -pos[1], -pos[2], -pos[3])
         base = len(self.dists)
+        if base + 2 > len(self._arr):
+            grown = np.empty((2 * len(self._arr), 4))
+            grown[:base] = self._arr[:base]
+            self._arr = grown
         for n4 in (pos, neg):
             idx = len(self.dists)
             self.normals.append((n4[0] + 0.0, n4[1] + 0.0, n4[2] + 0.0))
             self.dists.append(n4[3] + 0.0)
             self.types.append(ptype)
+            self._arr[idx] = n4
             self._buckets.setdefault(int(math.floor(n4[3])), []).append(idx)
-        self._arr = None
         return base + 1 if flip else base
 
 
@@ -284,22 +276,18 @@ def make_brush(mb: MapBrush, ent_index: int, number: int, planes: PlaneTable,
     if len(mb.faces) < 4:
         reporter.warning(f"{path}:{mb.line}: {where}: fewer than 4 sides, dropped")
         return None
-    normals = np.empty((len(mb.faces), 3))
-    dists = np.empty(len(mb.faces))
-    for i, f in enumerate(mb.faces):
-        p0, p1, p2 = (np.array(p, dtype=np.float64) for p in f.points)
-        n = np.cross(p0 - p1, p2 - p1)
-        length = np.linalg.norm(n)
-        if length < 1e-9:
-            reporter.warning(f"{path}:{f.line}: {where}: side {i} has three points on a line, "
-                             f"dropped the brush")
-            return None
-        n /= length
-        d = float(n @ p1)
-        if origin is not None:
-            d -= float(n @ origin)
-        normals[i] = n
-        dists[i] = d
+    pts = np.array([f.points for f in mb.faces], dtype=np.float64)  # (sides, 3 points, 3)
+    normals = np.cross(pts[:, 0] - pts[:, 1], pts[:, 2] - pts[:, 1])
+    lengths = np.sqrt((normals * normals).sum(axis=1))
+    if (lengths < 1e-9).any():
+        i = int(np.argmax(lengths < 1e-9))
+        reporter.warning(f"{path}:{mb.faces[i].line}: {where}: side {i} has three points on "
+                         f"a line, dropped the brush")
+        return None
+    normals /= lengths[:, None]
+    dists = (normals * pts[:, 1]).sum(axis=1)
+    if origin is not None:
+        dists -= normals @ origin
     points, counts = brush_windings(normals, dists, BRUSH_EPSILON)
     if (counts >= 3).sum() < 4:
         reporter.warning(f"{path}:{mb.line}: {where}: not a closed convex solid, dropped")

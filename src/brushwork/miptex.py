@@ -5,6 +5,8 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, field
 
+import numpy as np
+
 HEADER = struct.Struct("<16sII4I")  # name, width, height, offsets of the four mip levels
 
 
@@ -68,9 +70,7 @@ def make_mips(width: int, height: int, pixels: bytes) -> list[bytes]:
 def stand_in(name: str, width: int = 64, height: int = 64) -> MipTexture:
     """A checkerboard that takes the place of a texture that no wad provides."""
     a, b = 15, 251  # white-ish and magenta-ish in the Quake palette
-    pixels = bytearray(width * height)
-    for y in range(height):
-        for x in range(width):
-            pixels[y * width + x] = a if ((x // 8) + (y // 8)) % 2 == 0 else b
+    y, x = np.mgrid[0:height, 0:width]
+    pixels = np.where(((x // 8) + (y // 8)) % 2 == 0, a, b).astype(np.uint8).tobytes()
     return MipTexture(name=name, width=width, height=height,
-                      mips=make_mips(width, height, bytes(pixels)))
+                      mips=make_mips(width, height, pixels))
