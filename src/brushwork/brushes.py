@@ -147,6 +147,35 @@ class TexInfoTable:
             self.textures.append(tex)
         return idx
 
+    def add_animation_frames(self, texture_set) -> int:
+        """Embed every frame of the animated textures used (`+0name`, `+1name`, ... and the
+        alternate `+aname` ...). Engines refuse a level where a sequence lacks a frame below
+        the highest one, so missing frames get stand-ins. Returns the frames added."""
+        seqs: dict[tuple[str, bool], int] = {}
+        for name in self.names:
+            if len(name) > 2 and name[0] == "+":
+                c = name[1].lower()
+                if c.isdigit():
+                    key, idx = (name[2:].lower(), False), int(c)
+                elif "a" <= c <= "j":
+                    key, idx = (name[2:].lower(), True), ord(c) - ord("a")
+                else:
+                    continue
+                seqs[key] = max(seqs.get(key, -1), idx)
+        added = 0
+        for (base, alt), top in seqs.items():
+            chars = "abcdefghij" if alt else "0123456789"
+            last = top
+            if texture_set is not None:  # frames the wads have beyond the highest one used
+                while last + 1 < 10 and f"+{chars[last + 1]}{base}" in texture_set.textures:
+                    last += 1
+            for i in range(last + 1):
+                name = f"+{chars[i]}{base}"
+                if name not in self._names:
+                    self.texture_index(name, texture_set)
+                    added += 1
+        return added
+
     def find(self, vecs: np.ndarray, miptex: int, flags: int) -> int:
         flat = tuple(round(float(v), 6) + 0.0 for v in vecs.reshape(-1))
         key = (flat, miptex, flags)
@@ -388,6 +417,7 @@ def load_brushes(mapfile: MapFile, texture_set, reporter: Reporter) -> BrushSet:
             models.append(brushes)
             model_entities.append(ei)
             model_origins.append(origin if origin is not None else np.zeros(3))
+    texinfo.add_animation_frames(texture_set)
     reporter.end()
     return BrushSet(planes=planes, texinfo=texinfo, models=models,
                     model_entities=model_entities, model_origins=model_origins,
