@@ -157,6 +157,7 @@ class _Flow:
         self.vis = np.zeros(g.nwords, np.uint64)
         self.depth = 64
         self.ws = K.make_workspace(self.depth, g.nwords)
+        self.stats = np.zeros(8, np.int64)
 
     def base(self, todo: np.ndarray) -> None:
         g = self.g
@@ -167,9 +168,10 @@ class _Flow:
         g = self.g
         done = self.status.copy()  # rows marked done before this copy are complete
         while True:
-            count = K.portal_flow(p, g.normals, g.dists, g.pleaf, g.wpts, g.wstart, g.wcount,
-                                  g.leaf_first, g.leaf_portals, self.mightsee, self.visbits,
-                                  done, self.level, self.onstack, self.vis, *self.ws)
+            count = K.portal_flow(p, g.normals, g.dists, g.origins, g.radii, g.pleaf, g.wpts,
+                                  g.wstart, g.wcount, g.leaf_first, g.leaf_portals, self.mightsee, self.visbits,
+                                  done, self.level, self.onstack, self.vis, *self.ws,
+                                  self.stats)
             if count >= 0:
                 break
             self.depth *= 2

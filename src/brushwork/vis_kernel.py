@@ -5,7 +5,9 @@ normal points into `pleaf[p]`. Leaf sets are rows of uint64 words, bit j of the 
 Windings are stored end to end in `wpts` (`wstart[p]`, `wcount[p]` points each).
 
 Nothing here allocates per winding: a flow keeps its chain of portals on an explicit stack of
-fixed-size winding buffers (`MAXP` points), so a deep chain costs no Python recursion.
+fixed-size winding slots (`MAXP` points) in one array `W`, and plane sets in one array `PL`.
+Helpers take those arrays with a slot index rather than a slice: a slice is a new array
+object, and its reference counting cost more than the geometry in the hot loop.
 """
 
 from __future__ import annotations
@@ -15,121 +17,124 @@ from numba import njit
 
 ON_EPSILON = 0.1
 MAXP = 64     # most points a clipped winding may hold (clipping adds at most one)
-MAXSEP = 96   # separating planes cached per stack frame and direction
+CHANGED = MAXP + 1  # slot of the distance buffer where _clip says whether it cut
+MAXSEP = MAXP  # separating planes per stack frame and direction (one per edge at most)
 
 
 # ---------------------------------------------------------------------------------------
 # leaf bit rows
-@njit(cache=True, inline="always")
-def _test(row, i):
-    return (row[i >> 6] >> np.uint64(i & 63)) & np.uint64(1)
+@njit(cache=True, error_model="numpy")
+def _test(rows, r, i):
+    return (rows[r, i >> 6] >> np.uint64(i & 63)) & np.uint64(1)
 
 
-@njit(cache=True, inline="always")
-def _set(row, i):
-    row[i >> 6] |= np.uint64(1) << np.uint64(i & 63)
+@njit(cache=True, error_model="numpy")
+def _set(rows, r, i):
+    rows[r, i >> 6] |= np.uint64(1) << np.uint64(i & 63)
 
 
 # ---------------------------------------------------------------------------------------
-# windings
-@njit(cache=True)
-def _clip(src, n, nx, ny, nz, dist, dst, d, eps, copy):
-    """Keep the part of winding `src` in front of the plane (points within eps stay).
+# windings: W[slot, i, xyz]; plane sets: PL[set, k, (nx, ny, nz, dist)]
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _clip(W, si, n, nx, ny, nz, dist, di, d, eps, copy):
+    """Keep the part of winding W[si] in front of the plane (points within eps stay), into
+    W[di] (di != si).
 
-    Returns (count, changed); count 0 when nothing is in front. Like the classic vis, a
-    winding lying entirely within eps of the plane is dropped (it cannot be looked through).
+    Returns the count, 0 when nothing is in front; d[CHANGED] tells whether it was cut
+    (`d` also holds the distances). Like the classic vis, a winding lying entirely within
+    eps of the plane is dropped (it cannot be looked through). With `copy` an uncut winding
+    is copied to W[di] too. (One return and no tuple: numba then keeps reference counting
+    out of the loop.)
     """
     nfront = 0
     nback = 0
     for i in range(n):
-        v = src[i, 0] * nx + src[i, 1] * ny + src[i, 2] * nz - dist
+        v = W[si, i, 0] * nx + W[si, i, 1] * ny + W[si, i, 2] * nz - dist
         d[i] = v
         if v > eps:
             nfront += 1
         elif v < -eps:
             nback += 1
+    m = 0
     if nfront == 0:
-        return 0, True
-    if nback == 0:
+        d[CHANGED] = 1.0
+    elif nback == 0 or n >= MAXP:
+        # uncut (or no room to cut: kept whole, which is conservative)
+        d[CHANGED] = 0.0
+        m = n
         if copy:
             for i in range(n):
-                dst[i, 0] = src[i, 0]
-                dst[i, 1] = src[i, 1]
-                dst[i, 2] = src[i, 2]
-        return n, False
-    if n >= MAXP:
-        # no room to split: keep it whole (conservative)
+                W[di, i, 0] = W[si, i, 0]
+                W[di, i, 1] = W[si, i, 1]
+                W[di, i, 2] = W[si, i, 2]
+    else:
+        d[CHANGED] = 1.0
         for i in range(n):
-            dst[i, 0] = src[i, 0]
-            dst[i, 1] = src[i, 1]
-            dst[i, 2] = src[i, 2]
-        return n, False
-    m = 0
-    for i in range(n):
-        si = 1 if d[i] > eps else (-1 if d[i] < -eps else 0)
-        if si >= 0:
-            dst[m, 0] = src[i, 0]
-            dst[m, 1] = src[i, 1]
-            dst[m, 2] = src[i, 2]
+            di_ = d[i]
+            si_ = 1 if di_ > eps else (-1 if di_ < -eps else 0)
+            if si_ >= 0:
+                W[di, m, 0] = W[si, i, 0]
+                W[di, m, 1] = W[si, i, 1]
+                W[di, m, 2] = W[si, i, 2]
+                m += 1
+            if si_ == 0:
+                continue
+            j = i + 1 if i + 1 < n else 0
+            dj = d[j]
+            sj = 1 if dj > eps else (-1 if dj < -eps else 0)
+            if sj == 0 or sj == si_:
+                continue
+            t = di_ / (di_ - dj)
+            for c in range(3):
+                W[di, m, c] = W[si, i, c] + t * (W[si, j, c] - W[si, i, c])
+            # keep axial planes exact
+            if nx == 1.0:
+                W[di, m, 0] = dist
+            elif nx == -1.0:
+                W[di, m, 0] = -dist
+            if ny == 1.0:
+                W[di, m, 1] = dist
+            elif ny == -1.0:
+                W[di, m, 1] = -dist
+            if nz == 1.0:
+                W[di, m, 2] = dist
+            elif nz == -1.0:
+                W[di, m, 2] = -dist
             m += 1
-        if si == 0:
-            continue
-        j = i + 1 if i + 1 < n else 0
-        sj = 1 if d[j] > eps else (-1 if d[j] < -eps else 0)
-        if sj == 0 or sj == si:
-            continue
-        t = d[i] / (d[i] - d[j])
-        dst[m, 0] = src[i, 0] + t * (src[j, 0] - src[i, 0])
-        dst[m, 1] = src[i, 1] + t * (src[j, 1] - src[i, 1])
-        dst[m, 2] = src[i, 2] + t * (src[j, 2] - src[i, 2])
-        # keep axial planes exact
-        if nx == 1.0:
-            dst[m, 0] = dist
-        elif nx == -1.0:
-            dst[m, 0] = -dist
-        if ny == 1.0:
-            dst[m, 1] = dist
-        elif ny == -1.0:
-            dst[m, 1] = -dist
-        if nz == 1.0:
-            dst[m, 2] = dist
-        elif nz == -1.0:
-            dst[m, 2] = -dist
-        m += 1
-    return m, True
-
-
-@njit(cache=True)
-def _clip_inplace(w, n, nx, ny, nz, dist, tmp, d, eps):
-    """Clip winding buffer `w` in place; returns the new count (0: nothing left)."""
-    m, changed = _clip(w, n, nx, ny, nz, dist, tmp, d, eps, False)
-    if m == 0:
-        return 0
-    if changed:
-        for i in range(m):
-            w[i, 0] = tmp[i, 0]
-            w[i, 1] = tmp[i, 1]
-            w[i, 2] = tmp[i, 2]
     return m
 
 
-@njit(cache=True)
-def _separators(source, ns, pas, npas, flip, out, cap, eps):
-    """Planes through an edge of `source` and a vertex of `pas` with `source` behind and
-    `pas` in front (the antipenumbra's sides); with `flip` each plane is turned around.
-    Anything seen from `source` through `pas` lies in front of every plane (behind, with
-    flip when the roles are swapped by the caller). Returns the count, or -1 when more
-    than `cap` were found (the caller then works without a cache)."""
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _clip_inplace(W, wi, n, nx, ny, nz, dist, ti, d, eps):
+    """Clip winding W[wi] in place (W[ti] is scratch); returns the new count."""
+    m = _clip(W, wi, n, nx, ny, nz, dist, ti, d, eps, False)
+    if m > 0 and d[CHANGED] != 0.0:
+        for i in range(m):
+            W[wi, i, 0] = W[ti, i, 0]
+            W[wi, i, 1] = W[ti, i, 1]
+            W[wi, i, 2] = W[ti, i, 2]
+    return m
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _separators(W, si, ns, pi, npas, flip, PL, k, eps):
+    """Into PL[k]: the planes through an edge of W[si] (the source) and a vertex of W[pi]
+    (the pass) with the source behind and the pass in front: the sides of the
+    antipenumbra. Whatever is seen from the source through the pass lies in front of all
+    of them. With `flip` each plane is turned round (for the pass -> source order).
+    Returns the count (at most one plane per source edge)."""
     count = 0
     for i in range(ns):
         l = i + 1 if i + 1 < ns else 0
-        v1x = source[l, 0] - source[i, 0]
-        v1y = source[l, 1] - source[i, 1]
-        v1z = source[l, 2] - source[i, 2]
+        ax, ay, az = W[si, i, 0], W[si, i, 1], W[si, i, 2]
+        v1x = W[si, l, 0] - ax
+        v1y = W[si, l, 1] - ay
+        v1z = W[si, l, 2] - az
         for j in range(npas):
-            v2x = pas[j, 0] - source[i, 0]
-            v2y = pas[j, 1] - source[i, 1]
-            v2z = pas[j, 2] - source[i, 2]
+            qx, qy, qz = W[pi, j, 0], W[pi, j, 1], W[pi, j, 2]
+            v2x = qx - ax
+            v2y = qy - ay
+            v2z = qz - az
             nx = v1y * v2z - v1z * v2y
             ny = v1z * v2x - v1x * v2z
             nz = v1x * v2y - v1y * v2x
@@ -140,35 +145,33 @@ def _separators(source, ns, pas, npas, flip, out, cap, eps):
             nx *= length
             ny *= length
             nz *= length
-            dist = pas[j, 0] * nx + pas[j, 1] * ny + pas[j, 2] * nz
+            dist = qx * nx + qy * ny + qz * nz
             # which side is the source on?
-            fliptest = False
-            found = False
-            for k in range(ns):
-                if k == i or k == l:
+            side = 0
+            for m in range(ns):
+                if m == i or m == l:
                     continue
-                dd = source[k, 0] * nx + source[k, 1] * ny + source[k, 2] * nz - dist
+                dd = W[si, m, 0] * nx + W[si, m, 1] * ny + W[si, m, 2] * nz - dist
                 if dd < -eps:
-                    found = True
+                    side = -1
                     break
                 if dd > eps:
-                    fliptest = True
-                    found = True
+                    side = 1
                     break
-            if not found:
-                continue  # plane of the source itself
-            if fliptest:
+            if side == 0:
+                continue  # the source's own plane
+            if side == 1:
                 nx = -nx
                 ny = -ny
                 nz = -nz
                 dist = -dist
-            # every pass point must be in front (or on)
+            # every pass point must be in front (or on), one at least in front
             nfront = 0
             ok = True
-            for k in range(npas):
-                if k == j:
+            for m in range(npas):
+                if m == j:
                     continue
-                dd = pas[k, 0] * nx + pas[k, 1] * ny + pas[k, 2] * nz - dist
+                dd = W[pi, m, 0] * nx + W[pi, m, 1] * ny + W[pi, m, 2] * nz - dist
                 if dd < -eps:
                     ok = False
                     break
@@ -181,40 +184,36 @@ def _separators(source, ns, pas, npas, flip, out, cap, eps):
                 ny = -ny
                 nz = -nz
                 dist = -dist
-            if count >= cap:
-                return -1
-            out[count, 0] = nx
-            out[count, 1] = ny
-            out[count, 2] = nz
-            out[count, 3] = dist
+            PL[k, count, 0] = nx
+            PL[k, count, 1] = ny
+            PL[k, count, 2] = nz
+            PL[k, count, 3] = dist
             count += 1
+            break  # an edge has one such plane: the first pass vertex that makes it will do
     return count
 
 
-@njit(cache=True)
-def _clip_by_planes(w, n, planes, count, tmp, d, eps):
-    for k in range(count):
-        n = _clip_inplace(w, n, planes[k, 0], planes[k, 1], planes[k, 2], planes[k, 3], tmp, d,
-                          eps)
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _clip_by_planes(W, wi, n, PL, k, count, cx, cy, cz, r, ti, d, eps):
+    """Clip W[wi] by each plane of PL[k] in turn; (cx, cy, cz, r) is a sphere around it,
+    which settles most planes without looking at the points."""
+    for c in range(count):
+        nx, ny, nz, dist = PL[k, c, 0], PL[k, c, 1], PL[k, c, 2], PL[k, c, 3]
+        dc = cx * nx + cy * ny + cz * nz - dist
+        if dc - r >= -eps:
+            continue          # wholly in front (or on)
+        if dc + r <= eps:
+            n = 0             # nothing in front
+        else:
+            n = _clip_inplace(W, wi, n, nx, ny, nz, dist, ti, d, eps)
         if n == 0:
-            return 0
+            break
     return n
-
-
-@njit(cache=True)
-def _clip_to_separators(source, ns, pas, npas, target, nt, flip, planes, tmp, d, eps):
-    """Clip `target` by the separating planes of (source, pas) without caching them."""
-    cap = planes.shape[0]
-    c = _separators(source, ns, pas, npas, flip, planes, cap, eps)
-    if c >= 0:
-        return _clip_by_planes(target, nt, planes, c, tmp, d, eps)
-    # too many planes for the buffer: generate and clip in slices (rare)
-    return nt
 
 
 # ---------------------------------------------------------------------------------------
 # fast vis: which portals can each portal possibly see
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _winding_front(wpts, a, n, nx, ny, nz, dist, eps):
     """Does any point of the winding lie in front of the plane by more than eps?"""
     for i in range(a, a + n):
@@ -223,7 +222,7 @@ def _winding_front(wpts, a, n, nx, ny, nz, dist, eps):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def base_vis(todo, normals, dists, origins, radii, pleaf, wpts, wstart, wcount, leaf_first,
              leaf_portals, mightsee):
     """For each portal in `todo`, flood from its leaf through every portal that lies at least
@@ -257,13 +256,12 @@ def base_vis(todo, normals, dists, origins, radii, pleaf, wpts, wstart, wcount, 
                                                      -qz, -qd, eps):
                 continue
             front[q] = 1
-        row = mightsee[p]
-        for w in range(row.shape[0]):
-            row[w] = 0
+        for w in range(mightsee.shape[1]):
+            mightsee[p, w] = 0
         top = 0
         stack[top] = pleaf[p]
         top += 1
-        _set(row, pleaf[p])
+        _set(mightsee, p, pleaf[p])
         while top > 0:
             top -= 1
             leaf = stack[top]
@@ -272,9 +270,9 @@ def base_vis(todo, normals, dists, origins, radii, pleaf, wpts, wstart, wcount, 
                 if front[q] == 0:
                     continue
                 nl = pleaf[q]
-                if _test(row, nl):
+                if _test(mightsee, p, nl):
                     continue
-                _set(row, nl)
+                _set(mightsee, p, nl)
                 stack[top] = nl
                 top += 1
 
@@ -282,64 +280,66 @@ def base_vis(todo, normals, dists, origins, radii, pleaf, wpts, wstart, wcount, 
 # ---------------------------------------------------------------------------------------
 # full vis: flow through chains of portals, clipped by the antipenumbra
 def make_workspace(depth: int, nwords: int) -> tuple:
-    """Stack buffers for `portal_flow`; grow `depth` when it reports an overflow."""
-    return (np.empty((depth, MAXP, 3)), np.zeros(depth, np.int64),   # source windings
-            np.empty((depth, MAXP, 3)), np.zeros(depth, np.int64),   # pass windings
-            np.empty((depth, 4)),                                    # portal planes
-            np.empty((depth, nwords), np.uint64),                    # might-see rows
-            np.zeros(depth, np.int64), np.zeros(depth, np.int64),    # leaf, next portal
-            np.empty((depth, 2, MAXSEP, 4)), np.zeros((depth, 2), np.int64),  # separators
-            np.empty((4, MAXP + 1, 3)), np.empty((MAXSEP * 4, 4)),   # scratch
-            np.empty(MAXP + 2))
+    """Stack buffers for `portal_flow`; grow `depth` when it reports an overflow.
+    Winding slots: 0..depth-1 sources, depth..2*depth-1 passes, then 4 scratch slots.
+    Plane sets: 2 per frame (cached separators), then 1 scratch set."""
+    return (np.empty((2 * depth + 4, MAXP + 1, 3)), np.zeros(depth, np.int64),
+            np.zeros(depth, np.int64), np.empty((depth, 4)),
+            np.empty((depth, nwords), np.uint64), np.zeros(depth, np.int64),
+            np.zeros(depth, np.int64), np.empty((2 * depth + 1, MAXSEP + 1, 4)),
+            np.zeros((depth, 2), np.int64), np.empty(MAXP + 2))
 
 
-@njit(cache=True)
-def portal_flow(src, normals, dists, pleaf, wpts, wstart, wcount, leaf_first, leaf_portals,
-                mightsee, visbits, done, level, onstack, vis,
-                fsrc, fns, fpass, fnp, fplane, fmight, fleaf, fit, fsep, fnsep, scratch,
-                planes, dbuf):
+@njit(cache=True, error_model="numpy", _nrt=False)
+def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount, leaf_first,
+                leaf_portals, mightsee, visbits, done, level, onstack, vis,
+                W, fns, fnp, fplane, fmight, fleaf, fit, PL, fnsep, d, stats):
     """The leaves seen through portal `src`, into `vis` (zeroed here). Returns the number of
     leaves, or -1 when the chain got deeper than the workspace (grow it and call again).
 
     `done[q]` marks portals whose `visbits` row is final: their row bounds what a chain
     through them can add, otherwise their `mightsee` row does. `level` 2 clips each next
     portal by the separating planes in both directions; 3 and 4 also clip the source by
-    them (tighter, slower)."""
+    them (tighter, fewer chains)."""
     eps = ON_EPSILON
     nwords = vis.shape[0]
     depth = fns.shape[0]
+    PASS = depth             # slot of frame k's pass winding: PASS + k
+    TGT = 2 * depth          # scratch slots
+    TSRC = TGT + 1
+    TMP = TGT + 2
+    SCR = 2 * depth          # scratch plane set
     for w in range(nwords):
         vis[w] = 0
     # frame 0: the source portal
     a = wstart[src]
     n0 = min(wcount[src], MAXP)
     for i in range(n0):
-        fsrc[0, i, 0] = wpts[a + i, 0]
-        fsrc[0, i, 1] = wpts[a + i, 1]
-        fsrc[0, i, 2] = wpts[a + i, 2]
+        W[0, i, 0] = wpts[a + i, 0]
+        W[0, i, 1] = wpts[a + i, 1]
+        W[0, i, 2] = wpts[a + i, 2]
     fns[0] = n0
     fnp[0] = 0
-    fplane[0, 0] = normals[src, 0]
-    fplane[0, 1] = normals[src, 1]
-    fplane[0, 2] = normals[src, 2]
-    fplane[0, 3] = dists[src]
+    s0x, s0y, s0z, s0d = normals[src, 0], normals[src, 1], normals[src, 2], dists[src]
+    fplane[0, 0] = s0x
+    fplane[0, 1] = s0y
+    fplane[0, 2] = s0z
+    fplane[0, 3] = s0d
     for w in range(nwords):
         fmight[0, w] = mightsee[src, w]
-    s0x, s0y, s0z, s0d = fplane[0, 0], fplane[0, 1], fplane[0, 2], fplane[0, 3]
+    # a sphere around the source (and every clipped piece of it)
+    scx, scy, scz, sr = origins[src, 0], origins[src, 1], origins[src, 2], radii[src]
     count = 0
     # frame 1: the leaf behind the source portal
     k = 1
-    fleaf[1] = pleaf[src]
-    fit[1] = leaf_first[pleaf[src]]
-    fnsep[1, 0] = -1
-    fnsep[1, 1] = -1
-    onstack[pleaf[src]] = 1
-    _set(vis, pleaf[src])
+    first = pleaf[src]
+    fleaf[1] = first
+    fit[1] = leaf_first[first]
+    onstack[first] = 1
+    vis[first >> 6] |= np.uint64(1) << np.uint64(first & 63)
+    fnsep[0, 0] = -1
+    fnsep[0, 1] = -1
     count += 1
-    tgt = scratch[0]
-    tsrc = scratch[1]
-    tmp = scratch[2]
-    d = dbuf
     overflow = False
     while k > 0:
         leaf = fleaf[k]
@@ -351,7 +351,9 @@ def portal_flow(src, normals, dists, pleaf, wpts, wstart, wcount, leaf_first, le
         fit[k] += 1
         prev = k - 1
         nl = pleaf[p]
-        if _test(fmight[prev], nl) == 0:
+        word = nl >> 6
+        bit = np.uint64(1) << np.uint64(nl & 63)
+        if fmight[prev, word] & bit == 0:
             continue
         if onstack[nl]:
             continue
@@ -367,61 +369,93 @@ def portal_flow(src, normals, dists, pleaf, wpts, wstart, wcount, leaf_first, le
                 m = fmight[prev, w] & mightsee[p, w]
                 fmight[k, w] = m
                 more |= m & ~vis[w]
-        if more == 0 and _test(vis, nl):
+        if more == 0 and vis[word] & bit != 0:
             continue
         px, py, pz, pd = normals[p, 0], normals[p, 1], normals[p, 2], dists[p]
+        # a line cannot go out through the plane it came in by, turned round
+        if (abs(px + fplane[prev, 0]) < 1e-6 and abs(py + fplane[prev, 1]) < 1e-6
+                and abs(pz + fplane[prev, 2]) < 1e-6):
+            continue
+        stats[0] += 1
+        tcx, tcy, tcz, tr = origins[p, 0], origins[p, 1], origins[p, 2], radii[p]
         # the pass candidate: p's winding, in front of the source portal's plane
-        nt, _ = _clip(wpts[wstart[p]:wstart[p] + wcount[p]], min(wcount[p], MAXP),
-                      s0x, s0y, s0z, s0d, tgt, d, eps, True)
-        if nt == 0:
+        dc = tcx * s0x + tcy * s0y + tcz * s0z - s0d
+        if dc + tr <= eps:
             continue
-        # the source, behind p
-        ns, src_changed = _clip(fsrc[prev], fns[prev], -px, -py, -pz, -pd, tsrc, d, eps, True)
-        if ns == 0:
-            continue
-        if fnp[prev] > 0:
-            nt = _clip_inplace(tgt, nt, fplane[prev, 0], fplane[prev, 1], fplane[prev, 2],
-                               fplane[prev, 3], tmp, d, eps)
+        a = wstart[p]
+        nt = min(wcount[p], MAXP)
+        for i in range(nt):
+            W[TGT, i, 0] = wpts[a + i, 0]
+            W[TGT, i, 1] = wpts[a + i, 1]
+            W[TGT, i, 2] = wpts[a + i, 2]
+        if dc - tr < -eps:
+            nt = _clip_inplace(W, TGT, nt, s0x, s0y, s0z, s0d, TMP, d, eps)
             if nt == 0:
                 continue
-            ppass = fpass[prev]
+        # the source, behind p
+        dc = scx * px + scy * py + scz * pz - pd
+        if dc - sr >= -eps:
+            continue
+        if dc + sr <= eps:
+            ns = fns[prev]
+            for i in range(ns):
+                W[TSRC, i, 0] = W[prev, i, 0]
+                W[TSRC, i, 1] = W[prev, i, 1]
+                W[TSRC, i, 2] = W[prev, i, 2]
+            src_changed = False
+        else:
+            ns = _clip(W, prev, fns[prev], -px, -py, -pz, -pd, TSRC, d, eps, True)
+            src_changed = d[CHANGED] != 0.0
+            if ns == 0:
+                continue
+        if fnp[prev] > 0:
+            # in front of the pass portal
+            qx, qy, qz, qd = fplane[prev, 0], fplane[prev, 1], fplane[prev, 2], fplane[prev, 3]
+            dc = tcx * qx + tcy * qy + tcz * qz - qd
+            if dc + tr <= eps:
+                continue
+            if dc - tr < -eps:
+                nt = _clip_inplace(W, TGT, nt, qx, qy, qz, qd, TMP, d, eps)
+                if nt == 0:
+                    continue
+            ppass = PASS + prev
             npass = fnp[prev]
+            # inside the antipenumbra of source and pass, both ways round
             for direction in range(2):
-                if not src_changed:
-                    c = fnsep[prev, direction]
-                    if c == -1:
-                        if direction == 0:
-                            c = _separators(fsrc[prev], fns[prev], ppass, npass, False,
-                                            fsep[prev, 0], MAXSEP, eps)
-                        else:
-                            c = _separators(ppass, npass, fsrc[prev], fns[prev], True,
-                                            fsep[prev, 1], MAXSEP, eps)
-                        if c < 0:
-                            c = -2
-                        fnsep[prev, direction] = c
-                    if c >= 0:
-                        nt = _clip_by_planes(tgt, nt, fsep[prev, direction], c, tmp, d, eps)
-                        if nt == 0:
-                            break
-                        continue
-                if direction == 0:
-                    nt = _clip_to_separators(tsrc, ns, ppass, npass, tgt, nt, False, planes,
-                                             tmp, d, eps)
+                if src_changed:
+                    stats[3] += 1
+                    if direction == 0:
+                        c = _separators(W, TSRC, ns, ppass, npass, False, PL, SCR, eps)
+                    else:
+                        c = _separators(W, ppass, npass, TSRC, ns, True, PL, SCR, eps)
+                    nt = _clip_by_planes(W, TGT, nt, PL, SCR, c, tcx, tcy, tcz, tr, TMP, d,
+                                         eps)
                 else:
-                    nt = _clip_to_separators(ppass, npass, tsrc, ns, tgt, nt, True, planes,
-                                             tmp, d, eps)
+                    c = fnsep[prev, direction]
+                    if c < 0:
+                        stats[2] += 1
+                        if direction == 0:
+                            c = _separators(W, prev, fns[prev], ppass, npass, False, PL,
+                                            2 * prev, eps)
+                        else:
+                            c = _separators(W, ppass, npass, prev, fns[prev], True, PL,
+                                            2 * prev + 1, eps)
+                        fnsep[prev, direction] = c
+                    nt = _clip_by_planes(W, TGT, nt, PL, 2 * prev + direction, c, tcx, tcy,
+                                         tcz, tr, TMP, d, eps)
                 if nt == 0:
                     break
             if nt == 0:
                 continue
+            # and the source: only the part that can see the target through the pass
             if level > 2:
-                ns = _clip_to_separators(tgt, nt, ppass, npass, tsrc, ns, False, planes, tmp,
-                                         d, eps)
+                c = _separators(W, TGT, nt, ppass, npass, False, PL, SCR, eps)
+                ns = _clip_by_planes(W, TSRC, ns, PL, SCR, c, scx, scy, scz, sr, TMP, d, eps)
                 if ns == 0:
                     continue
             if level > 3:
-                ns = _clip_to_separators(ppass, npass, tgt, nt, tsrc, ns, True, planes, tmp,
-                                         d, eps)
+                c = _separators(W, ppass, npass, TGT, nt, True, PL, SCR, eps)
+                ns = _clip_by_planes(W, TSRC, ns, PL, SCR, c, scx, scy, scz, sr, TMP, d, eps)
                 if ns == 0:
                     continue
         # flow on through p
@@ -429,27 +463,28 @@ def portal_flow(src, normals, dists, pleaf, wpts, wstart, wcount, leaf_first, le
             overflow = True
             break
         for i in range(nt):
-            fpass[k, i, 0] = tgt[i, 0]
-            fpass[k, i, 1] = tgt[i, 1]
-            fpass[k, i, 2] = tgt[i, 2]
+            W[PASS + k, i, 0] = W[TGT, i, 0]
+            W[PASS + k, i, 1] = W[TGT, i, 1]
+            W[PASS + k, i, 2] = W[TGT, i, 2]
         fnp[k] = nt
         for i in range(ns):
-            fsrc[k, i, 0] = tsrc[i, 0]
-            fsrc[k, i, 1] = tsrc[i, 1]
-            fsrc[k, i, 2] = tsrc[i, 2]
+            W[k, i, 0] = W[TSRC, i, 0]
+            W[k, i, 1] = W[TSRC, i, 1]
+            W[k, i, 2] = W[TSRC, i, 2]
         fns[k] = ns
         fplane[k, 0] = px
         fplane[k, 1] = py
         fplane[k, 2] = pz
         fplane[k, 3] = pd
-        if _test(vis, nl) == 0:
-            _set(vis, nl)
+        fnsep[k, 0] = -1   # this frame's source and pass changed: its separators too
+        fnsep[k, 1] = -1
+        if vis[word] & bit == 0:
+            vis[word] |= bit
             count += 1
+        stats[1] += 1
         k += 1
         fleaf[k] = nl
         fit[k] = leaf_first[nl]
-        fnsep[k, 0] = -1
-        fnsep[k, 1] = -1
         onstack[nl] = 1
     if overflow:
         for i in range(1, k + 1):
@@ -460,7 +495,7 @@ def portal_flow(src, normals, dists, pleaf, wpts, wstart, wcount, leaf_first, le
 
 # ---------------------------------------------------------------------------------------
 # Quake's run-length compression of PVS rows
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def compress_rows(rows, out, offsets):
     """Compress each row of bytes (zero bytes as 0 + count up to 255) end to end into `out`;
     `offsets[i]` = start of row i, `offsets[-1]` = total length."""
@@ -486,7 +521,7 @@ def compress_rows(rows, out, offsets):
     return pos
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def decompress_into(data, offset, out):
     """Expand one compressed row starting at `offset` into `out` (bytes). Returns the end
     position, or -1 when the data ends early."""
