@@ -46,12 +46,14 @@ class QtReporter(Reporter):
         self.stage = ""
         self._total = 0
         self._done = 0
+        self._shown_full = False
         self._last_emit = 0.0
 
     def begin(self, step: str, total: int | None = None) -> None:
         super().begin(step, total)
         self._total = int(total) if total else 0
         self._done = 0
+        self._shown_full = False
         self._last_emit = time.perf_counter()
         self.signals.stepBegun.emit(self.stage, step, self._total if total else -1)
 
@@ -59,11 +61,14 @@ class QtReporter(Reporter):
         super().advance(n)
         self._done += int(n)
         now = time.perf_counter()
-        if now - self._last_emit >= PROGRESS_INTERVAL or (self._total and
-                                                            self._done >= self._total):
+        # steps may advance past their total (the tree counts nodes against brushes): the
+        # bar shows it full once, then only as often as any other step
+        full = bool(self._total) and self._done >= self._total and not self._shown_full
+        if full or now - self._last_emit >= PROGRESS_INTERVAL:
             self._last_emit = now
-            self.signals.progress.emit(self.stage, min(self._done, self._total or self._done),
-                                       self._total)
+            self._shown_full = self._shown_full or full
+            done = min(self._done, self._total) if self._total else self._done
+            self.signals.progress.emit(self.stage, done, self._total)
 
     def end(self) -> None:
         step, t0 = self._step, self._t0
