@@ -395,3 +395,18 @@ def test_reference_level_tree_opens_lazily(qtbot, win):
 
 def test_window_thread_is_the_main_thread(win):
     assert win.thread() is QThread.currentThread()
+
+
+def test_reporter_throttles_progress(qtbot):
+    from brushwork.gui.worker import QtReporter
+
+    r = QtReporter()
+    r.stage = "bsp"
+    got = []
+    r.signals.progress.connect(lambda *a: got.append(a))
+    r.begin("tree", 10)
+    for _ in range(5000):   # far past its total, as the tree step counts nodes
+        r.advance()
+    r.end()
+    assert ("bsp", 10, 10) in got and len(got) < 20
+    assert all(done <= total for _, done, total in got)
