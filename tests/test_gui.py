@@ -276,6 +276,7 @@ def test_cancel_between_stages_leaves_no_output(qtbot, win, rooms):
     assert win.stage_rows["vis"].status.text() == "cancelled"
     assert "compile cancelled; removed or put back: rooms.bsp, rooms.prt" in win.log_text()
     assert win.compile_button.isEnabled() and not win.view_button.isEnabled()
+    assert list(top_items(win)) == ["Entities"]   # the cancelled run's tree is gone too
 
 
 def test_cancel_button_stops_a_running_stage(qtbot, win, rooms):

@@ -451,11 +451,16 @@ class MainWindow(QMainWindow):
             self._item(root, text, ("entity", i), lazy=n > 0)
         root.setExpanded(True)
 
-    def _fill_bsp(self, tree: BspTree) -> None:
+    def _drop_bsp(self) -> None:
         for i in range(self.tree.topLevelItemCount()):
             if self.payload(self.tree.topLevelItem(i)) == ("bsp",):
                 self.tree.takeTopLevelItem(i)
                 break
+        self.bsp_tree = None
+        self._show_details(self.tree.currentItem())
+
+    def _fill_bsp(self, tree: BspTree) -> None:
+        self._drop_bsp()
         self.bsp_tree = tree
         b = tree.bsp
         root = self._item(self.tree, f"BSP tree ({len(b.nodes)} nodes, {len(b.leaves)} leaves, "
@@ -563,6 +568,7 @@ class MainWindow(QMainWindow):
             self.stage_rows["vis"].skip()
         if opts.nolight:
             self.stage_rows["light"].skip()
+        self._drop_bsp()   # the last compile's tree: this one brings its own
         self.log.clear()
         self._append_log("info", f"compiling {self.map_path.name}")
         self.leak_bsp = None
@@ -676,8 +682,7 @@ class MainWindow(QMainWindow):
             self._append_log("warning", f"compile cancelled; removed or put back: {removed}")
             self.preview.setText("cancelled")
             self.statusBar().showMessage("cancelled", 5000)
-            if self.bsp_tree is not None and not (self._bsp_path() or Path()).is_file():
-                self.bsp_tree = None
+            self._drop_bsp()   # it showed the cancelled run's tree, which is gone
         elif outcome.status == "failed":
             self.preview.setText("the compile failed: see the log")
             self.statusBar().showMessage("failed", 5000)
