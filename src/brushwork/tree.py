@@ -20,7 +20,7 @@ from brushwork.brushes import Brush, PlaneTable
 from brushwork.progress import Reporter
 from brushwork.winding import base_winding, clip_winding, split_winding
 
-SPLIT_EPSILON = 0.1     # a brush piece this close to a plane is on it, not split by it
+SPLIT_EPSILON = 0.01    # a brush piece this close to a plane is on it, not split by it
 WINDING_EPSILON = 0.001
 MAX_NODE_SIZE = 1024.0  # larger nodes are split at an axial plane near their middle
 MAX_CANDIDATES = 256    # planes scored at one node
@@ -145,9 +145,11 @@ def split_fragment(frag: Fragment, pn: int, planes: PlaneTable,
             bw.append(b)
             bs.append(s)
             bo.append(o or (p >> 1) == pair)
-    if len(fw) < 3 or dmax < 0.5:
+    # Thin pieces are kept: a sliver of solid dropped here would leave a sheet of empty
+    # space between two brushes, and the flood would find a leak through it.
+    if len(fw) < 3:
         return None, frag.marked(pair)
-    if len(bw) < 3 or -dmin < 0.5:
+    if len(bw) < 3:
         return frag.marked(pair), None
     # the cut: the back piece's new side faces along the plane, the front piece's against it
     fp.append(pn ^ 1)
