@@ -203,3 +203,157 @@ def test_command_line(tmp_path, capsys):
     path.with_suffix(".prt").unlink()
     assert main(["vis", str(path)]) == 2
     assert "no portal file" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------
+# levels compiled by the bsp stage
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def _compiled(tmp_path: Path, name: str) -> Path:
+    from brushwork.qbsp import compile_map
+
+    src = tmp_path / f"{name}.map"
+    src.write_text((DATA / f"{name}.map").read_text())
+    result = compile_map(src)
+    assert not result.leaked and result.prt_path is not None
+    return result.bsp_path
+
+
+def _leaf_pvs(bsp: Bsp) -> np.ndarray:
+    n = int(bsp.models[0]["visleafs"])
+    return np.array([decompress_row(bsp.visibility, int(bsp.leaves["visofs"][i + 1]), n)
+                     for i in range(n)])
+
+
+@pytest.mark.parametrize("fast", [False, True])
+def test_rooms_at_the_ends_of_a_straight_corridor_see_each_other(tmp_path, fast):
+    from brushwork.bsptrace import point_leaf
+
+    path = _compiled(tmp_path, "vis_straight")
+    vis_bsp(path, fast=fast, threads=1)
+    bsp = read_bsp(path)
+    a, b = point_leaf(bsp, (128, 128, 64)), point_leaf(bsp, (896, 128, 64))
+    pvs = _leaf_pvs(bsp)
+    assert pvs[a - 1, b - 1] and pvs[b - 1, a - 1]
+
+
+def test_rooms_at_the_ends_of_an_l_shaped_corridor_do_not(tmp_path):
+    from brushwork.bsptrace import point_leaf
+
+    path = _compiled(tmp_path, "vis_lshape")
+    result = vis_bsp(path, threads=1)
+    bsp = read_bsp(path)
+    a, b = point_leaf(bsp, (128, 128, 64)), point_leaf(bsp, (896, 896, 64))
+    corner = point_leaf(bsp, (864, 128, 64))
+    pvs = _leaf_pvs(bsp)
+    assert not pvs[a - 1, b - 1] and not pvs[b - 1, a - 1]
+    # each room sees the bend of the corridor
+    assert pvs[a - 1, corner - 1] and pvs[b - 1, corner - 1]
+    assert result.average_full < result.average_fast
+
+
+# ---------------------------------------------------------------------------------------
+# real levels: conservative (lines of sight are always in the PVS) and readable elsewhere
+def _segments_check(bsp: Bsp, pvs: np.ndarray, tries: int, seed: int) -> tuple[int, int, list]:
+    """Random segments between points in empty leaves; those that touch no solid leaf must
+    join leaves that see each other. Returns (tried, kept, misses)."""
+    from brushwork.bsptrace import point_leaf, segment_leaves
+
+    rng = np.random.default_rng(seed)
+    n = int(bsp.models[0]["visleafs"])
+    lo = bsp.models[0]["mins"].astype(np.float64)
+    hi = bsp.models[0]["maxs"].astype(np.float64)
+    contents = bsp.leaves["contents"]
+
+    def empty_point(p):
+        leaf = point_leaf(bsp, p)
+        return leaf if 1 <= leaf <= n and contents[leaf] == -1 else None
+
+    tried = kept = 0
+    misses = []
+    while tried < tries:
+        a = lo + rng.random(3) * (hi - lo)
+        la = empty_point(a)
+        if la is None:
+            continue
+        if tried % 2:   # far ends anywhere, or near ones in some direction
+            b = lo + rng.random(3) * (hi - lo)
+        else:
+            d = rng.normal(size=3)
+            b = a + d / np.linalg.norm(d) * rng.random() * 1500
+        lb = empty_point(b)
+        if lb is None:
+            continue
+        tried += 1
+        crossed = segment_leaves(bsp, a, b)
+        if any(leaf == 0 or contents[leaf] == -2 for leaf in crossed):
+            continue
+        kept += 1
+        if not (pvs[la - 1, lb - 1] and pvs[lb - 1, la - 1]):
+            misses.append((la, lb, a.tolist(), b.tolist()))
+    return tried, kept, misses
+
+
+@pytest.mark.parametrize("name,tries", [("d3_house", 1500), ("d4_office", 1500),
+                                        ("d6_e1m1", 2500)])
+def test_lines_of_sight_are_in_the_pvs(name, tries, compiled_corpus, tmp_path):
+    import shutil
+
+    result = compiled_corpus(name)
+    path = tmp_path / f"{name}.bsp"
+    shutil.copy(result.bsp_path, path)
+    shutil.copy(result.prt_path, path.with_suffix(".prt"))
+    vis_result = vis_bsp(path)
+    bsp = read_bsp(path)
+    pvs = _leaf_pvs(bsp)
+    tried, kept, misses = _segments_check(bsp, pvs, tries, seed=3)
+    print(f"{name}: {tried} segments tried, {kept} kept (touching no solid leaf), "
+          f"{len(misses)} not in the PVS; full vis sees {vis_result.average_full:.1f} of "
+          f"{vis_result.leafs} leaves, fast {vis_result.average_fast:.1f}")
+    assert kept >= tries // 10
+    assert misses == []
+    assert vis_result.average_full < vis_result.average_fast
+    if name == "d6_e1m1":
+        assert vis_result.average_full <= 0.15 * vis_result.leafs
+
+
+def _independent_rows(vis: bytes, offset: int, rowbytes: int) -> bytes:
+    """Quake's decompression, written out plainly: a zero byte is followed by a count."""
+    out = bytearray()
+    i = offset
+    while len(out) < rowbytes:
+        b = vis[i]
+        i += 1
+        if b:
+            out.append(b)
+        else:
+            out += bytes(vis[i])
+            i += 1
+    return bytes(out)
+
+
+def test_independent_reader_decodes_one_row_per_leaf(compiled_corpus, tmp_path):
+    import shutil
+
+    vgio_bsp = pytest.importorskip("vgio.quake.bsp")
+    result = compiled_corpus("d4_office")
+    path = tmp_path / "d4_office.bsp"
+    shutil.copy(result.bsp_path, path)
+    shutil.copy(result.prt_path, path.with_suffix(".prt"))
+    vis_bsp(path, fast=True)
+    ours = read_bsp(path)
+    n = int(ours.models[0]["visleafs"])
+    with vgio_bsp.Bsp.open(str(path)) as b:
+        assert len(b.leafs) == len(ours.leaves)
+        vis = bytes(b.visibilities)
+        assert vis == ours.visibility
+        offsets = [leaf.visibilitiy_offset for leaf in b.leafs]
+    assert offsets[0] == -1
+    rowbytes = (n + 7) // 8
+    for i in range(1, n + 1):
+        assert 0 <= offsets[i] < len(vis)
+        row = _independent_rows(vis, offsets[i], rowbytes)
+        assert len(row) == rowbytes
+        assert row[(i - 1) >> 3] & (1 << ((i - 1) & 7))   # it sees itself
+        assert row[-1] >> ((n - 1) % 8 + 1) == 0          # no bits past the last leaf
