@@ -19,12 +19,12 @@ from brushwork.winding import split_winding
 # uniform grid in a hash table
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _hash(cx: int, cy: int, cz: int, g: int) -> int:
     return (cx * 73856093) ^ (cy * 19349663) ^ (cz * 83492791) ^ (g * 2654435761)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def build_grid(pts: np.ndarray, groups: np.ndarray, cell: float):
     """Hash every point into its grid cell.
 
@@ -74,7 +74,7 @@ def build_grid(pts: np.ndarray, groups: np.ndarray, cell: float):
     return keys, used, start, count, order
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def grid_slot(keys, used, cx: int, cy: int, cz: int, g: int) -> int:
     """The slot of a cell, or -1 when no point lies in it."""
     mask = used.shape[0] - 1
@@ -90,7 +90,7 @@ def grid_slot(keys, used, cx: int, cy: int, cz: int, g: int) -> int:
 # welding
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def weld_points(pts: np.ndarray, groups: np.ndarray, eps: float):
     """Give points closer than `eps` (and of the same group) one vertex number.
 
@@ -146,7 +146,7 @@ def weld_points(pts: np.ndarray, groups: np.ndarray, eps: float):
 # merging
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _corner(prev: np.ndarray, q: np.ndarray, nxt: np.ndarray, normal: np.ndarray, eps: float):
     """How the outline turns at q: 1 convex, 0 straight on (q can go), -1 concave or back."""
     ex = q[0] - prev[0]
@@ -175,7 +175,7 @@ def _corner(prev: np.ndarray, q: np.ndarray, nxt: np.ndarray, normal: np.ndarray
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def merge_into(P: np.ndarray, I: np.ndarray, s1: int, n1: int, s2: int, n2: int,
                normal: np.ndarray, eps: float, out: int) -> int:
     """Join polygons P[s1:s1+n1] and P[s2:s2+n2] (point ids in I) if they share an edge
@@ -231,7 +231,7 @@ def merge_into(P: np.ndarray, I: np.ndarray, s1: int, n1: int, s2: int, n2: int,
 # subdivision to the lightmap limit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def luxel_span(lo: float, hi: float, tol: float):
     """First and last luxel line a lightmap spanning s = lo..hi reaches.
 
@@ -248,7 +248,7 @@ def luxel_span(lo: float, hi: float, tol: float):
     return np.int64(flo), np.int64(chi)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def lightmap_widths(pts: np.ndarray, starts: np.ndarray, counts: np.ndarray,
                     vecs: np.ndarray, tol: float) -> np.ndarray:
     """Luxels a side (s, t) of each face's lightmap (see `luxel_span`)."""
@@ -269,7 +269,7 @@ def lightmap_widths(pts: np.ndarray, starts: np.ndarray, counts: np.ndarray,
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _s_range(w: np.ndarray, vec: np.ndarray):
     lo = 1e30
     hi = -1e30
@@ -280,7 +280,7 @@ def _s_range(w: np.ndarray, vec: np.ndarray):
     return lo, hi
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def subdivide_winding(w: np.ndarray, vecs: np.ndarray, max_luxels: int, tol: float,
                       eps: float):
     """Cut a winding along lines of constant s, then t, until no piece's lightmap is wider
@@ -334,7 +334,7 @@ def subdivide_winding(w: np.ndarray, vecs: np.ndarray, max_luxels: int, tol: flo
 # T-junctions
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _collect_on_edge(verts, a: int, b: int, slot: int, start, count, order,
                      line_eps: float, end_eps: float, cand_v, cand_t, nc: int):
     """Add the vertices of one grid cell that lie on segment a-b strictly inside it."""
@@ -379,7 +379,7 @@ def _collect_on_edge(verts, a: int, b: int, slot: int, start, count, order,
     return nc
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def mend_tjunctions(verts: np.ndarray, vgroup: np.ndarray, ids: np.ndarray,
                     fstart: np.ndarray, flen: np.ndarray, fgroup: np.ndarray,
                     cell: float, line_eps: float, end_eps: float):
@@ -500,7 +500,7 @@ def mend_tjunctions(verts: np.ndarray, vgroup: np.ndarray, ids: np.ndarray,
 # edges
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def pair_edges(use_a: np.ndarray, use_b: np.ndarray, order: np.ndarray, same: np.ndarray):
     """Number the edges as Quake engines share them.
 
@@ -572,7 +572,7 @@ def pair_edges(use_a: np.ndarray, use_b: np.ndarray, order: np.ndarray, same: np
 # merging a whole level
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _edge_slot(tk, tused, a: int, b: int, g: int, create: bool) -> int:
     mask = tused.shape[0] - 1
     s = _hash(a, b, g, 1) & mask
@@ -589,7 +589,7 @@ def _edge_slot(tk, tused, a: int, b: int, g: int, create: bool) -> int:
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _grow_pts(arr: np.ndarray, need: int) -> np.ndarray:
     if need <= arr.shape[0]:
         return arr
@@ -598,7 +598,7 @@ def _grow_pts(arr: np.ndarray, need: int) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _grow_int(arr: np.ndarray, need: int) -> np.ndarray:
     if need <= arr.shape[0]:
         return arr
@@ -607,7 +607,7 @@ def _grow_int(arr: np.ndarray, need: int) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def merge_all(pts: np.ndarray, pids: np.ndarray, starts: np.ndarray, counts: np.ndarray,
               group: np.ndarray, normals: np.ndarray, eps: float):
     """Merge faces of the same group that share an edge (walked in opposite directions)

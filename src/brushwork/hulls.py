@@ -38,55 +38,54 @@ def _blocks(brush: Brush) -> bool:
     return brush.contents in (C.SOLID, C.SKY) and not brush.hint
 
 
-def bevel_planes(brush: Brush, planes: PlaneTable) -> list[tuple[np.ndarray, float]]:
-    """The brush's planes plus the bevels that make its growth by a box exact."""
-    out = [(planes.normal(s.planenum).copy(), planes.dist(s.planenum)) for s in brush.sides]
-    verts = np.concatenate([s.winding for s in brush.sides])
+def bevel_planes(brush: Brush, planes: PlaneTable) -> tuple[np.ndarray, np.ndarray]:
+    """The brush's planes plus the bevels that make its growth by a box exact:
+    (normals (k, 3), dists (k,))."""
+    normals = [planes.normal(s.planenum) for s in brush.sides]
+    dists = [planes.dist(s.planenum) for s in brush.sides]
+    have = np.array(normals)
     # axial planes at the bounds
     for axis in range(3):
         for sign in (1.0, -1.0):
             n = np.zeros(3)
             n[axis] = sign
-            if any(np.allclose(n, o, atol=1e-6) for o, _ in out):
+            if (np.abs(have - n).max(axis=1) < 1e-6).any():
                 continue
-            d = float(brush.maxs[axis]) if sign > 0 else -float(brush.mins[axis])
-            out.append((n, d))
+            normals.append(n)
+            dists.append(float(brush.maxs[axis]) if sign > 0 else -float(brush.mins[axis]))
     # edge bevels: planes through an edge, along an axis, with the whole brush behind them
-    for side in brush.sides:
-        w = side.winding
-        for i in range(len(w)):
-            a, b = w[i], w[(i + 1) % len(w)]
-            edge = b - a
-            length = np.linalg.norm(edge)
-            if length < 0.5:
+    starts = np.concatenate([s.winding for s in brush.sides])
+    ends = np.concatenate([np.roll(s.winding, -1, axis=0) for s in brush.sides])
+    edge = ends - starts
+    length = np.linalg.norm(edge, axis=1)
+    keep = length >= 0.5
+    starts, edge = starts[keep], edge[keep] / length[keep, None]
+    keep = np.abs(edge).max(axis=1) <= 1 - 1e-6   # axial edges: the axial planes do it
+    starts, edge = starts[keep], edge[keep]
+    if len(edge):
+        axes = np.concatenate([np.eye(3), -np.eye(3)])
+        cand = np.cross(edge[:, None, :], axes[None, :, :]).reshape(-1, 3)
+        points = np.repeat(starts, 6, axis=0)
+        ln = np.linalg.norm(cand, axis=1)
+        ok = ln >= 0.5
+        cand, points = cand[ok] / ln[ok, None], points[ok]
+        d = (cand * points).sum(axis=1)
+        allv = np.concatenate([s.winding for s in brush.sides])
+        behind = (allv @ cand.T - d).max(axis=0) <= BEVEL_EPSILON
+        cand, d = cand[behind], d[behind]
+        for n, dist in zip(cand, d):
+            known = np.array(normals)
+            if (np.abs(known - n).max(axis=1) < 1e-4).any():
                 continue
-            edge /= length
-            if np.max(np.abs(edge)) > 1 - 1e-6:
-                continue  # an axial edge is already bevelled by the axial planes
-            for axis in range(3):
-                for sign in (1.0, -1.0):
-                    v = np.zeros(3)
-                    v[axis] = sign
-                    n = np.cross(edge, v)
-                    ln = np.linalg.norm(n)
-                    if ln < 0.5:
-                        continue
-                    n /= ln
-                    if any(np.allclose(n, o, atol=1e-4) for o, _ in out):
-                        continue
-                    d = float(n @ a)
-                    if (verts @ n - d).max() > BEVEL_EPSILON:
-                        continue
-                    out.append((n, d))
-    return out
+            normals.append(n)
+            dists.append(float(dist))
+    return np.array(normals), np.array(dists)
 
 
 def expand_brush(brush: Brush, planes: PlaneTable, mins: np.ndarray,
                  maxs: np.ndarray) -> Brush | None:
     """The brush grown by the box (mins, maxs): the space where the box's origin touches it."""
-    bevelled = bevel_planes(brush, planes)
-    normals = np.array([n for n, _ in bevelled])
-    dists = np.array([d for _, d in bevelled])
+    normals, dists = bevel_planes(brush, planes)
     # the box's origin touches the plane when the box's lowest corner along the normal does
     reach = -np.where(normals > 0, normals * mins, normals * maxs).sum(axis=1)
     dists = dists + reach

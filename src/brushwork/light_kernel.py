@@ -41,7 +41,7 @@ MODE_MAX = 1
 
 
 # Face geometry --------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def face_geometry(f_plane, f_side, f_firstedge, f_numedges, f_texinfo, surfedges, edge_v,
                   verts, pnormal, pdist, tex_vecs, tex_flags, special_flag,
                   out_normal, out_dist, out_centroid, out_area, out_texmins, out_extents,
@@ -163,7 +163,7 @@ def face_geometry(f_plane, f_side, f_firstedge, f_numedges, f_texinfo, surfedges
         out_inv[f, 2, 2] = (m00 * m11 - m01 * m10) / det
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _tex_to_world(inv, f, s0, t0, dist, s, t, out, k):
     a = s - s0
     b = t - t0
@@ -228,7 +228,7 @@ def sample_points(faces, first, texmins, extents, mid, inv, fdist, normal, tex_v
         out_fixed[j] = fixed
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def inside_face(faces, first, texmins, extents, f_firstedge, f_numedges, f_texinfo,
                 surfedges, edge_v, verts, tex_vecs, out_inside):
     """1 for each luxel whose texture-space centre lies inside its face's polygon."""
@@ -325,7 +325,7 @@ def face_visibility(first, count, sleaf, vis, visofs, nvis, out_bits, out_all):
             out_all[j] = 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sees(bits, allvis, j, leaf, nvis):
     if allvis[j] or leaf <= 0 or leaf > nvis:
         return True
@@ -409,7 +409,7 @@ def light_lists_pvs(bmin, bmax, normal, fdist, bits, allvis, nvis, L, leaf_start
             out_count[j] = c
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
     x = L[li, L_X]
     y = L[li, L_Y]
@@ -438,7 +438,7 @@ def _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
 
 
 # Gathering light -------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def light_value(formula, value, dist):
     """The Quake light formulas: `dist` is already scaled by `wait` and `_dist`."""
     if formula == F_INFINITE or formula == F_LOCALMIN:
@@ -609,7 +609,7 @@ def downsample(faces, s_first, l_first, extents, oversample, src, dst):
                     dst[slot, q, 2] = acc2 / o2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def coarse_axis(n):
     """Luxel indices kept on one axis of the coarse grid: every other one, and the last."""
     m = (n - 1) // 2 + 1
@@ -623,7 +623,7 @@ def coarse_axis(n):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def coarse_size(n):
     return (n - 1) // 2 + 1 + (1 if (n - 1) % 2 == 1 else 0)
 
@@ -647,7 +647,7 @@ def pick_coarse(faces, l_first, c_first, extents, lpos, out_pos):
                 out_pos[dst, 2] = lpos[src, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _axis_weights(i, n):
     """Coarse indices and weights for luxel i on an axis of n luxels."""
     if i % 2 == 0:
@@ -679,7 +679,7 @@ def upsample(faces, l_first, c_first, extents, src, dst):
                     dst[q, c] += v
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def make_patches(faces, l_first, extents, lpos, inside, light, face_area, centroid, normal,
                  block, out_pos, out_light, out_area, out_face):
     """Cut faces into patches of block x block luxels; returns how many patches were made.

@@ -30,7 +30,7 @@ def tree_arrays(bsp: Bsp) -> tuple:
             np.ascontiguousarray(bsp.leaves["contents"], dtype=np.int32))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def point_leaf(tree, head, x, y, z):
     """The leaf index that contains the point."""
     node_plane, node_children, pnormal, pdist, _contents = tree
@@ -42,7 +42,7 @@ def point_leaf(tree, head, x, y, z):
     return -(node + 1)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
     """Walk the segment start->end front to back.
 
@@ -100,7 +100,7 @@ def first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
         f2 = stack_f[2 * sp + 1]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def blocked(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
     """True when solid or sky lies between the two points."""
     c, _f = first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f)
@@ -112,7 +112,7 @@ def make_stack() -> tuple[np.ndarray, np.ndarray]:
     return np.empty(STACK_DEPTH, np.int32), np.empty(2 * STACK_DEPTH, np.float64)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def trace_many(tree, head, starts, ends, out_contents, out_frac):
     """`first_hit` for many segments (serial; used by tests and the benchmark)."""
     sn = np.empty(STACK_DEPTH, np.int32)

@@ -15,7 +15,7 @@ WORLD_SIZE = 65536.0  # half-size of the square a base winding starts from
 EMPTY = np.zeros((0, 3), dtype=np.float64)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def base_winding(normal: np.ndarray, dist: float) -> np.ndarray:
     """A square on the plane, large enough to cover any level."""
     ax = 0
@@ -48,7 +48,7 @@ def base_winding(normal: np.ndarray, dist: float) -> np.ndarray:
     return w
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def split_winding(w: np.ndarray, normal: np.ndarray, dist: float, eps: float):
     """Cut a winding by a plane: (front part, back part); either may have no points.
 
@@ -117,7 +117,7 @@ def split_winding(w: np.ndarray, normal: np.ndarray, dist: float, eps: float):
     return front[:fi].copy(), back[:bi].copy()
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def clip_winding(w: np.ndarray, normal: np.ndarray, dist: float, eps: float) -> np.ndarray:
     """The part of a winding behind the plane (a winding on the plane is kept whole)."""
     n = w.shape[0]
@@ -133,7 +133,7 @@ def clip_winding(w: np.ndarray, normal: np.ndarray, dist: float, eps: float) -> 
     return back
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def brush_windings(normals: np.ndarray, dists: np.ndarray, eps: float):
     """The polygon of every side of a convex brush (the intersection of back half-spaces).
 
@@ -171,7 +171,7 @@ def brush_windings(normals: np.ndarray, dists: np.ndarray, eps: float):
     return out[:total].copy(), counts
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def winding_area(w: np.ndarray) -> float:
     area = 0.0
     for i in range(2, w.shape[0]):
@@ -200,7 +200,7 @@ def reverse(w: np.ndarray) -> np.ndarray:
     return w[::-1].copy()
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def is_tiny(w: np.ndarray, edge: float = 0.2) -> bool:
     """Fewer than three edges longer than `edge`: too small to keep."""
     n = w.shape[0]
