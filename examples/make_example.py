@@ -112,8 +112,9 @@ def build_map() -> str:
                     "_sunlight_mangle": "30 -60 0", "light": "8"}, world)]
     ents.append(entity({"classname": "info_player_start", "origin": "128 256 24",
                         "angle": "0"}))
-    lights = [(256, 96, 200, 250), (256, 416, 200, 250), (640, 256, 100, 150),
-              (896, 96, 200, 250), (1152, 416, 200, 250), (1024, 256, 180, 200)]
+    lights = [(128, 96, 200, 350), (128, 416, 200, 350), (416, 256, 200, 300),
+              (640, 256, 100, 250), (896, 96, 200, 350), (1152, 416, 200, 350),
+              (1024, 256, 180, 300)]
     for x, y, z, level in lights:
         ents.append(entity({"classname": "light", "origin": f"{x} {y} {z}",
                             "light": str(level)}))
