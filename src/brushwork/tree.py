@@ -200,6 +200,8 @@ class TreeBuilder:
         # planes divide rooms from walls; then the rest of the structure; detail last
         for cand in (hint, exposed, structural, detail):
             if cand:
+                if len(frags) == 1:
+                    return next(iter(cand))  # nothing else to split: any side will do
                 return self._best(frags, cand)
         return -1
 
