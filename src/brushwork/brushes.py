@@ -17,7 +17,7 @@ from brushwork import contents as C
 from brushwork.mapfile import MapBrush, MapEntity, MapFace, MapFile
 from brushwork.miptex import MipTexture
 from brushwork.progress import Reporter
-from brushwork.winding import brush_windings
+from brushwork.winding import brush_windings, split_sides
 
 NORMAL_EPSILON = 1e-5
 DIST_EPSILON = 0.01
@@ -323,12 +323,8 @@ def make_brush(mb: MapBrush, ent_index: int, number: int, planes: PlaneTable,
         return None
     kinds = [C.texture_kind(f.texture) for f in mb.faces]
     sides: list[Side] = []
-    start = 0
-    for i, f in enumerate(mb.faces):
-        cnt = int(counts[i])
-        w = points[start:start + cnt]
-        start += cnt
-        if cnt < 3:
+    for i, (f, w) in enumerate(zip(mb.faces, split_sides(points, counts))):
+        if len(w) < 3:
             continue
         pn = planes.find(normals[i], dists[i])
         kind = kinds[i]

@@ -70,42 +70,30 @@ def make_faces(portals: list[Portal], planes, reporter: Reporter,
         if p.onnode is None or len(p.nodes) != 2:
             continue
         a, b = p.nodes
-        ca = C.EMPTY if (a.is_outside_node and outside_is_empty) else a.contents
-        cb = C.EMPTY if (b.is_outside_node and outside_is_empty) else b.contents
-        if a.is_outside_node and not outside_is_empty or b.is_outside_node and not outside_is_empty:
+        if (a.is_outside_node or b.is_outside_node) and not outside_is_empty:
             continue
+        ca = C.EMPTY if a.is_outside_node else a.contents
+        cb = C.EMPTY if b.is_outside_node else b.contents
         if ca == cb:
             continue
         node_index = p.onnode.index
-        # (leaf the face is on, leaf it is seen from, plane facing the viewer)
+        # (leaf whose brush side it is, leaf it is seen from, plane facing the viewer,
+        #  whether it is also seen from the other side)
         todo = []
         if _seen_through(ca) and not _seen_through(cb):
-            todo.append((b, a, p.planenum))
+            todo.append((b, a, p.planenum, False))
         elif _seen_through(cb) and not _seen_through(ca):
-            todo.append((a, b, p.planenum ^ 1))
+            todo.append((a, b, p.planenum ^ 1, False))
         elif _seen_through(ca) and _seen_through(cb):
-            # a liquid surface: seen from above and from below; the stronger contents own it
-            owner, other, pn = (a, b, p.planenum ^ 1) if C.PRIORITY[ca] > C.PRIORITY[cb] \
-                else (b, a, p.planenum)
-            side = _find_side(owner, pn) or _nearest_side(owner, planes.normal(pn), planes)
-            if side is None:
-                missing += 1
-                continue
-            side.exposed = True
-            if not side.visible:
-                continue
-            w = p.winding if pn == p.planenum else p.winding[::-1].copy()
-            faces.append(Face(planenum=pn, texinfo=side.texinfo, winding=w, node=node_index,
-                              leaves=[other.index], contents=other.contents))
-            faces.append(Face(planenum=pn ^ 1, texinfo=side.texinfo, winding=w[::-1].copy(),
-                              node=node_index, leaves=[owner.index], contents=owner.contents))
-            continue
-        for owner, viewer, pn in todo:
+            # a liquid surface, seen from above and from below: the stronger contents own it
+            if C.PRIORITY[ca] > C.PRIORITY[cb]:
+                todo.append((a, b, p.planenum ^ 1, True))
+            else:
+                todo.append((b, a, p.planenum, True))
+        for owner, viewer, pn, both in todo:
             if owner.is_outside_node:
                 continue
-            side = _find_side(owner, pn)
-            if side is None:
-                side = _nearest_side(owner, planes.normal(pn), planes)
+            side = _find_side(owner, pn) or _nearest_side(owner, planes.normal(pn), planes)
             if side is None:
                 missing += 1
                 continue
@@ -116,5 +104,9 @@ def make_faces(portals: list[Portal], planes, reporter: Reporter,
             w = p.winding if pn == p.planenum else p.winding[::-1].copy()
             faces.append(Face(planenum=pn, texinfo=side.texinfo, winding=w, node=node_index,
                               leaves=[viewer.index], contents=viewer.contents))
+            if both:
+                faces.append(Face(planenum=pn ^ 1, texinfo=side.texinfo, winding=w[::-1].copy(),
+                                  node=node_index, leaves=[owner.index],
+                                  contents=owner.contents))
     reporter.end()
     return faces, missing

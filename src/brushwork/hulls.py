@@ -24,7 +24,7 @@ from brushwork.outside import flood_outside, prune_tree
 from brushwork.portals import make_portals
 from brushwork.progress import Reporter
 from brushwork.tree import Node, build_tree, iter_nodes
-from brushwork.winding import brush_windings
+from brushwork.winding import brush_windings, split_sides
 
 HULLS = {
     1: (np.array([-16.0, -16.0, -24.0]), np.array([16.0, 16.0, 32.0])),
@@ -92,16 +92,9 @@ def expand_brush(brush: Brush, planes: PlaneTable, mins: np.ndarray,
     points, counts = brush_windings(normals, dists, 0.01)
     if (counts >= 3).sum() < 4:
         return None
-    sides = []
-    start = 0
-    for i in range(len(normals)):
-        cnt = int(counts[i])
-        w = points[start:start + cnt]
-        start += cnt
-        if cnt < 3:
-            continue
-        pn = planes.find(normals[i], dists[i])
-        sides.append(Side(planenum=pn, texinfo=0, winding=w, kind="solid", visible=False))
+    sides = [Side(planenum=planes.find(n, d), texinfo=0, winding=w, kind="solid",
+                  visible=False)
+             for n, d, w in zip(normals, dists, split_sides(points, counts)) if len(w) >= 3]
     return Brush(sides=sides, contents=C.SOLID, mins=points.min(axis=0),
                  maxs=points.max(axis=0), entity=brush.entity, number=brush.number)
 

@@ -15,10 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from brushwork import contents as C
-from brushwork.brushes import PlaneTable
 from brushwork.mapfile import MapEntity
 from brushwork.progress import Reporter
-from brushwork.tree import Node, Tree, point_leaf
+from brushwork.tree import Node, Tree, iter_nodes, point_leaf
 
 PTS_SPACING = 4.0  # units between points of the leak trail
 
@@ -174,7 +173,7 @@ def prune_tree(head: Node) -> int:
     """
     removed = 0
     # children before parents: walk the nodes in reverse depth-first order
-    order = [n for n in _preorder(head) if not n.is_leaf]
+    order = [n for n in iter_nodes(head) if not n.is_leaf]
     for node in reversed(order):
         a, b = node.children
         if not (a.is_leaf and b.is_leaf):
@@ -204,16 +203,6 @@ def prune_tree(head: Node) -> int:
     return removed
 
 
-def _preorder(head: Node):
-    stack = [head]
-    while stack:
-        node = stack.pop()
-        yield node
-        if not node.is_leaf:
-            stack.append(node.children[1])
-            stack.append(node.children[0])
-
-
 def write_pts(path, points: np.ndarray) -> None:
     """A point file: one `x y z` line per point, as editors load it."""
     from brushwork.bspfile import atomic_write
@@ -231,5 +220,3 @@ def read_pts(path) -> np.ndarray:
     return np.array(rows).reshape(-1, 3)
 
 
-__all__ = ["flood_outside", "prune_tree", "write_pts", "read_pts", "FloodResult",
-           "PlaneTable"]

@@ -171,6 +171,17 @@ def brush_windings(normals: np.ndarray, dists: np.ndarray, eps: float):
     return out[:total].copy(), counts
 
 
+def split_sides(points: np.ndarray, counts: np.ndarray) -> list[np.ndarray]:
+    """The per-side polygons from `brush_windings`' flat output (empty where clipped away)."""
+    out = []
+    start = 0
+    for cnt in counts:
+        cnt = int(cnt)
+        out.append(points[start:start + cnt])
+        start += cnt
+    return out
+
+
 @njit(cache=True, nogil=True)
 def winding_area(w: np.ndarray) -> float:
     area = 0.0

@@ -116,15 +116,8 @@ def assemble(models: list[ModelData], all_faces: list[Face], edges: EdgeData,
         bsp.faces["styles"] = 255
         bsp.faces["lightofs"] = -1
     # nodes
-    bsp.nodes = bspfile.empty("nodes", len(nodes))
-    for i, (plane, children, mins, maxs, firstface, numfaces) in enumerate(nodes):
-        row = bsp.nodes[i]
-        row["planenum"] = plane
-        row["children"] = children
-        row["mins"] = mins
-        row["maxs"] = maxs
-        row["firstface"] = firstface
-        row["numfaces"] = numfaces
+    bsp.nodes = _records("nodes", nodes, ("planenum", "children", "mins", "maxs", "firstface",
+                                          "numfaces"))
     # leaves and marksurfaces
     marks: list[int] = []
     bsp.leaves = bspfile.empty("leaves", len(leaves))
@@ -168,18 +161,18 @@ def assemble(models: list[ModelData], all_faces: list[Face], edges: EdgeData,
     bsp.edges["v"] = edges.edges
     bsp.surfedges = np.asarray(edges.surfedges, dtype=bspfile.SURFEDGE)
     # models
-    bsp.models = bspfile.empty("models", len(model_rows))
-    for i, (mins, maxs, origin, headnodes, visleafs, firstface, numfaces) in enumerate(
-            model_rows):
-        row = bsp.models[i]
-        row["mins"] = mins
-        row["maxs"] = maxs
-        row["origin"] = origin
-        row["headnode"] = headnodes
-        row["visleafs"] = visleafs
-        row["firstface"] = firstface
-        row["numfaces"] = numfaces
+    bsp.models = _records("models", model_rows, ("mins", "maxs", "origin", "headnode",
+                                                 "visleafs", "firstface", "numfaces"))
     return bsp, leaf_of_id
+
+
+def _records(lump: str, rows: list[tuple], fields: tuple[str, ...]) -> np.ndarray:
+    """A lump's array from rows of values given in the order of `fields`."""
+    arr = bspfile.empty(lump, len(rows))
+    for k, name in enumerate(fields):
+        if rows:
+            arr[name] = [r[k] for r in rows]
+    return arr
 
 
 def _leaf_child(leaf: Node, leaves: list, leaf_of_id: dict[int, int]) -> int:
