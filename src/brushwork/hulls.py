@@ -162,8 +162,9 @@ def _hull_job(hull: int) -> list[HullData]:
 
 
 class HullBuilder:
-    """Builds hulls 1 and 2 of every model, in two worker processes when the platform can
-    fork, else in this process when `result()` is asked for."""
+    """Builds hulls 1 and 2 of every model in one worker process (the main process keeps
+    the other core for the drawing hull) when the platform can fork, else in this process
+    when `result()` is asked for."""
 
     def __init__(self, brushset, entities) -> None:
         global _JOB
@@ -172,7 +173,7 @@ class HullBuilder:
         self._pool = None
         try:
             ctx = multiprocessing.get_context("fork")
-            self._pool = ProcessPoolExecutor(max_workers=2, mp_context=ctx)
+            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx)
             self._futures = [self._pool.submit(_hull_job, h) for h in (1, 2)]
         except (ValueError, OSError):
             self._pool = None
