@@ -333,3 +333,20 @@ def test_ericw_testmap_compiles(name, tmp_path):
                     output=tmp_path / name.replace(".map", ".bsp"))
     bsp = bspfile.read_bsp(r.bsp_path)
     check_indices(bsp)
+
+
+def test_detail_makes_clusters(tmp_path):
+    """Detail brushes inside a room split its space into leaves that vis sees as one
+    cluster: the portal file is PRT2, with fewer clusters than leaves."""
+    world = hollow(0, 0, 0, 512, 256, 128, "wall")
+    text = level(world, [{"classname": "info_player_start", "origin": "32 128 32"}])
+    pillars = "".join(box(x, 96, 0, x + 32, 160, 128, "wall") for x in (128, 256, 384))
+    text += "{\n\"classname\" \"func_detail\"\n" + pillars + "}\n"
+    r = compile_map(write(tmp_path, "detail.map", text))
+    prt = read_prt(r.prt_path)
+    bsp = bspfile.read_bsp(r.bsp_path)
+    assert prt.num_clusters is not None and prt.leaf_clusters is not None
+    assert prt.num_leafs == bsp.models[0]["visleafs"] == len(prt.leaf_clusters)
+    assert 1 <= prt.num_clusters < prt.num_leafs
+    for a, b, _w in prt.portals:
+        assert a != b and 0 <= a < prt.num_clusters and 0 <= b < prt.num_clusters

@@ -252,7 +252,13 @@ def _number(tree: Tree, start: int = 0) -> int:
 
 def _portal_file(tree: Tree, portals, leaf_number: dict[int, int],
                  visleafs: int) -> PortalFile:
-    """Portals between world leaves that vis can see through (not solid, not sky)."""
+    """Portals between world leaves that vis can see through (not solid, not sky).
+
+    When detail brushes split the tree, the leaves below the first detail split of a branch
+    make one cluster, and the file is PRT2: vis then works on the clusters only, as the
+    detail inside a room cannot hide one part of it from another for long."""
+    clusters = _clusters(tree, leaf_number)
+    use_clusters = clusters is not None and len(set(clusters.values())) < visleafs
     out = []
     for p in portals:
         if len(p.nodes) != 2:
@@ -266,8 +272,43 @@ def _portal_file(tree: Tree, portals, leaf_number: dict[int, int],
         lb = leaf_number.get(b.index)
         if la is None or lb is None:
             continue
-        out.append((la - 1, lb - 1, p.winding))
-    return PortalFile(num_leafs=visleafs, portals=out)
+        if use_clusters:
+            ca, cb = clusters[la - 1], clusters[lb - 1]
+            if ca != cb:
+                out.append((ca, cb, p.winding))
+        else:
+            out.append((la - 1, lb - 1, p.winding))
+    if not use_clusters:
+        return PortalFile(num_leafs=visleafs, portals=out)
+    leaf_clusters = [clusters[i] for i in range(visleafs)]
+    return PortalFile(num_leafs=visleafs, portals=out,
+                      num_clusters=max(leaf_clusters) + 1 if leaf_clusters else 0,
+                      leaf_clusters=leaf_clusters)
+
+
+def _clusters(tree: Tree, leaf_number: dict[int, int]) -> dict[int, int] | None:
+    """Vis leaf -> cluster, or None when no detail brush split the tree."""
+    if not any(n.detail_split for n in iter_nodes(tree.head)):
+        return None
+    out: dict[int, int] = {}
+    stack = [(tree.head, -1)]
+    groups: dict[int, int] = {}  # id of the node that starts a cluster -> cluster number
+    while stack:
+        node, owner = stack.pop()
+        if node.is_leaf:
+            vis = leaf_number.get(node.index)
+            if vis is None or node.contents in (C.SOLID,):
+                continue
+            key = owner if owner >= 0 else -1 - node.index
+            if key not in groups:
+                groups[key] = len(groups)
+            out[vis - 1] = groups[key]
+            continue
+        if owner < 0 and node.detail_split:
+            owner = node.index
+        stack.append((node.children[1], owner))
+        stack.append((node.children[0], owner))
+    return out
 
 
 WORLD_ONLY = ("func_group", "func_detail", "func_detail_wall", "func_detail_fence",

@@ -61,7 +61,7 @@ class Node:
     """A node of the tree, or a leaf when `planenum` is -1."""
 
     __slots__ = ("planenum", "children", "parent", "fragments", "contents", "detail",
-                 "portals", "mins", "maxs", "occupied", "outside", "index", "is_outside_node",
+                 "detail_split", "portals", "mins", "maxs", "occupied", "outside", "index", "is_outside_node",
                  "faces", "entity")
 
     def __init__(self) -> None:
@@ -71,6 +71,7 @@ class Node:
         self.fragments: list[Fragment] = []
         self.contents = C.EMPTY
         self.detail = False          # solid only because of detail brushes: does not seal
+        self.detail_split = False    # split on a detail brush's plane: below it one cluster
         self.portals: dict = {}      # ordered set of Portal
         self.mins = np.zeros(3)
         self.maxs = np.zeros(3)
@@ -174,6 +175,7 @@ class TreeBuilder:
         self.leaves: list[Node] = []
         self.total_sides = max(1, total_sides)
         self._reported = 0
+        self.chose_detail = False
 
     # candidate planes ------------------------------------------------------------------------
     def choose_plane(self, frags: list[Fragment]) -> int:
@@ -200,6 +202,7 @@ class TreeBuilder:
         # planes divide rooms from walls; then the rest of the structure; detail last
         for cand in (hint, exposed, structural, detail):
             if cand:
+                self.chose_detail = cand is detail
                 if len(frags) == 1:
                     return next(iter(cand))  # nothing else to split: any side will do
                 return self._best(frags, cand)
@@ -270,6 +273,7 @@ class TreeBuilder:
                 self._make_leaf(node, frags)
                 continue
             node.planenum = pn
+            node.detail_split = self.chose_detail
             n = self.planes.normal(pn)
             d = self.planes.dist(pn)
             front: list[Fragment] = []
