@@ -15,8 +15,10 @@
    engines read them (a zero byte is followed by a count of zero bytes) and identical rows
    share storage.
 
-The flow runs in a pool of worker processes (spawn: safe from a GUI's worker thread) that
-share the portal rows through memory-mapped files; a stopped run leaves a state file beside
+The flow runs in a pool of worker processes that share the portal rows through memory-mapped
+files. They are forked when this process runs a single thread (quick: the compiled kernels
+come along), else spawned (a fork copies no other thread, so forking from, say, a GUI's
+worker thread could inherit a lock some other thread holds); a stopped run leaves a state file beside
 the level (LEVEL.visstate) that the next run resumes from.
 """
 
@@ -29,6 +31,7 @@ import multiprocessing
 import os
 import shutil
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,7 +48,11 @@ from brushwork.prtfile import PortalFile, read_prt
 POOL_MIN_PORTALS = 600
 STATE_VERSION = 1
 SAVE_EVERY = 10.0  # seconds between state-file saves during the full vis
-DEFAULT_LEVEL = 4
+DEFAULT_LEVEL = 2
+# Steps (portals passed) one portal's flow may take before it falls back on its might-see
+# row: about a second's work. Only lattices of tiny leaves (detail brushes compiled as
+# structure) come near it.
+STEP_BUDGET = 1_000_000
 
 
 # ---------------------------------------------------------------------------------------
@@ -158,6 +165,7 @@ class _Flow:
         self.depth = 64
         self.ws = K.make_workspace(self.depth, g.nwords)
         self.stats = np.zeros(8, np.int64)
+        self.budget = STEP_BUDGET
 
     def base(self, todo: np.ndarray) -> None:
         g = self.g
@@ -165,20 +173,25 @@ class _Flow:
                    g.wcount, g.leaf_first, g.leaf_portals, self.mightsee)
 
     def flow(self, p: int) -> int:
+        """Fill portal p's row (and mark it done); returns its leaf count, or -1 when it
+        exceeded the step budget and got its might-see row instead."""
         g = self.g
         done = self.status.copy()  # rows marked done before this copy are complete
         while True:
             count = K.portal_flow(p, g.normals, g.dists, g.origins, g.radii, g.pleaf, g.wpts,
-                                  g.wstart, g.wcount, g.leaf_first, g.leaf_portals, self.mightsee, self.visbits,
-                                  done, self.level, self.onstack, self.vis, *self.ws,
-                                  self.stats)
-            if count >= 0:
+                                  g.wstart, g.wcount, g.leaf_first, g.leaf_portals,
+                                  self.mightsee, self.visbits, done, self.level, self.budget,
+                                  self.onstack, self.vis, *self.ws, self.stats)
+            if count != -1:
                 break
             self.depth *= 2
             self.ws = K.make_workspace(self.depth, g.nwords)
-        self.visbits[p] = self.vis
+        if count == -2:
+            self.visbits[p] = self.mightsee[p]
+        else:
+            self.visbits[p] = self.vis
         self.status[p] = 1
-        return count
+        return count if count >= 0 else -1
 
 
 _WORKER: _Flow | None = None
@@ -196,11 +209,12 @@ def _worker_base(todo: np.ndarray) -> int:
     return len(todo)
 
 
-def _worker_flow(todo: np.ndarray) -> int:
+def _worker_flow(todo: np.ndarray) -> tuple[int, int]:
     assert _WORKER is not None
+    over = 0
     for p in todo:
-        _WORKER.flow(int(p))
-    return len(todo)
+        over += _WORKER.flow(int(p)) < 0
+    return len(todo), over
 
 
 def _open_shared(folder: str, shape: tuple[int, int], mode: str):
@@ -210,6 +224,13 @@ def _open_shared(folder: str, shape: tuple[int, int], mode: str):
     visbits = np.memmap(os.path.join(folder, "visbits"), np.uint64, mode, shape=rows)
     status = np.memmap(os.path.join(folder, "status"), np.uint8, mode, shape=(max(P, 1),))
     return mightsee, visbits, status
+
+
+def _start_method() -> str:
+    """'fork' when nothing but this thread runs (fast, kernels inherited), else 'spawn'."""
+    if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
+        return "fork"
+    return "spawn"
 
 
 def warm_up() -> None:
@@ -346,6 +367,7 @@ class VisResult:
     compressed_bytes: int
     seconds: float
     resumed_portals: int = 0
+    over_budget: int = 0
     summary: Summary = field(default_factory=lambda: Summary("vis"))
 
 
@@ -403,6 +425,7 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     folder = tempfile.mkdtemp(prefix="brushwork-vis-") if use_pool else None
     pool = None
     resumed = 0
+    over_budget = 0
     try:
         if folder is not None:
             for name, size in (("mightsee", max(P, 1) * W * 8), ("visbits", max(P, 1) * W * 8),
@@ -417,7 +440,7 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
         local = _Flow(g, mightsee, visbits, status, level)
         if use_pool:
             warm_up()
-            ctx = multiprocessing.get_context("spawn")
+            ctx = multiprocessing.get_context(_start_method())
             pool = ctx.Pool(threads, initializer=_worker_init, initargs=(g, folder, (P, W), level))
 
         # fast vis --------------------------------------------------------------------
@@ -453,17 +476,19 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
             if resumed:
                 reporter.advance(resumed)
             last_save = time.perf_counter()
+            over_budget = 0
             try:
                 if pool is not None and len(order):
                     size = max(1, min(64, len(order) // (threads * 64)))
-                    for n in pool.imap(_worker_flow, _chunks(order, size)):
+                    for n, over in pool.imap(_worker_flow, _chunks(order, size)):
+                        over_budget += over
                         reporter.advance(n)
                         if time.perf_counter() - last_save > SAVE_EVERY:
                             _save_state(spath, key, mightsee, visbits, status)
                             last_save = time.perf_counter()
                 else:
                     for p in order:
-                        local.flow(int(p))
+                        over_budget += local.flow(int(p)) < 0
                         reporter.advance(1)
                         if time.perf_counter() - last_save > SAVE_EVERY:
                             _save_state(spath, key, mightsee, visbits, status)
@@ -478,6 +503,11 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
                 raise
             reporter.end()
             full_rows = leaf_rows(g, np.array(visbits))
+            if over_budget:
+                reporter.warning(f"{over_budget} portals had more chains of portals beyond "
+                                 "them than the step budget: they keep their rough "
+                                 "(might see) sets. Lattices of tiny leaves do that; make "
+                                 "such brushes detail.")
     finally:
         if pool is not None:
             pool.close()
@@ -516,12 +546,15 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
         summary.add("visible leaves, full", _share(avg_full, visleafs))
     if resumed:
         summary.add("portals resumed", resumed)
+    if over_budget:
+        summary.add("portals over the step budget", over_budget)
     summary.add("compressed size", f"{len(lump):,} bytes")
     summary.add("threads", threads if use_pool else 1)
     summary.add("time", f"{seconds:.2f} s")
     return VisResult(bsp_path=bsp_path, leafs=visleafs, portals=len(prt.portals), fast=fast,
                      average_fast=avg_fast, average_full=avg_full, compressed_bytes=len(lump),
-                     seconds=seconds, resumed_portals=resumed, summary=summary)
+                     seconds=seconds, resumed_portals=resumed, over_budget=over_budget,
+                     summary=summary)
 
 
 def _share(avg: float, n: int) -> str:

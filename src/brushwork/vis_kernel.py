@@ -292,10 +292,12 @@ def make_workspace(depth: int, nwords: int) -> tuple:
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount, leaf_first,
-                leaf_portals, mightsee, visbits, done, level, onstack, vis,
+                leaf_portals, mightsee, visbits, done, level, budget, onstack, vis,
                 W, fns, fnp, fplane, fmight, fleaf, fit, PL, fnsep, d, stats):
     """The leaves seen through portal `src`, into `vis` (zeroed here). Returns the number of
-    leaves, or -1 when the chain got deeper than the workspace (grow it and call again).
+    leaves, -1 when the chain got deeper than the workspace (grow it and call again), or -2
+    when it took more than `budget` steps (the caller then falls back on the might-see row:
+    a lattice of tiny leaves can have more chains through it than anyone can wait for).
 
     `done[q]` marks portals whose `visbits` row is final: their row bounds what a chain
     through them can add, otherwise their `mightsee` row does. `level` 2 clips each next
@@ -341,6 +343,7 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
     fnsep[0, 1] = -1
     count += 1
     overflow = False
+    steps = 0
     while k > 0:
         leaf = fleaf[k]
         if fit[k] >= leaf_first[leaf + 1]:
@@ -396,18 +399,17 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
         dc = scx * px + scy * py + scz * pz - pd
         if dc - sr >= -eps:
             continue
-        if dc + sr <= eps:
-            ns = fns[prev]
-            for i in range(ns):
-                W[TSRC, i, 0] = W[prev, i, 0]
-                W[TSRC, i, 1] = W[prev, i, 1]
-                W[TSRC, i, 2] = W[prev, i, 2]
-            src_changed = False
-        else:
-            ns = _clip(W, prev, fns[prev], -px, -py, -pz, -pd, TSRC, d, eps, True)
-            src_changed = d[CHANGED] != 0.0
+        # `sslot`: where the source for this step is (the previous one while uncut)
+        sslot = prev
+        ns = fns[prev]
+        src_changed = False
+        if dc + sr > eps:
+            ns = _clip(W, prev, ns, -px, -py, -pz, -pd, TSRC, d, eps, False)
             if ns == 0:
                 continue
+            if d[CHANGED] != 0.0:
+                src_changed = True
+                sslot = TSRC
         if fnp[prev] > 0:
             # in front of the pass portal
             qx, qy, qz, qd = fplane[prev, 0], fplane[prev, 1], fplane[prev, 2], fplane[prev, 3]
@@ -425,9 +427,9 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
                 if src_changed:
                     stats[3] += 1
                     if direction == 0:
-                        c = _separators(W, TSRC, ns, ppass, npass, False, PL, SCR, eps)
+                        c = _separators(W, sslot, ns, ppass, npass, False, PL, SCR, eps)
                     else:
-                        c = _separators(W, ppass, npass, TSRC, ns, True, PL, SCR, eps)
+                        c = _separators(W, ppass, npass, sslot, ns, True, PL, SCR, eps)
                     nt = _clip_by_planes(W, TGT, nt, PL, SCR, c, tcx, tcy, tcz, tr, TMP, d,
                                          eps)
                 else:
@@ -448,6 +450,12 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
             if nt == 0:
                 continue
             # and the source: only the part that can see the target through the pass
+            if level > 2 and sslot != TSRC:
+                for i in range(ns):
+                    W[TSRC, i, 0] = W[sslot, i, 0]
+                    W[TSRC, i, 1] = W[sslot, i, 1]
+                    W[TSRC, i, 2] = W[sslot, i, 2]
+                sslot = TSRC
             if level > 2:
                 c = _separators(W, TGT, nt, ppass, npass, False, PL, SCR, eps)
                 ns = _clip_by_planes(W, TSRC, ns, PL, SCR, c, scx, scy, scz, sr, TMP, d, eps)
@@ -468,9 +476,9 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
             W[PASS + k, i, 2] = W[TGT, i, 2]
         fnp[k] = nt
         for i in range(ns):
-            W[k, i, 0] = W[TSRC, i, 0]
-            W[k, i, 1] = W[TSRC, i, 1]
-            W[k, i, 2] = W[TSRC, i, 2]
+            W[k, i, 0] = W[sslot, i, 0]
+            W[k, i, 1] = W[sslot, i, 1]
+            W[k, i, 2] = W[sslot, i, 2]
         fns[k] = ns
         fplane[k, 0] = px
         fplane[k, 1] = py
@@ -482,6 +490,10 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
             vis[word] |= bit
             count += 1
         stats[1] += 1
+        steps += 1
+        if steps > budget:
+            overflow = True
+            break
         k += 1
         fleaf[k] = nl
         fit[k] = leaf_first[nl]
@@ -489,7 +501,7 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
     if overflow:
         for i in range(1, k + 1):
             onstack[fleaf[i]] = 0
-        return -1
+        return -2 if steps > budget else -1
     return count
 
 
