@@ -12,7 +12,7 @@ from brushwork import vis
 from brushwork.bspfile import Bsp, empty, read_bsp, write_bsp
 from brushwork.errors import BrushworkError
 from brushwork.progress import Reporter
-from brushwork.prtfile import PortalFile, write_prt
+from brushwork.prtfile import PortalFile, read_prt, write_prt
 from brushwork.vis import compress_pvs, decompress_row, vis_bsp
 
 CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
@@ -357,3 +357,56 @@ def test_independent_reader_decodes_one_row_per_leaf(compiled_corpus, tmp_path):
         assert len(row) == rowbytes
         assert row[(i - 1) >> 3] & (1 << ((i - 1) & 7))   # it sees itself
         assert row[-1] >> ((n - 1) % 8 + 1) == 0          # no bits past the last leaf
+
+
+def test_clusters_expand_to_their_leaves(tmp_path):
+    """PRT2: vis runs on clusters; each leaf sees every leaf of every cluster its own sees."""
+    cells = L_CELLS
+    path = cell_level(tmp_path, cells)
+    prt1 = read_prt(path.with_suffix(".prt"))
+    # two leaves per cell: the portal file names cells (clusters), the BSP has 14 leaves
+    leaf_clusters = [i // 2 for i in range(2 * len(cells))]
+    prt2 = PortalFile(2 * len(cells), prt1.portals, num_clusters=len(cells),
+                      leaf_clusters=leaf_clusters)
+    bsp = read_bsp(path)
+    bsp.models["visleafs"] = 2 * len(cells)
+    bsp.leaves = empty("leaves", 2 * len(cells) + 1)
+    bsp.leaves["contents"] = -1
+    write_bsp(path, bsp)
+    write_prt(path.with_suffix(".prt"), prt2)
+    result = vis_bsp(path, threads=1)
+    pvs = pvs_of(path)
+    assert pvs.shape == (14, 14)
+    assert ("clusters", "7") in result.summary.rows
+    cluster_pvs = np.array([[True, True, True, True, True, False, False]])
+    expected_first = np.repeat(cluster_pvs, 2, axis=1)[0]
+    assert pvs[0].tolist() == expected_first.tolist()
+    assert pvs[1].tolist() == expected_first.tolist()
+    assert not pvs[0, 13] and pvs[13, 13]
+
+
+def test_pool_from_a_worker_thread(tmp_path, monkeypatch):
+    """As the window runs it: the pool is spawned, not forked, from a second thread."""
+    import threading
+
+    cells = [(x, y) for x in range(5) for y in range(2)]
+    path = cell_level(tmp_path, cells)
+    vis_bsp(path, threads=1)
+    expected = pvs_of(path)
+    monkeypatch.setattr(vis, "POOL_MIN_PORTALS", 0)
+    out: dict = {}
+
+    def work():
+        out["method"] = vis._start_method()
+        try:
+            out["result"] = vis_bsp(path, threads=2)
+        except Exception as exc:  # noqa: BLE001 - reported by the test below
+            out["error"] = exc
+
+    t = threading.Thread(target=work)
+    t.start()
+    t.join(120)
+    assert "error" not in out, out.get("error")
+    assert out["method"] == "spawn"
+    assert ("threads", "2") in out["result"].summary.rows
+    assert (pvs_of(path) == expected).all()

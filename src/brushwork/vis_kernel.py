@@ -360,6 +360,53 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
             continue
         if onstack[nl]:
             continue
+        px, py, pz, pd = normals[p, 0], normals[p, 1], normals[p, 2], dists[p]
+        # a line cannot go out through the plane it came in by, turned round
+        if (abs(px + fplane[prev, 0]) < 1e-6 and abs(py + fplane[prev, 1]) < 1e-6
+                and abs(pz + fplane[prev, 2]) < 1e-6):
+            continue
+        # quick rejections on p's bounding sphere, before touching its winding:
+        # it must reach in front of the source portal ...
+        tcx, tcy, tcz, tr = origins[p, 0], origins[p, 1], origins[p, 2], radii[p]
+        dc0 = tcx * s0x + tcy * s0y + tcz * s0z - s0d
+        if dc0 + tr <= eps:
+            continue
+        # ... and the source must reach behind p
+        dcs = scx * px + scy * py + scz * pz - pd
+        if dcs - sr >= -eps:
+            continue
+        havepass = fnp[prev] > 0
+        qx = qy = qz = qd = dcq = 0.0
+        ppass = PASS + prev
+        npass = fnp[prev]
+        if havepass:
+            # ... in front of the pass portal
+            qx, qy, qz, qd = fplane[prev, 0], fplane[prev, 1], fplane[prev, 2], fplane[prev, 3]
+            dcq = tcx * qx + tcy * qy + tcz * qz - qd
+            if dcq + tr <= eps:
+                continue
+            # ... and inside the antipenumbra of this frame's source and pass. The planes
+            # are made once per frame from its source (before any clipping by p): planes
+            # of a larger source still hold every line from the smaller one.
+            if fnsep[prev, 0] < 0:
+                stats[2] += 1
+                fnsep[prev, 0] = _separators(W, prev, fns[prev], ppass, npass, False, PL,
+                                             2 * prev, eps)
+                fnsep[prev, 1] = _separators(W, ppass, npass, prev, fns[prev], True, PL,
+                                             2 * prev + 1, eps)
+            hidden = False
+            for direction in range(2):
+                kk = 2 * prev + direction
+                for c in range(fnsep[prev, direction]):
+                    dc = (tcx * PL[kk, c, 0] + tcy * PL[kk, c, 1] + tcz * PL[kk, c, 2]
+                          - PL[kk, c, 3])
+                    if dc + tr <= eps:
+                        hidden = True
+                        break
+                if hidden:
+                    break
+            if hidden:
+                continue
         # what could a chain through p still add?
         more = np.uint64(0)
         if done[p]:
@@ -374,77 +421,35 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
                 more |= m & ~vis[w]
         if more == 0 and vis[word] & bit != 0:
             continue
-        px, py, pz, pd = normals[p, 0], normals[p, 1], normals[p, 2], dists[p]
-        # a line cannot go out through the plane it came in by, turned round
-        if (abs(px + fplane[prev, 0]) < 1e-6 and abs(py + fplane[prev, 1]) < 1e-6
-                and abs(pz + fplane[prev, 2]) < 1e-6):
-            continue
         stats[0] += 1
-        tcx, tcy, tcz, tr = origins[p, 0], origins[p, 1], origins[p, 2], radii[p]
-        # the pass candidate: p's winding, in front of the source portal's plane
-        dc = tcx * s0x + tcy * s0y + tcz * s0z - s0d
-        if dc + tr <= eps:
-            continue
+        # now the windings: p's, in front of the source portal's plane
         a = wstart[p]
         nt = min(wcount[p], MAXP)
         for i in range(nt):
             W[TGT, i, 0] = wpts[a + i, 0]
             W[TGT, i, 1] = wpts[a + i, 1]
             W[TGT, i, 2] = wpts[a + i, 2]
-        if dc - tr < -eps:
+        if dc0 - tr < -eps:
             nt = _clip_inplace(W, TGT, nt, s0x, s0y, s0z, s0d, TMP, d, eps)
             if nt == 0:
                 continue
-        # the source, behind p
-        dc = scx * px + scy * py + scz * pz - pd
-        if dc - sr >= -eps:
-            continue
-        # `sslot`: where the source for this step is (the previous one while uncut)
+        # the source, behind p. `sslot`: where it is (the frame's own while uncut)
         sslot = prev
         ns = fns[prev]
-        src_changed = False
-        if dc + sr > eps:
+        if dcs + sr > eps:
             ns = _clip(W, prev, ns, -px, -py, -pz, -pd, TSRC, d, eps, False)
             if ns == 0:
                 continue
             if d[CHANGED] != 0.0:
-                src_changed = True
                 sslot = TSRC
-        if fnp[prev] > 0:
-            # in front of the pass portal
-            qx, qy, qz, qd = fplane[prev, 0], fplane[prev, 1], fplane[prev, 2], fplane[prev, 3]
-            dc = tcx * qx + tcy * qy + tcz * qz - qd
-            if dc + tr <= eps:
-                continue
-            if dc - tr < -eps:
+        if havepass:
+            if dcq - tr < -eps:
                 nt = _clip_inplace(W, TGT, nt, qx, qy, qz, qd, TMP, d, eps)
                 if nt == 0:
                     continue
-            ppass = PASS + prev
-            npass = fnp[prev]
-            # inside the antipenumbra of source and pass, both ways round
             for direction in range(2):
-                if src_changed:
-                    stats[3] += 1
-                    if direction == 0:
-                        c = _separators(W, sslot, ns, ppass, npass, False, PL, SCR, eps)
-                    else:
-                        c = _separators(W, ppass, npass, sslot, ns, True, PL, SCR, eps)
-                    nt = _clip_by_planes(W, TGT, nt, PL, SCR, c, tcx, tcy, tcz, tr, TMP, d,
-                                         eps)
-                else:
-                    c = fnsep[prev, direction]
-                    if c < 0:
-                        stats[2] += 1
-                        if direction == 0:
-                            c = _separators(W, prev, fns[prev], ppass, npass, False, PL,
-                                            2 * prev, eps)
-                        else:
-                            c = _separators(W, ppass, npass, prev, fns[prev], True, PL,
-                                            2 * prev + 1, eps)
-                        fnsep[prev, direction] = c
-                    nt = _clip_by_planes(W, TGT, nt, PL, 2 * prev + direction, c, tcx, tcy,
-                                         tcz, tr, TMP, d, eps)
+                nt = _clip_by_planes(W, TGT, nt, PL, 2 * prev + direction,
+                                     fnsep[prev, direction], tcx, tcy, tcz, tr, TMP, d, eps)
                 if nt == 0:
                     break
             if nt == 0:
