@@ -99,7 +99,7 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
     if not brushset.models[0]:
         raise BrushworkError("the world has no brushes", str(map_path))
 
-    # clip hulls 1 and 2 grow in two worker processes while this one builds the drawing hull
+    # clip hulls 1 and 2 grow in a worker process while this one builds the drawing hull
     hulls = None if opts.noclip else HullBuilder(brushset, mapfile.entities)
     try:
         return _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, textures,
@@ -159,6 +159,10 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
         hulls = None
         reporter.end()
 
+    if missing:
+        reporter.warning(f"{missing} faces left out: no brush side lies on their portal "
+                         "(usually slivers between nearly coplanar brushes)")
+
     reporter.begin("merge", len(model_faces))
     merged: list[list[Face]] = []
     for f in model_faces:
@@ -195,8 +199,8 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
                                 entities)
     version, reason = bspfile.choose_version(bsp)
     if opts.bsp2:
-        version, reason = bspfile.BSP2, "asked for with --bsp2"
-    if version == bspfile.BSP2:
+        version = bspfile.BSP2
+    elif version == bspfile.BSP2:
         reporter.info(f"writing BSP2: the level exceeds the BSP29 limit on {reason}")
     bsp.version = version
     data = bspfile.encode_bsp(bsp)
