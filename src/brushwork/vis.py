@@ -177,15 +177,20 @@ class _Flow:
         exceeded the step budget and got its might-see row instead."""
         g = self.g
         done = self.status.copy()  # rows marked done before this copy are complete
+        level = self.level
         while True:
             count = K.portal_flow(p, g.normals, g.dists, g.origins, g.radii, g.pleaf, g.wpts,
                                   g.wstart, g.wcount, g.leaf_first, g.leaf_portals,
-                                  self.mightsee, self.visbits, done, self.level, self.budget,
+                                  self.mightsee, self.visbits, done, level, self.budget,
                                   self.onstack, self.vis, *self.ws, self.stats)
-            if count != -1:
+            if count == -1:
+                self.depth *= 2
+                self.ws = K.make_workspace(self.depth, g.nwords)
+            elif count == -2 and level < 4:
+                # too many chains: clipping the source too prunes them harder
+                level = 4
+            else:
                 break
-            self.depth *= 2
-            self.ws = K.make_workspace(self.depth, g.nwords)
         if count == -2:
             self.visbits[p] = self.mightsee[p]
         else:
@@ -479,7 +484,7 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
             over_budget = 0
             try:
                 if pool is not None and len(order):
-                    size = max(1, min(64, len(order) // (threads * 64)))
+                    size = max(1, min(8, len(order) // (threads * 64)))  # even tail
                     for n, over in pool.imap(_worker_flow, _chunks(order, size)):
                         over_budget += over
                         reporter.advance(n)
