@@ -36,8 +36,10 @@ def compile_level(name: str, out: Path) -> Path:
     print(f"compiling {name} ...", file=sys.stderr, flush=True)
     cmd = [sys.executable, "-m", "brushwork", "bsp", str(CORPUS / f"{name}.map"), str(bsp),
            "--wadpath", str(CORPUS / "wads"), "-q"]
-    if subprocess.call(cmd, stdout=subprocess.DEVNULL) != 0:
-        raise SystemExit(f"{name}: bsp stage failed")
+    done = subprocess.run(cmd, check=False, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                          text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"{name}: bsp stage failed: {done.stderr.strip()[-300:]}")
     if not bsp.with_suffix(".prt").exists():
         raise SystemExit(f"{name}: no portal file (does it leak?)")
     return bsp

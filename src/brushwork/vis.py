@@ -10,7 +10,9 @@
    next portal by the planes that separate the source portal from the current pass portal
    (the antipenumbra), in both directions; a chain stops when nothing of it is left.
    Portals with the fewest "might see" leaves go first: a finished portal's set then bounds
-   every chain that passes through it.
+   every chain that passes through it. (Level 4, which also clips the source by those
+   planes, is tried on a portal whose chains run over a step budget; past it too, the
+   portal keeps its "might see" set: still conservative, and reported.)
 4. A leaf sees itself and the union of what its portals see. Rows are compressed as Quake
    engines read them (a zero byte is followed by a count of zero bytes) and identical rows
    share storage.
