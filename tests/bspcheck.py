@@ -1,5 +1,6 @@
 """Checks a user (or an engine) would make of a compiled BSP: every index in range, every
-face's vertices on its plane. Shared by the tests of several stages."""
+face's vertices on its plane; and small geometry helpers. Shared by the tests of several
+stages."""
 
 from __future__ import annotations
 
@@ -83,3 +84,12 @@ def hull_point_contents(bsp: Bsp, hull: int, point, model: int = 0) -> int:
         d = float(pl["normal"].astype(np.float64) @ p - pl["dist"])
         num = int(cn["children"][0] if d >= 0 else cn["children"][1])
     return num
+
+
+def oriented(points, normal) -> np.ndarray:
+    """Points as a winding, clockwise seen from the side `normal` points to."""
+    w = np.array(points, dtype=np.float64)
+    n = np.cross(w[0] - w[1], w[2] - w[1])
+    if n @ np.asarray(normal, dtype=np.float64) < 0:
+        w = w[::-1].copy()
+    return w

@@ -6,20 +6,12 @@ import math
 
 import numpy as np
 import pytest
+from bspcheck import oriented
 
 from brushwork import contents as C
 from brushwork.brushes import PlaneTable, TexInfoTable
 from brushwork.merge import Face, merge_faces, subdivide_faces
 from brushwork.winding import winding_area
-
-
-def oriented(points, normal) -> np.ndarray:
-    """Points as a winding, clockwise seen from the side `normal` points to."""
-    w = np.array(points, dtype=np.float64)
-    n = np.cross(w[0] - w[1], w[2] - w[1])
-    if n @ np.asarray(normal, dtype=np.float64) < 0:
-        w = w[::-1].copy()
-    return w
 
 
 def floor_square(x0, y0, x1, y1, z=0.0) -> np.ndarray:

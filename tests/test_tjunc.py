@@ -7,19 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bspcheck import oriented
 
 from brushwork import contents as C
 from brushwork.brushes import PlaneTable
 from brushwork.merge import Face
 from brushwork.tjunc import build_edges, face_points
-
-
-def oriented(points, normal) -> np.ndarray:
-    w = np.array(points, dtype=np.float64)
-    n = np.cross(w[0] - w[1], w[2] - w[1])
-    if n @ np.asarray(normal, dtype=np.float64) < 0:
-        w = w[::-1].copy()
-    return w
 
 
 def floor_face(planes, x0, y0, x1, y1, contents=C.EMPTY, node=0):

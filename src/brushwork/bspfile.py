@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from brushwork.errors import BrushworkError
+from brushwork.errors import BrushworkError, read_input
 from brushwork.miptex import MipTexture
 
 BSP29 = 29
@@ -181,12 +181,7 @@ def _disk_layouts(version: int) -> dict[str, np.dtype]:
 
 def read_bsp(path: str | os.PathLike) -> Bsp:
     """Read a BSP29, BSP2 or 2PSB file."""
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise BrushworkError(f"cannot read: {exc.strerror}", str(path)) from None
-    return decode_bsp(data, str(path))
+    return decode_bsp(read_input(path, "level"), os.fspath(path))
 
 
 def decode_bsp(data: bytes, name: str = "<bytes>") -> Bsp:

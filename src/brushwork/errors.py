@@ -28,3 +28,15 @@ class BrushworkError(Exception):
 
 class Cancelled(Exception):
     """Raised inside a stage when the user asked to stop (the window's Cancel button)."""
+
+
+def read_input(path, what: str = "file") -> bytes:
+    """A whole input file's bytes; a file that cannot be read is a BrushworkError naming it."""
+    import os
+
+    name = os.fspath(path)
+    try:
+        with open(name, "rb") as fh:
+            return fh.read()
+    except OSError as exc:
+        raise BrushworkError(f"cannot read the {what}: {exc.strerror or exc}", name) from None

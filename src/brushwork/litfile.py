@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import os
 import struct
-from pathlib import Path
 
 import numpy as np
 
 from brushwork.bspfile import atomic_write
-from brushwork.errors import BrushworkError
+from brushwork.errors import BrushworkError, read_input
 
 MAGIC = b"QLIT"
 VERSION = 1
@@ -50,9 +49,4 @@ def write_lit(path: str | os.PathLike, rgb: np.ndarray | bytes) -> None:
 
 
 def read_lit(path: str | os.PathLike) -> np.ndarray:
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise BrushworkError(f"cannot read: {exc.strerror}", str(path)) from None
-    return decode_lit(data, str(path))
+    return decode_lit(read_input(path, ".lit file"), os.fspath(path))

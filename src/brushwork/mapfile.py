@@ -16,7 +16,7 @@ import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
-from brushwork.errors import BrushworkError
+from brushwork.errors import BrushworkError, read_input
 
 Vec3 = tuple[float, float, float]
 
@@ -360,12 +360,7 @@ def parse_map(text: str, path: str = "<string>") -> MapFile:
 def read_map(path: str | os.PathLike[str]) -> MapFile:
     """Read a .map file as latin-1, since editors write names and messages in any 8-bit set."""
     name = os.fspath(path)
-    try:
-        with open(name, "rb") as f:
-            data = f.read()
-    except OSError as err:
-        raise BrushworkError(f"cannot read the map: {err.strerror or err}", name) from err
-    return parse_map(data.decode("latin-1"), name)
+    return parse_map(read_input(name, "map").decode("latin-1"), name)
 
 
 # --- writer -------------------------------------------------------------------------------

@@ -21,12 +21,11 @@ from __future__ import annotations
 import os
 import re
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from brushwork.bspfile import atomic_write
-from brushwork.errors import BrushworkError
+from brushwork.errors import BrushworkError, read_input
 
 
 @dataclass
@@ -224,9 +223,4 @@ def decode_prt(text: str, path: str = "<text>") -> PortalFile:
 
 def read_prt(path: str | os.PathLike) -> PortalFile:
     """Read a portal file; problems come back as BrushworkError with the path and line."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="latin-1")
-    except OSError as exc:
-        raise BrushworkError(f"cannot read portal file: {exc.strerror}", str(path)) from None
-    return decode_prt(text, str(path))
+    return decode_prt(read_input(path, "portal file").decode("latin-1"), os.fspath(path))

@@ -18,7 +18,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from brushwork.errors import BrushworkError
+from brushwork.errors import BrushworkError, read_input
 
 
 @dataclass(frozen=True)
@@ -75,12 +75,7 @@ def parse_rad(text: str, path: str = "<lights>") -> dict[str, GlowTexture]:
 
 def read_rad(path: str | os.PathLike) -> dict[str, GlowTexture]:
     """Read and parse a lights file."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="latin-1")
-    except OSError as exc:
-        raise BrushworkError(f"cannot read lights file: {exc.strerror}", str(path)) from None
-    return parse_rad(text, str(path))
+    return parse_rad(read_input(path, "lights file").decode("latin-1"), os.fspath(path))
 
 
 def lights_for_level(bsp_path: str | os.PathLike,

@@ -16,7 +16,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from brushwork import miptex
-from brushwork.errors import BrushworkError
+from brushwork.errors import BrushworkError, read_input
 from brushwork.miptex import MipTexture
 from brushwork.progress import Reporter
 
@@ -66,11 +66,7 @@ def read_wad(path: str | os.PathLike[str]) -> dict[str, MipTexture]:
     lumps with the same name wins, as in the engines' own lookup.
     """
     name = os.fspath(path)
-    try:
-        with open(name, "rb") as f:
-            data = f.read()
-    except OSError as err:
-        raise BrushworkError(f"cannot read the wad: {err.strerror or err}", name) from err
+    data = read_input(name, "wad")
     if len(data) < HEADER.size:
         raise BrushworkError(f"not a wad: the file is {len(data)} bytes, shorter than a wad "
                              "header", name)
