@@ -8,13 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bspcheck import check_indices, hull_point_contents
 
 from brushwork import bspfile
 from brushwork import contents as C
 from brushwork.mapbuild import box, hollow, level
 from brushwork.qbsp import compile_map
-
-from bspcheck import check_indices, hull_point_contents
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
@@ -137,7 +136,7 @@ def _engine_ready() -> str | None:
 def _engine_check(bsp_path: Path, shot: Path) -> subprocess.CompletedProcess:
     return subprocess.run(["bash", str(ENGINE_CHECK), str(GAMEDATA), str(bsp_path),
                            "--screenshot", str(shot)], capture_output=True, text=True,
-                          timeout=200)
+                          timeout=200, check=False)
 
 
 @pytest.mark.skipif(_engine_ready() is not None, reason=_engine_ready() or "")

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bspcheck import check_indices, max_plane_distance
 
 from brushwork import bspfile
 from brushwork import contents as C
@@ -16,8 +17,6 @@ from brushwork.mapbuild import box, hollow, level
 from brushwork.outside import read_pts
 from brushwork.prtfile import read_prt
 from brushwork.qbsp import compile_map
-
-from bspcheck import check_indices, max_plane_distance
 
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = ROOT.parent / "shared" / "corpus"
@@ -34,7 +33,7 @@ def write(tmp_path: Path, name: str, text: str) -> Path:
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "brushwork", *args], capture_output=True,
-                          text=True, timeout=300)
+                          text=True, timeout=300, check=False)
 
 
 def two_rooms(hole: bool = False) -> str:
@@ -209,7 +208,7 @@ def test_origin_brush_sets_origin(tmp_path):
     text = level(world, [{"classname": "info_player_start", "origin": "300 300 32"}]) + door
     r = compile_map(write(tmp_path, "door.map", text))
     bsp = bspfile.read_bsp(r.bsp_path)
-    ent = [e for e in bsp.entity_list() if e["classname"] == "func_door_rotating"][0]
+    ent = next(e for e in bsp.entity_list() if e["classname"] == "func_door_rotating")
     assert ent["model"] == "*1" and ent["origin"] == "108 108 8"
     m = bsp.models[1]
     assert np.allclose(m["origin"], [108, 108, 8])

@@ -61,7 +61,7 @@ class PlaneTable:
         r = round(dist)
         if abs(dist - r) < DIST_EPSILON:
             dist = float(r)
-        key = int(math.floor(dist))
+        key = math.floor(dist)
         for k in (key, key - 1, key + 1):
             for i in self._buckets.get(k, ()):
                 ox, oy, oz = self.normals[i]
@@ -87,7 +87,7 @@ class PlaneTable:
             self.dists.append(n4[3] + 0.0)
             self.types.append(ptype)
             self._arr[idx] = n4
-            self._buckets.setdefault(int(math.floor(n4[3])), []).append(idx)
+            self._buckets.setdefault(math.floor(n4[3]), []).append(idx)
         return base + 1 if flip else base
 
 
@@ -435,7 +435,7 @@ def _origin_brush_center(ent: MapEntity) -> np.ndarray | None:
             n /= ln
             normals.append(n)
             dists.append(float(n @ p1))
-        pts, counts = brush_windings(np.array(normals), np.array(dists), BRUSH_EPSILON)
+        pts, _counts = brush_windings(np.array(normals), np.array(dists), BRUSH_EPSILON)
         if len(pts) == 0:
             return None
         return (pts.min(axis=0) + pts.max(axis=0)) / 2

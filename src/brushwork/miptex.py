@@ -40,7 +40,7 @@ class MipTexture:
         return data
 
     @classmethod
-    def decode(cls, data: bytes, offset: int = 0) -> "MipTexture":
+    def decode(cls, data: bytes, offset: int = 0) -> MipTexture:
         """Read a `miptex_t` at `offset`; levels whose offset is zero are left out."""
         raw_name, width, height, *offsets = HEADER.unpack_from(data, offset)
         name = raw_name.split(b"\0", 1)[0].decode("latin-1")

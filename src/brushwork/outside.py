@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 
@@ -155,7 +156,7 @@ def _trail(occ: Occupant, parent, outside: Node, tree: Tree) -> np.ndarray:
         n = tree.planes.normal(last_portal.planenum)
         stops.append(stops[-1] - n * 32.0)
     pts = [stops[0]]
-    for a, b in zip(stops, stops[1:]):
+    for a, b in pairwise(stops):
         length = float(np.linalg.norm(b - a))
         steps = max(1, int(length // PTS_SPACING))
         for i in range(1, steps + 1):

@@ -23,7 +23,7 @@ BOX_MARGIN = 16.0
 class Portal:
     """An opening on plane `planenum` between nodes[0] (in front) and nodes[1] (behind)."""
 
-    __slots__ = ("planenum", "winding", "nodes", "onnode", "side", "index")
+    __slots__ = ("index", "nodes", "onnode", "planenum", "side", "winding")
 
     def __init__(self, planenum: int, winding: np.ndarray, onnode: Node | None) -> None:
         self.planenum = planenum

@@ -23,7 +23,7 @@ from brushwork.faces import make_faces
 from brushwork.hulls import HullBuilder
 from brushwork.mapfile import read_map
 from brushwork.merge import Face, merge_faces, subdivide_faces
-from brushwork.outside import FloodResult, flood_outside, prune_tree, write_pts
+from brushwork.outside import flood_outside, prune_tree, write_pts
 from brushwork.portals import all_portals, make_portals
 from brushwork.progress import Reporter, Summary
 from brushwork.prtfile import PortalFile, write_prt

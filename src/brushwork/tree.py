@@ -29,7 +29,7 @@ MAX_CANDIDATES = 256    # planes scored at one node
 class Fragment:
     """A convex piece of a brush: the sides left after the splits above it."""
 
-    __slots__ = ("brush", "planes", "windings", "sides", "onnode", "verts", "mins", "maxs")
+    __slots__ = ("brush", "maxs", "mins", "onnode", "planes", "sides", "verts", "windings")
 
     def __init__(self, brush: Brush, planes: list[int], windings: list[np.ndarray],
                  sides: list[int], onnode: list[bool], verts: np.ndarray | None = None) -> None:
@@ -43,13 +43,13 @@ class Fragment:
         self.maxs = self.verts.max(axis=0)
 
     @classmethod
-    def from_brush(cls, brush: Brush) -> "Fragment":
+    def from_brush(cls, brush: Brush) -> Fragment:
         # only the hint sides of a hint brush split; its other sides count as used
         onnode = [brush.hint and s.kind != "hint" for s in brush.sides]
         return cls(brush, [s.planenum for s in brush.sides], [s.winding for s in brush.sides],
                    list(range(len(brush.sides))), onnode)
 
-    def marked(self, pair: int) -> "Fragment":
+    def marked(self, pair: int) -> Fragment:
         """This piece with its sides on the plane pair counted as used."""
         if not any((p >> 1) == pair and not o for p, o in zip(self.planes, self.onnode)):
             return self
@@ -60,9 +60,24 @@ class Fragment:
 class Node:
     """A node of the tree, or a leaf when `planenum` is -1."""
 
-    __slots__ = ("planenum", "children", "parent", "fragments", "contents", "detail",
-                 "detail_split", "portals", "mins", "maxs", "occupied", "outside", "index", "is_outside_node",
-                 "faces", "entity")
+    __slots__ = (
+        "children",
+        "contents",
+        "detail",
+        "detail_split",
+        "entity",
+        "faces",
+        "fragments",
+        "index",
+        "is_outside_node",
+        "maxs",
+        "mins",
+        "occupied",
+        "outside",
+        "parent",
+        "planenum",
+        "portals",
+    )
 
     def __init__(self) -> None:
         self.planenum = -1

@@ -129,7 +129,7 @@ def clip_winding(w: np.ndarray, normal: np.ndarray, dist: float, eps: float) -> 
             break
     if allon:
         return w.copy()
-    front, back = split_winding(w, normal, dist, eps)
+    _front, back = split_winding(w, normal, dist, eps)
     return back
 
 
@@ -157,7 +157,7 @@ def brush_windings(normals: np.ndarray, dists: np.ndarray, eps: float):
                 if j < i:
                     w = w[:0]
                 continue
-            front, back = split_winding(w, normals[j], dists[j], eps)
+            _front, back = split_winding(w, normals[j], dists[j], eps)
             w = back
         if w.shape[0] < 3:
             continue
