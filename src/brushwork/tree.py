@@ -66,13 +66,11 @@ class Node:
         "detail",
         "detail_split",
         "entity",
-        "faces",
         "fragments",
         "index",
         "is_outside_node",
         "maxs",
         "mins",
-        "occupied",
         "outside",
         "parent",
         "planenum",
@@ -90,11 +88,9 @@ class Node:
         self.portals: dict = {}      # ordered set of Portal
         self.mins = np.zeros(3)
         self.maxs = np.zeros(3)
-        self.occupied = 0            # flood distance from an entity (0: not reached)
         self.outside = False
         self.index = -1
         self.is_outside_node = False
-        self.faces: list = []
         self.entity = -1             # entity that occupies it
 
     @property
@@ -182,14 +178,12 @@ def split_fragment(frag: Fragment, pn: int, planes: PlaneTable,
 class TreeBuilder:
     """Builds the tree of one model's brushes."""
 
-    def __init__(self, planes: PlaneTable, reporter: Reporter, total_sides: int) -> None:
+    def __init__(self, planes: PlaneTable, reporter: Reporter) -> None:
         self.planes = planes
         self.reporter = reporter
         self.node_count = 0
         self.splits = 0
         self.leaves: list[Node] = []
-        self.total_sides = max(1, total_sides)
-        self._reported = 0
         self.chose_detail = False
 
     # candidate planes ------------------------------------------------------------------------
@@ -333,7 +327,6 @@ class TreeBuilder:
         node.detail = best == C.SOLID and not structural_solid
         self.leaves.append(node)
         used = sum(len(f.planes) for f in frags)
-        self._reported += used
         if self.reporter is not None and used:
             self.reporter.advance(used)
 
@@ -347,7 +340,7 @@ def build_tree(brushes: list[Brush], planes: PlaneTable, reporter: Reporter,
     frags = [Fragment.from_brush(b) for b in brushes if include_clip or not b.clip]
     total = sum(len(f.planes) for f in frags)
     reporter.begin(step, total)
-    builder = TreeBuilder(planes, reporter, total)
+    builder = TreeBuilder(planes, reporter)
     head = builder.build(frags)
     reporter.end()
     if frags:
