@@ -43,8 +43,10 @@ class CompileResult:
 
 
 def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = None,
-                  reporter: Reporter | None = None, on_stage=None) -> CompileResult:
-    """Run the stages in order. `on_stage(name)` is called as each stage starts."""
+                  reporter: Reporter | None = None, on_stage=None,
+                  on_stage_done=None) -> CompileResult:
+    """Run the stages in order. `on_stage(name)` is called as each stage starts and
+    `on_stage_done(name, summary)` as it ends, so a window can show each table at once."""
     from brushwork.light import light_bsp
     from brushwork.qbsp import compile_map
     from brushwork.vis import vis_bsp
@@ -61,29 +63,30 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
         reporter.check_cancel()
         return time.perf_counter()
 
+    def finished(name: str, result, t0: float) -> None:
+        times[name] = time.perf_counter() - t0
+        summaries.append(result.summary)
+        results[name] = result
+        if on_stage_done is not None:
+            on_stage_done(name, result.summary)
+
     t = stage("bsp")
     bsp_result = compile_map(map_path, wadpath=opts.wadpath, reporter=reporter,
                              output=opts.output, noclip=opts.noclip, bsp2=opts.bsp2,
                              onepass=opts.onepass)
-    times["bsp"] = time.perf_counter() - t
-    summaries.append(bsp_result.summary)
-    results["bsp"] = bsp_result
+    finished("bsp", bsp_result, t)
     bsp_path = bsp_result.bsp_path
     if not opts.novis:
         t = stage("vis")
         vis_result = vis_bsp(bsp_path, fast=opts.fast_vis, threads=opts.threads,
                              reporter=reporter)
-        times["vis"] = time.perf_counter() - t
-        summaries.append(vis_result.summary)
-        results["vis"] = vis_result
+        finished("vis", vis_result, t)
     if not opts.nolight:
         t = stage("light")
         light_result = light_bsp(bsp_path, bounce=opts.bounce, extra=opts.extra,
                                  lights_file=opts.lights_file, threads=opts.threads,
                                  reporter=reporter)
-        times["light"] = time.perf_counter() - t
-        summaries.append(light_result.summary)
-        results["light"] = light_result
+        finished("light", light_result, t)
     return CompileResult(bsp_path=bsp_path, leaked=bsp_result.leaked, summaries=summaries,
                          stage_times=times, results=results)
 

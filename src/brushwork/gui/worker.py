@@ -132,7 +132,8 @@ class CompileWorker(QThread):
         guard = OutputGuard.start(self.bsp_path)
         try:
             result = compile_level(self.map_path, self.options, self.reporter,
-                                   on_stage=self._on_stage)
+                                   on_stage=self._on_stage,
+                                   on_stage_done=lambda _name, s: self.reporter.summary(s))
             self._finish_stage()
         except Cancelled:
             removed = guard.restore()
@@ -151,8 +152,6 @@ class CompileWorker(QThread):
             self.done.emit(Outcome("failed", error=str(exc)))
             return
         guard.discard()
-        for s in result.summaries:
-            self.reporter.summary(s)
         total = Summary("compile")
         for name, t in result.stage_times.items():
             total.add(f"time {name}", f"{t:.2f} s")
