@@ -51,6 +51,10 @@ POOL_MIN_PORTALS = 600
 STATE_VERSION = 1
 SAVE_EVERY = 10.0  # seconds between state-file saves during the full vis
 DEFAULT_LEVEL = 2
+# On large levels clipping the source by the separating planes too (level 3) prunes enough
+# chains to pay for itself: measured on d8_lq_e1m1 (14,838 one-way portals) 43.6 s against
+# 52.9 s at level 2, while d6 and d7 (under 7,000) are faster at level 2.
+DEEP_CLIP_PORTALS = 10_000
 # Steps (portals passed) one portal's flow may take before it falls back on its might-see
 # row: about a second's work. Only lattices of tiny leaves (detail brushes compiled as
 # structure) come near it.
@@ -390,7 +394,7 @@ def _average(rows: np.ndarray, num_leafs: int) -> float:
 
 def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | None = None,
             reporter: Reporter | None = None, resume: bool = True,
-            level: int = DEFAULT_LEVEL) -> VisResult:
+            level: int | None = None) -> VisResult:
     """Compute the PVS of a compiled level from its portal file and write it into the BSP."""
     t0 = time.perf_counter()
     reporter = reporter or Reporter()
@@ -421,6 +425,8 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     P, W = g.num_portals, g.nwords
     threads = max(1, threads if threads is not None else (os.cpu_count() or 1))
     use_pool = threads > 1 and P >= POOL_MIN_PORTALS
+    if level is None:
+        level = 3 if P > DEEP_CLIP_PORTALS else DEFAULT_LEVEL
     key = _state_key(prt_bytes, fast, level, visleafs)
     spath = state_path(bsp_path)
     saved = None
