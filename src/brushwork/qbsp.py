@@ -30,7 +30,7 @@ from brushwork.prtfile import PortalFile, write_prt
 from brushwork.tjunc import build_edges
 from brushwork.tree import Tree, build_tree, iter_nodes
 from brushwork.wad import TextureSet, find_wads
-from brushwork.winding import is_tiny
+from brushwork.winding import is_tiny, winding_plane
 from brushwork.writebsp import ModelData, assemble
 
 
@@ -282,12 +282,29 @@ def _portal_file(tree: Tree, portals, leaf_number: dict[int, int],
                 out.append((ca, cb, p.winding))
         else:
             out.append((la - 1, lb - 1, p.winding))
+    out = _merge_portals(out, tree.planes)
     if not use_clusters:
         return PortalFile(num_leafs=visleafs, portals=out)
     leaf_clusters = [clusters[i] for i in range(visleafs)]
     return PortalFile(num_leafs=visleafs, portals=out,
                       num_clusters=max(leaf_clusters) + 1 if leaf_clusters else 0,
                       leaf_clusters=leaf_clusters)
+
+
+def _merge_portals(portals: list, planes) -> list:
+    """Join coplanar portals between the same two leaves (or clusters) where their union
+    is convex: the same openings in fewer pieces, so vis follows fewer chains."""
+    groups: dict[tuple[int, int], int] = {}
+    faces = []
+    for a, b, w in portals:
+        n, d = winding_plane(w)
+        key = (a, b)
+        g = groups.setdefault(key, len(groups))
+        faces.append(Face(planenum=planes.find(n, d), texinfo=0, winding=w, node=g,
+                          leaves=[a, b]))
+    pair = {g: k for k, g in groups.items()}
+    return [(pair[f.node][0], pair[f.node][1], f.winding)
+            for f in merge_faces(faces, planes)]
 
 
 def _clusters(tree: Tree, leaf_number: dict[int, int]) -> dict[int, int] | None:
