@@ -292,6 +292,16 @@ def texture_names(bsp: Bsp) -> list[str]:
 
 
 # The stage -------------------------------------------------------------------------------------
+def _csr_lists(kernel, args: tuple, ng: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run a list kernel twice, counting then filling, into CSR (start, count, items)."""
+    count = np.zeros(ng, np.int64)
+    kernel(*args, np.zeros(ng, np.int64), count, np.zeros(0, np.int64), False)
+    start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+    idx = np.zeros(int(count.sum()), np.int64)
+    kernel(*args, start, count, idx, True)
+    return start, count, idx
+
+
 class _Lighter:
     """One level's worth of prepared arrays and the passes over them."""
 
@@ -421,9 +431,8 @@ class _Lighter:
     def light_lists(self, L: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """CSR lists (start, count, light indices) of the lights that may reach each face."""
         ng = len(self.faces)
-        count = np.zeros(ng, np.int64)
         if len(L) == 0 or ng == 0:
-            return np.zeros(ng, np.int64), count, np.zeros(0, np.int64)
+            return np.zeros(ng, np.int64), np.zeros(ng, np.int64), np.zeros(0, np.int64)
         if self.has_vis:
             leaf = L[:, K.L_LEAF].astype(np.int64)
             # lights in liquid are seen past the PVS, as faces in liquid see past it
@@ -434,12 +443,7 @@ class _Lighter:
             leaf_start = np.searchsorted(leaf[items], np.arange(self.nvis + 2)).astype(np.int64)
             args = (self.bmin, self.bmax, self.g_normal, self.g_dist, self.vbits, self.vall,
                     self.nvis, L, leaf_start, items, always)
-            start = np.zeros(ng, np.int64)
-            K.light_lists_pvs(*args, start, count, np.zeros(0, np.int64), False)
-            start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
-            idx = np.zeros(int(count.sum()), np.int64)
-            K.light_lists_pvs(*args, start, count, idx, True)
-            return start, count, idx
+            return _csr_lists(K.light_lists_pvs, args, ng)
         pos = L[:, 0:3]
         rmax = float(min(L[:, K.L_FADEDIST].max(), 1e7))
         lo = pos.min(axis=0) - 1.0
@@ -453,12 +457,7 @@ class _Lighter:
         cell_start = np.searchsorted(cid[items], np.arange(int(dims.prod()) + 1)).astype(np.int64)
         args = (self.bmin, self.bmax, self.g_normal, self.g_dist, self.vbits, self.vall,
                 self.nvis, L, lo, csize, dims, cell_start, items, rmax)
-        start = np.zeros(ng, np.int64)
-        K.light_lists(*args, start, count, np.zeros(0, np.int64), False)
-        start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
-        idx = np.zeros(int(count.sum()), np.int64)
-        K.light_lists(*args, start, count, idx, True)
-        return start, count, idx
+        return _csr_lists(K.light_lists, args, ng)
 
     def _chunks(self, step: str, work: np.ndarray):
         """Yield shuffled chunks of group indices, with a progress bar over them."""
