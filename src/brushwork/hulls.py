@@ -197,13 +197,3 @@ class HullBuilder:
             for f in self._futures or ():
                 f.cancel()
             self._pool.shutdown(wait=False, cancel_futures=True)
-
-
-def hull_contents(head: Node, planes: PlaneTable, point) -> int:
-    """What a hull's tree holds at a point (solid or empty), as the engine would test it."""
-    node = head
-    p = np.asarray(point, dtype=np.float64)
-    while not node.is_leaf:
-        d = float(planes.normal(node.planenum) @ p) - planes.dist(node.planenum)
-        node = node.children[0] if d >= 0 else node.children[1]
-    return C.SOLID if node.contents in (C.SOLID, C.SKY) else C.EMPTY

@@ -18,7 +18,7 @@ from brushwork.brushes import PlaneTable, TexInfoTable
 from brushwork.hulls import HullData
 from brushwork.merge import Face
 from brushwork.tjunc import EdgeData
-from brushwork.tree import Node
+from brushwork.tree import Node, iter_nodes
 
 
 @dataclass
@@ -190,15 +190,7 @@ def _emit_nodes(head: Node, nodes: list, leaves: list, leaf_of_id: dict[int, int
                 face_order: list[int], faces_by_node: dict[int, list[int]],
                 out_planes: _Planes) -> None:
     # pass 1: number the nodes depth first, front before back
-    order: list[Node] = []
-    stack = [head]
-    while stack:
-        node = stack.pop()
-        if node.is_leaf:
-            continue
-        order.append(node)
-        stack.append(node.children[1])
-        stack.append(node.children[0])
+    order = [n for n in iter_nodes(head) if not n.is_leaf]
     base = len(nodes)
     number = {id(n): base + i for i, n in enumerate(order)}
     for node in order:
