@@ -26,7 +26,7 @@ LEVELS = ["d1_q1_sunlight", "d2_testshadows", "d3_house", "d4_office", "d5_start
 CHILD = """
 import json, sys
 from brushwork.progress import Reporter
-from brushwork.qbsp import compile_map
+from brushwork.bsp.compile import compile_map
 r = Reporter()
 res = compile_map(sys.argv[1], wadpath=[sys.argv[2]], output=sys.argv[3], reporter=r)
 print(json.dumps({"steps": r.step_times, "counts": res.counts, "leaked": res.leaked,

@@ -66,7 +66,7 @@ def main() -> int:
         return 1
     args.workdir.mkdir(parents=True, exist_ok=True)
     sys.path.insert(0, str(ROOT / "src"))
-    from brushwork.bspfile import read_bsp
+    from brushwork.formats.bspfile import read_bsp
 
     rows = []
     for level in args.levels:

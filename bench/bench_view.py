@@ -39,7 +39,7 @@ def compile_level(name: str, vis: str = "full", light: bool = True) -> Path | No
     dst = CACHE / src.name
     shutil.copyfile(src, dst)
     try:
-        from brushwork.qbsp import compile_map
+        from brushwork.bsp.compile import compile_map
 
         t = time.perf_counter()
         result = compile_map(dst, wadpath=[CORPUS / "wads"], reporter=Reporter())
@@ -63,7 +63,7 @@ def _run_stage(stage: str, bsp_path: Path, extra: list[str]) -> bool:
     from brushwork.cli import build_parser
 
     try:
-        module = importlib.import_module(f"brushwork.{stage}")
+        module = importlib.import_module(f"brushwork.{stage}.compile")
     except ImportError:
         return False
     parser, subparsers = build_parser()

@@ -66,8 +66,8 @@ def run_vis(compiled: Path, work: Path, mode: str, threads: int | None) -> dict:
 
 def figures(path: Path) -> dict:
     """Leaves, portals, mean visible leaves and lump size, read back from the files."""
-    from brushwork.bspfile import read_bsp
-    from brushwork.vis import decompress_row
+    from brushwork.formats.bspfile import read_bsp
+    from brushwork.vis.compile import decompress_row
 
     bsp = read_bsp(path)
     n = int(bsp.models[0]["visleafs"])

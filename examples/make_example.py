@@ -17,9 +17,9 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 
-from brushwork.mapbuild import WALL, box, entity
-from brushwork.miptex import MipTexture, make_mips
-from brushwork.wad import write_wad
+from brushwork.formats.mapbuild import WALL, box, entity
+from brushwork.formats.miptex import MipTexture, make_mips
+from brushwork.formats.wad import write_wad
 
 
 def room(x0, y0, z0, x1, y1, z1, holes=(), wall="brick", floor="floor", ceiling="ceiling",

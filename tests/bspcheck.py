@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from brushwork.bspfile import Bsp
+from brushwork.formats.bspfile import Bsp
 
 
 def check_indices(bsp: Bsp) -> None:

@@ -15,7 +15,7 @@ def compiled_corpus(tmp_path_factory):
     """A function: corpus level name -> QbspResult, compiling each level at most once."""
     if not CORPUS.is_dir():
         pytest.skip("../shared/corpus not present")
-    from brushwork.qbsp import compile_map
+    from brushwork.bsp.compile import compile_map
 
     folder = tmp_path_factory.mktemp("corpus")
     done: dict[str, object] = {}

@@ -24,11 +24,11 @@ from PySide6.QtCore import QMimeData, QPointF, QSettings, Qt, QThread, QUrl
 from PySide6.QtGui import QDragEnterEvent, QDropEvent
 from PySide6.QtWidgets import QFileDialog
 
-from brushwork import bspfile
+from brushwork.formats import bspfile
+from brushwork.formats.mapbuild import box, hollow, level
 from brushwork.gui import add_arguments
 from brushwork.gui import window as window_module
 from brushwork.gui.window import MainWindow
-from brushwork.mapbuild import box, hollow, level
 
 CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
 COMPILE_TIMEOUT = 60_000  # ms: a generous ceiling, not a timing test
@@ -375,7 +375,7 @@ def test_reference_level_tree_opens_lazily(qtbot, win):
     if not path.is_file():
         pytest.skip("../shared/corpus not present")
     from brushwork.gui.worker import load_tree
-    from brushwork.vis import decompress_row
+    from brushwork.vis.compile import decompress_row
 
     tree = load_tree(path)
     win._fill_bsp(tree)

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from bspcheck import check_indices, hull_point_contents
 
-from brushwork import bspfile
-from brushwork import contents as C
-from brushwork.mapbuild import box, hollow, level
-from brushwork.qbsp import compile_map
+from brushwork.bsp.compile import compile_map
+from brushwork.formats import bspfile
+from brushwork.formats import contents as C
+from brushwork.formats.mapbuild import box, hollow, level
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"

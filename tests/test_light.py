@@ -14,13 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from brushwork import bspfile
-from brushwork.bspfile import Bsp, read_bsp, unparse_entities, write_bsp
 from brushwork.cli import main as cli_main
-from brushwork.contents import EMPTY, SKY, SOLID, TEX_SPECIAL, WATER
-from brushwork.light import light_bsp
-from brushwork.litfile import read_lit
-from brushwork.miptex import MipTexture, make_mips
+from brushwork.formats import bspfile
+from brushwork.formats.bspfile import Bsp, read_bsp, unparse_entities, write_bsp
+from brushwork.formats.contents import EMPTY, SKY, SOLID, TEX_SPECIAL, WATER
+from brushwork.formats.litfile import read_lit
+from brushwork.formats.miptex import MipTexture, make_mips
+from brushwork.light.compile import light_bsp
 
 CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
 
@@ -697,7 +697,7 @@ def test_sky_dome_lights_walls_the_sun_misses(tmp_path):
 
 def test_compiled_map_pillar_shadow(tmp_path):
     """A level from a .map through `brushwork bsp`: the pillar's shadow where geometry says."""
-    from brushwork.qbsp import compile_map
+    from brushwork.bsp.compile import compile_map
 
     src = Path(__file__).resolve().parent / "data" / "light_pillar.map"
     map_path = tmp_path / src.name

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from brushwork.errors import BrushworkError
-from brushwork.litfile import decode_lit, encode_lit, read_lit, write_lit
+from brushwork.formats.litfile import decode_lit, encode_lit, read_lit, write_lit
 
 
 def test_round_trip(tmp_path):

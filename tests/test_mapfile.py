@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from brushwork.errors import BrushworkError
-from brushwork.mapfile import MapFile, parse_map, read_map, write_map
+from brushwork.formats.mapfile import MapFile, parse_map, read_map, write_map
 
 CORPUS = (Path(__file__).parents[1] / "../shared/corpus").resolve()
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from bspcheck import oriented
 
-from brushwork import contents as C
-from brushwork.brushes import PlaneTable, TexInfoTable
-from brushwork.merge import Face, merge_faces, subdivide_faces
-from brushwork.winding import winding_area
+from brushwork.bsp.brushes import PlaneTable, TexInfoTable
+from brushwork.bsp.merge import Face, merge_faces, subdivide_faces
+from brushwork.formats import contents as C
+from brushwork.geometry.winding import winding_area
 
 
 def floor_square(x0, y0, x1, y1, z=0.0) -> np.ndarray:

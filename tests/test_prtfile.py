@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from brushwork.errors import BrushworkError
-from brushwork.prtfile import PortalFile, decode_prt, encode_prt, read_prt, write_prt
+from brushwork.formats.prtfile import PortalFile, decode_prt, encode_prt, read_prt, write_prt
 
 
 def _square(x: float) -> np.ndarray:

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from bspcheck import check_indices, max_plane_distance
 
-from brushwork import bspfile
-from brushwork import contents as C
-from brushwork.mapbuild import box, hollow, level
-from brushwork.outside import read_pts
-from brushwork.prtfile import read_prt
-from brushwork.qbsp import compile_map
+from brushwork.bsp.compile import compile_map
+from brushwork.bsp.outside import read_pts
+from brushwork.formats import bspfile
+from brushwork.formats import contents as C
+from brushwork.formats.mapbuild import box, hollow, level
+from brushwork.formats.prtfile import read_prt
 
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = ROOT.parent / "shared" / "corpus"

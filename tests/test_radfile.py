@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from brushwork.errors import BrushworkError
-from brushwork.radfile import lights_for_level, parse_rad
+from brushwork.formats.radfile import lights_for_level, parse_rad
 
 
 def test_entries_comments_and_case():

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from bspcheck import oriented
 
-from brushwork import contents as C
-from brushwork.brushes import PlaneTable
-from brushwork.merge import Face
-from brushwork.tjunc import build_edges, face_points
+from brushwork.bsp.brushes import PlaneTable
+from brushwork.bsp.merge import Face
+from brushwork.bsp.tjunc import build_edges, face_points
+from brushwork.formats import contents as C
 
 
 def floor_face(planes, x0, y0, x1, y1, contents=C.EMPTY, node=0):
@@ -233,7 +233,7 @@ CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
 
 
 def reference_faces(name: str):
-    from brushwork.bspfile import read_bsp
+    from brushwork.formats.bspfile import read_bsp
 
     path = CORPUS / "reference_bsp" / name
     if not path.exists():
@@ -281,8 +281,8 @@ def test_reference_level_mending_only_adds_points_on_edges():
 
 
 def test_merge_subdivide_and_mend_leave_boxes_closed():
-    from brushwork.brushes import TexInfoTable
-    from brushwork.merge import merge_faces, subdivide_faces
+    from brushwork.bsp.brushes import TexInfoTable
+    from brushwork.bsp.merge import merge_faces, subdivide_faces
 
     planes = PlaneTable()
     ti = TexInfoTable()

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from brushwork import bspfile
-from brushwork.bspfile import Bsp, read_bsp, write_bsp
-from brushwork.contents import EMPTY, SOLID, TEX_SPECIAL
-from brushwork.miptex import MipTexture, make_mips
+from brushwork.formats import bspfile
+from brushwork.formats.bspfile import Bsp, read_bsp, write_bsp
+from brushwork.formats.contents import EMPTY, SOLID, TEX_SPECIAL
+from brushwork.formats.miptex import MipTexture, make_mips
 from brushwork.viewer.camera import Camera
 from brushwork.viewer.culling import (
     Culler,
@@ -475,7 +475,7 @@ def _compile(map_src: Path, folder: Path, *, vis: bool = True, fast: bool = Fals
     import shutil
 
     try:
-        from brushwork.qbsp import compile_map
+        from brushwork.bsp.compile import compile_map
     except ImportError as exc:
         pytest.skip(f"the bsp stage is not available: {exc}")
     folder.mkdir(parents=True, exist_ok=True)
@@ -485,11 +485,11 @@ def _compile(map_src: Path, folder: Path, *, vis: bool = True, fast: bool = Fals
     result = compile_map(dst, wadpath=wads)
     assert not result.leaked
     if vis:
-        from brushwork.vis import vis_bsp
+        from brushwork.vis.compile import vis_bsp
 
         vis_bsp(result.bsp_path, fast=fast, threads=1)
     if light:
-        from brushwork.light import light_bsp
+        from brushwork.light.compile import light_bsp
 
         light_bsp(result.bsp_path, threads=1)
     return Path(result.bsp_path)

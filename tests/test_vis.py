@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from brushwork import vis
-from brushwork.bspfile import Bsp, empty, read_bsp, write_bsp
 from brushwork.errors import BrushworkError
+from brushwork.formats.bspfile import Bsp, empty, read_bsp, write_bsp
+from brushwork.formats.prtfile import PortalFile, read_prt, write_prt
 from brushwork.progress import Reporter
-from brushwork.prtfile import PortalFile, read_prt, write_prt
-from brushwork.vis import compress_pvs, decompress_row, vis_bsp
+from brushwork.vis import compile as vis
+from brushwork.vis.compile import compress_pvs, decompress_row, vis_bsp
 
 CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
 S = 64.0
@@ -211,7 +211,7 @@ DATA = Path(__file__).resolve().parent / "data"
 
 
 def _compiled(tmp_path: Path, name: str) -> Path:
-    from brushwork.qbsp import compile_map
+    from brushwork.bsp.compile import compile_map
 
     src = tmp_path / f"{name}.map"
     src.write_text((DATA / f"{name}.map").read_text())
@@ -228,7 +228,7 @@ def _leaf_pvs(bsp: Bsp) -> np.ndarray:
 
 @pytest.mark.parametrize("fast", [False, True])
 def test_rooms_at_the_ends_of_a_straight_corridor_see_each_other(tmp_path, fast):
-    from brushwork.bsptrace import point_leaf
+    from brushwork.geometry.bsptrace import point_leaf
 
     path = _compiled(tmp_path, "vis_straight")
     vis_bsp(path, fast=fast, threads=1)
@@ -239,7 +239,7 @@ def test_rooms_at_the_ends_of_a_straight_corridor_see_each_other(tmp_path, fast)
 
 
 def test_rooms_at_the_ends_of_an_l_shaped_corridor_do_not(tmp_path):
-    from brushwork.bsptrace import point_leaf
+    from brushwork.geometry.bsptrace import point_leaf
 
     path = _compiled(tmp_path, "vis_lshape")
     result = vis_bsp(path, threads=1)
@@ -258,7 +258,7 @@ def test_rooms_at_the_ends_of_an_l_shaped_corridor_do_not(tmp_path):
 def _segments_check(bsp: Bsp, pvs: np.ndarray, tries: int, seed: int) -> tuple[int, int, list]:
     """Random segments between points in empty leaves; those that touch no solid leaf must
     join leaves that see each other. Returns (tried, kept, misses)."""
-    from brushwork.bsptrace import point_leaf, segment_leaves
+    from brushwork.geometry.bsptrace import point_leaf, segment_leaves
 
     rng = np.random.default_rng(seed)
     n = int(bsp.models[0]["visleafs"])

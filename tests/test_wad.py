@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 
 from brushwork.errors import BrushworkError
-from brushwork.mapfile import read_map
-from brushwork.miptex import MipTexture, make_mips
+from brushwork.formats.mapfile import read_map
+from brushwork.formats.miptex import MipTexture, make_mips
+from brushwork.formats.wad import TextureSet, find_wads, read_wad, write_wad
 from brushwork.progress import Reporter
-from brushwork.wad import TextureSet, find_wads, read_wad, write_wad
 
 CORPUS = (Path(__file__).parents[1] / "../shared/corpus").resolve()
 

@@ -15,9 +15,9 @@ from brushwork.errors import BrushworkError, Cancelled
 
 # command -> (module, one-line help)
 COMMANDS = {
-    "bsp": ("brushwork.qbsp", "compile a .map into a .bsp and a .prt (like qbsp)"),
-    "vis": ("brushwork.vis", "compute the potentially visible set of a .bsp (like vis)"),
-    "light": ("brushwork.light", "compute lightmaps for a .bsp (like light)"),
+    "bsp": ("brushwork.bsp.compile", "compile a .map into a .bsp and a .prt (like qbsp)"),
+    "vis": ("brushwork.vis.compile", "compute the potentially visible set of a .bsp (like vis)"),
+    "light": ("brushwork.light.compile", "compute lightmaps for a .bsp (like light)"),
     "compile": ("brushwork.pipeline", "run bsp, vis and light in one go"),
     "view": ("brushwork.viewer", "fly through a compiled level"),
     "gui": ("brushwork.gui", "open the compiler window"),

@@ -47,9 +47,9 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
                   on_stage_done=None) -> CompileResult:
     """Run the stages in order. `on_stage(name)` is called as each stage starts and
     `on_stage_done(name, summary)` as it ends, so a window can show each table at once."""
-    from brushwork.light import light_bsp
-    from brushwork.qbsp import compile_map
-    from brushwork.vis import vis_bsp
+    from brushwork.bsp.compile import compile_map
+    from brushwork.light.compile import light_bsp
+    from brushwork.vis.compile import vis_bsp
 
     opts = options or CompileOptions()
     reporter = reporter or Reporter()

@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from brushwork.bspfile import Bsp
-from brushwork.contents import CONTENTS_NAMES
-from brushwork.prtfile import PortalFile
+from brushwork.formats.bspfile import Bsp
+from brushwork.formats.contents import CONTENTS_NAMES
+from brushwork.formats.prtfile import PortalFile
 
 # an item of the tree: ("node", index), ("leaf", index) or ("model", index)
 Ref = tuple[str, int]
@@ -34,7 +34,7 @@ class PvsInfo:
 
 def pvs_counts(bsp: Bsp) -> PvsInfo | None:
     """Decode each world leaf's visibility row; None when the level has no vis data."""
-    from brushwork.vis import decompress_row
+    from brushwork.vis.compile import decompress_row
 
     if len(bsp.models) == 0 or not bsp.visibility:
         return None

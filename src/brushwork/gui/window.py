@@ -357,7 +357,7 @@ class MainWindow(QMainWindow):
         if self.worker is not None and self.worker.isRunning():
             return False
         path = Path(path)
-        from brushwork.mapfile import read_map
+        from brushwork.formats.mapfile import read_map
 
         try:
             mapfile = read_map(path)

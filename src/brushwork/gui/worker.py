@@ -186,9 +186,9 @@ class CompileWorker(QThread):
 
 def load_tree(bsp_path: Path):
     """The BspTree of a compiled level, with its portals when LEVEL.prt is there."""
-    from brushwork.bspfile import read_bsp
+    from brushwork.formats.bspfile import read_bsp
+    from brushwork.formats.prtfile import read_prt
     from brushwork.gui.bsptree import BspTree, pvs_counts
-    from brushwork.prtfile import read_prt
 
     bsp = read_bsp(bsp_path)
     prt_path = Path(bsp_path).with_suffix(".prt")

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from brushwork.bspfile import Bsp
+from brushwork.formats.bspfile import Bsp
 from brushwork.viewer.scene import Scene, _ranges
 
 

@@ -11,8 +11,8 @@ import os
 
 import numpy as np
 
-from brushwork.bspfile import atomic_write
 from brushwork.errors import BrushworkError
+from brushwork.formats.bspfile import atomic_write
 from brushwork.viewer.camera import Camera
 from brushwork.viewer.level import Level
 from brushwork.viewer.render import FrameStats, Renderer

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from brushwork.bspfile import Bsp, read_bsp
 from brushwork.errors import BrushworkError
+from brushwork.formats.bspfile import Bsp, read_bsp
 from brushwork.progress import Reporter
 from brushwork.viewer.culling import Culler
 from brushwork.viewer.scene import Scene, build_scene, leak_trail, load_palette, portal_geometry

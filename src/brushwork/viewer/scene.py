@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from brushwork.bspfile import Bsp
-from brushwork.contents import TEX_SPECIAL, texture_kind
 from brushwork.errors import BrushworkError
+from brushwork.formats.bspfile import Bsp
+from brushwork.formats.contents import TEX_SPECIAL, texture_kind
 from brushwork.progress import Reporter
 
 LUXEL = 16  # world units per lightmap sample (texture-space units, as Quake measures them)
@@ -115,7 +115,7 @@ def _checker(name: str, size: int = 64) -> np.ndarray:
 
 
 def _is_stand_in(tex) -> bool:
-    from brushwork.miptex import stand_in
+    from brushwork.formats.miptex import stand_in
 
     if not tex.mips or tex.width % 8 or tex.height % 8:
         return False
@@ -547,7 +547,7 @@ def build_scene(bsp: Bsp, *, palette: np.ndarray | None = None, level_path: Path
 # Overlays: portals and leak trail ------------------------------------------------------------
 def portal_geometry(prt_path: Path) -> tuple[np.ndarray, np.ndarray]:
     """A .prt file's portals as triangles (n, 3) and outline segments (m, 3) for drawing."""
-    from brushwork.prtfile import read_prt
+    from brushwork.formats.prtfile import read_prt
 
     prt = read_prt(prt_path)
     tris: list[np.ndarray] = []

@@ -15,9 +15,9 @@ import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
-from brushwork import miptex
 from brushwork.errors import BrushworkError, read_input
-from brushwork.miptex import MipTexture
+from brushwork.formats import miptex
+from brushwork.formats.miptex import MipTexture
 from brushwork.progress import Reporter
 
 HEADER = struct.Struct("<4sii")          # magic, number of lumps, offset of the directory

@@ -13,11 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from brushwork import contents as C
-from brushwork.mapfile import MapBrush, MapEntity, MapFace, MapFile
-from brushwork.miptex import MipTexture
+from brushwork.formats import contents as C
+from brushwork.formats.mapfile import MapBrush, MapEntity, MapFace, MapFile
+from brushwork.formats.miptex import MipTexture
+from brushwork.geometry.winding import brush_windings, split_sides
 from brushwork.progress import Reporter
-from brushwork.winding import brush_windings, split_sides
 
 NORMAL_EPSILON = 1e-5
 DIST_EPSILON = 0.01
@@ -141,7 +141,7 @@ class TexInfoTable:
             if texture_set is not None:
                 tex, _found = texture_set.get(name)
             else:
-                from brushwork.miptex import stand_in
+                from brushwork.formats.miptex import stand_in
                 tex = stand_in(name)
             self.names.append(tex.name)
             self.textures.append(tex)

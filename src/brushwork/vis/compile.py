@@ -40,11 +40,11 @@ from pathlib import Path
 
 import numpy as np
 
-from brushwork import vis_kernel as K
-from brushwork.bspfile import Bsp, atomic_write, read_bsp, write_bsp
 from brushwork.errors import BrushworkError
+from brushwork.formats.bspfile import Bsp, atomic_write, read_bsp, write_bsp
+from brushwork.formats.prtfile import PortalFile, read_prt
 from brushwork.progress import Reporter, Summary
-from brushwork.prtfile import PortalFile, read_prt
+from brushwork.vis import kernels as K
 
 # A pool only pays off past this many one-way portals (its workers take a moment to start).
 POOL_MIN_PORTALS = 600

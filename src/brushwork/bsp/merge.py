@@ -14,8 +14,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from brushwork import contents as C
-from brushwork.face_kernel import lightmap_widths, merge_all, subdivide_winding, weld_points
+from brushwork.bsp.kernels import lightmap_widths, merge_all, subdivide_winding, weld_points
+from brushwork.formats import contents as C
 
 POINT_EPSILON = 0.01        # points closer than this are the same point
 CONTINUOUS_EPSILON = 0.001  # a corner this close to straight is dropped when merging

@@ -14,24 +14,24 @@ from pathlib import Path
 
 import numpy as np
 
-from brushwork import bspfile
-from brushwork import contents as C
-from brushwork.brushes import BrushSet, load_brushes
+from brushwork.bsp.brushes import BrushSet, load_brushes
+from brushwork.bsp.external import expand_external_maps
+from brushwork.bsp.faces import make_faces
+from brushwork.bsp.hulls import HullBuilder
+from brushwork.bsp.merge import Face, merge_faces, subdivide_faces
+from brushwork.bsp.outside import flood_outside, prune_tree, write_pts
+from brushwork.bsp.portals import all_portals, make_portals
+from brushwork.bsp.tjunc import build_edges
+from brushwork.bsp.tree import Tree, build_tree, iter_nodes
+from brushwork.bsp.writebsp import ModelData, assemble
 from brushwork.errors import BrushworkError
-from brushwork.external import expand_external_maps
-from brushwork.faces import make_faces
-from brushwork.hulls import HullBuilder
-from brushwork.mapfile import read_map
-from brushwork.merge import Face, merge_faces, subdivide_faces
-from brushwork.outside import flood_outside, prune_tree, write_pts
-from brushwork.portals import all_portals, make_portals
+from brushwork.formats import bspfile
+from brushwork.formats import contents as C
+from brushwork.formats.mapfile import read_map
+from brushwork.formats.prtfile import PortalFile, write_prt
+from brushwork.formats.wad import TextureSet, find_wads
+from brushwork.geometry.winding import is_tiny, winding_plane
 from brushwork.progress import Reporter, Summary
-from brushwork.prtfile import PortalFile, write_prt
-from brushwork.tjunc import build_edges
-from brushwork.tree import Tree, build_tree, iter_nodes
-from brushwork.wad import TextureSet, find_wads
-from brushwork.winding import is_tiny, winding_plane
-from brushwork.writebsp import ModelData, assemble
 
 
 @dataclass

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from brushwork.errors import BrushworkError
-from brushwork.mapfile import MapBrush, MapEntity, MapFile, read_map
+from brushwork.formats.mapfile import MapBrush, MapEntity, MapFile, read_map
 from brushwork.progress import Reporter
 
 

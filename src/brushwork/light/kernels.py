@@ -1,6 +1,6 @@
 """Numba kernels of the light stage: sample points, visibility, light gathering, resampling.
 
-Everything here works on flat numpy arrays that `brushwork.light` prepares: faces are groups
+Everything here works on flat numpy arrays that `brushwork.light.compile` prepares: faces are groups
 of samples (`first`, `count` into a (n, 3) array of points), lights are rows of a float
 array whose columns are named by the L_* constants. Parallel kernels loop over faces with
 `prange`, in an order the caller shuffles so both cores get a fair share of the work.
@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from brushwork.raytrace import STACK_DEPTH, first_hit, point_leaf
+from brushwork.geometry.raytrace import STACK_DEPTH, first_hit, point_leaf
 
 # Columns of the light table -----------------------------------------------------------------
 L_X, L_Y, L_Z = 0, 1, 2          # origin (or patch centre)

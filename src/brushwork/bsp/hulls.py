@@ -18,13 +18,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from brushwork import contents as C
-from brushwork.brushes import Brush, PlaneTable, Side
-from brushwork.outside import flood_outside, prune_tree
-from brushwork.portals import make_portals
+from brushwork.bsp.brushes import Brush, PlaneTable, Side
+from brushwork.bsp.outside import flood_outside, prune_tree
+from brushwork.bsp.portals import make_portals
+from brushwork.bsp.tree import Node, build_tree, iter_nodes
+from brushwork.formats import contents as C
+from brushwork.geometry.winding import brush_windings, split_sides
 from brushwork.progress import Reporter
-from brushwork.tree import Node, build_tree, iter_nodes
-from brushwork.winding import brush_windings, split_sides
 
 HULLS = {
     1: (np.array([-16.0, -16.0, -24.0]), np.array([16.0, 16.0, 32.0])),

@@ -19,7 +19,7 @@ get styles from 32 up, as id's tool did), spotlights by `target` or `mangle` wit
 (a dome of 64 suns over the upper hemisphere), `light` (minimum light), `_minlight_color`,
 `_range`, `_dist`, `_anglescale`, `_bounce`, `_bouncescale`.
 
-Shadows come from rays through the BSP tree (brushwork.raytrace); the PVS, when the level
+Shadows come from rays through the BSP tree (brushwork.geometry.raytrace); the PVS, when the level
 has one, decides which lights a face considers. Radiosity cuts faces into 64-unit patches
 that pass on their light times their texture's average colour, gathered on a half-resolution
 grid of each face's luxels and spread back over them.
@@ -37,14 +37,14 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from brushwork import light_kernel as K
-from brushwork.bspfile import Bsp, read_bsp, unparse_entities, write_bsp
-from brushwork.contents import LAVA, SLIME, SOLID, TEX_SPECIAL, WATER
 from brushwork.errors import BrushworkError
-from brushwork.litfile import write_lit
+from brushwork.formats.bspfile import Bsp, read_bsp, unparse_entities, write_bsp
+from brushwork.formats.contents import LAVA, SLIME, SOLID, TEX_SPECIAL, WATER
+from brushwork.formats.litfile import write_lit
+from brushwork.formats.radfile import GlowTexture, lights_for_level
+from brushwork.geometry.raytrace import tree_arrays
+from brushwork.light import kernels as K
 from brushwork.progress import Reporter, Summary
-from brushwork.radfile import GlowTexture, lights_for_level
-from brushwork.raytrace import tree_arrays
 
 MAX_STYLES = 4
 GATE = 0.1            # light units below which a light's share at a sample is not traced
@@ -54,7 +54,7 @@ GLOW_BLOCK = 2        # glowing faces emit from patches of 2 x 2 luxels (32 unit
 BOUNCE_BLOCK = 4      # bounce patches of 4 x 4 luxels (64 units)
 DOME_SUNS = 64        # `_sunlight2`: the sky dome is this many suns over the hemisphere
 CHUNKS = 24           # progress-bar steps per pass
-PALETTE_PATH = Path(__file__).resolve().parent / "data" / "palette.lmp"
+PALETTE_PATH = Path(__file__).resolve().parents[1] / "data" / "palette.lmp"
 
 
 @dataclass

@@ -24,8 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from brushwork.bspfile import atomic_write
 from brushwork.errors import BrushworkError, read_input
+from brushwork.formats.bspfile import atomic_write
 
 
 @dataclass

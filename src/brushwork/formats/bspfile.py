@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from brushwork.errors import BrushworkError, read_input
-from brushwork.miptex import MipTexture
+from brushwork.formats.miptex import MipTexture
 
 BSP29 = 29
 BSP2 = struct.unpack("<i", b"BSP2")[0]

@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from brushwork import contents as C
-from brushwork.merge import Face
-from brushwork.portals import Portal
+from brushwork.bsp.merge import Face
+from brushwork.bsp.portals import Portal
+from brushwork.bsp.tree import Node
+from brushwork.formats import contents as C
 from brushwork.progress import Reporter
-from brushwork.tree import Node
 
 
 def _seen_through(c: int) -> bool:

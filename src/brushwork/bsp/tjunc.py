@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from brushwork.face_kernel import mend_tjunctions, pair_edges, weld_points
-from brushwork.merge import Face
+from brushwork.bsp.kernels import mend_tjunctions, pair_edges, weld_points
+from brushwork.bsp.merge import Face
 
 WELD_EPSILON = 0.01     # points closer than this become one vertex
 LINE_EPSILON = 0.02     # a vertex this close to an edge's line lies on the edge

@@ -12,8 +12,8 @@ import struct
 
 import numpy as np
 
-from brushwork.bspfile import atomic_write
 from brushwork.errors import BrushworkError, read_input
+from brushwork.formats.bspfile import atomic_write
 
 MAGIC = b"QLIT"
 VERSION = 1

@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from brushwork import contents as C
-from brushwork.brushes import Brush, PlaneTable
+from brushwork.bsp.brushes import Brush, PlaneTable
+from brushwork.formats import contents as C
+from brushwork.geometry.winding import base_winding, clip_winding, split_winding
 from brushwork.progress import Reporter
-from brushwork.winding import base_winding, clip_winding, split_winding
 
 SPLIT_EPSILON = 0.01    # a brush piece this close to a plane is on it, not split by it
 WINDING_EPSILON = 0.001

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from brushwork.winding import split_winding
+from brushwork.geometry.winding import split_winding
 
 # ---------------------------------------------------------------------------------------
 # uniform grid in a hash table

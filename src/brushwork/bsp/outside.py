@@ -15,10 +15,10 @@ from itertools import pairwise
 
 import numpy as np
 
-from brushwork import contents as C
-from brushwork.mapfile import MapEntity
+from brushwork.bsp.tree import Node, Tree, iter_nodes, point_leaf
+from brushwork.formats import contents as C
+from brushwork.formats.mapfile import MapEntity
 from brushwork.progress import Reporter
-from brushwork.tree import Node, Tree, iter_nodes, point_leaf
 
 PTS_SPACING = 4.0  # units between points of the leak trail
 
@@ -206,7 +206,7 @@ def prune_tree(head: Node) -> int:
 
 def write_pts(path, points: np.ndarray) -> None:
     """A point file: one `x y z` line per point, as editors load it."""
-    from brushwork.bspfile import atomic_write
+    from brushwork.formats.bspfile import atomic_write
     text = "".join(f"{p[0]:.3f} {p[1]:.3f} {p[2]:.3f}\n" for p in points)
     atomic_write(path, text.encode("ascii"))
 

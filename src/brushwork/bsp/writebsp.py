@@ -12,13 +12,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from brushwork import bspfile
-from brushwork import contents as C
-from brushwork.brushes import PlaneTable, TexInfoTable
-from brushwork.hulls import HullData
-from brushwork.merge import Face
-from brushwork.tjunc import EdgeData
-from brushwork.tree import Node, iter_nodes
+from brushwork.bsp.brushes import PlaneTable, TexInfoTable
+from brushwork.bsp.hulls import HullData
+from brushwork.bsp.merge import Face
+from brushwork.bsp.tjunc import EdgeData
+from brushwork.bsp.tree import Node, iter_nodes
+from brushwork.formats import bspfile
+from brushwork.formats import contents as C
 
 
 @dataclass

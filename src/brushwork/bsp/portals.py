@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from brushwork.brushes import PlaneTable
+from brushwork.bsp.brushes import PlaneTable
+from brushwork.bsp.tree import Node, Tree
+from brushwork.geometry.winding import base_winding, clip_winding, is_tiny, split_winding
 from brushwork.progress import Reporter
-from brushwork.tree import Node, Tree
-from brushwork.winding import base_winding, clip_winding, is_tiny, split_winding
 
 PORTAL_EPSILON = 0.001
 BOX_MARGIN = 16.0

@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from brushwork.bspfile import Bsp
-from brushwork.contents import SKY, SOLID
+from brushwork.formats.bspfile import Bsp
+from brushwork.formats.contents import SKY, SOLID
 
 STACK_DEPTH = 256
 

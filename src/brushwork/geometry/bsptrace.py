@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from brushwork.bspfile import Bsp
+from brushwork.formats.bspfile import Bsp
 
 EPSILON = 0.01
 

@@ -1,0 +1,1 @@
+"""File formats: what brushwork reads and writes, each able to read what it writes."""

@@ -1,0 +1,1 @@
+"""Geometry shared by every tool: windings, ray walks through a BSP tree."""

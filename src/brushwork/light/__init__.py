@@ -1,0 +1,1 @@
+"""The light tool: lightmaps from point lights, suns, glowing textures and bounces."""

@@ -1,0 +1,1 @@
+"""The vis tool: the potentially visible set of every leaf from the portal file."""
