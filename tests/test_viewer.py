@@ -3,6 +3,7 @@ screenshots through EGL (skipped when no OpenGL context can be made)."""
 
 from __future__ import annotations
 
+import os
 import struct
 import subprocess
 import sys
@@ -639,3 +640,43 @@ def test_replacement_texture_names_spell_star_as_hash(tmp_path):
     Image.new("RGB", (8, 8), (9, 9, 200)).save(tmp_path / "textures" / "#water.tga")
     water = load_level(path).scene.textures[2]
     assert water.source.endswith("#water.tga") and water.kind == KIND_LIQUID
+
+
+# The real window on a real X server ----------------------------------------------------------
+def test_the_window_flies_with_its_keys(xvfb_display, tmp_path):
+    """Keys pressed through the X server move and turn the camera, each the right way."""
+    import json
+
+    path = room_file(tmp_path, light={"east": 200})
+    keys = ["w", "s", "a", "d", "e", "q", "Left", "Right", "Up", "Down"]
+    env = dict(os.environ, DISPLAY=xvfb_display)
+    env.pop("WAYLAND_DISPLAY", None)
+    r = subprocess.run([sys.executable, str(Path(__file__).with_name("window_driver.py")),
+                        str(path), *keys], capture_output=True, text=True, env=env,
+                       timeout=120, check=False)
+    if r.returncode == 3:
+        pytest.skip(f"no OpenGL 3.3 window on Xvfb: {r.stderr.strip()[-300:]}")
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+
+    def moved(name: str) -> np.ndarray:
+        return np.subtract(got[name]["after"]["pos"], got[name]["before"]["pos"])
+
+    def turned(name: str) -> tuple[float, float]:
+        a, b = got[name]["before"], got[name]["after"]
+        return b["pitch"] - a["pitch"], (b["yaw"] - a["yaw"] + 180.0) % 360.0 - 180.0
+
+    yaw = np.radians(got["w"]["before"]["yaw"])
+    forward = np.array([np.cos(yaw), np.sin(yaw), 0.0])  # pitch 0 at the start
+    right = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
+    # held for 0.3 s at 320 units a second: some 100 units, never nothing
+    for name, axis, sign in [("w", forward, 1), ("s", forward, -1), ("d", right, 1),
+                             ("a", right, -1), ("e", np.array([0, 0, 1.0]), 1),
+                             ("q", np.array([0, 0, 1.0]), -1)]:
+        step = moved(name)
+        assert sign * step @ axis > 30, (name, step)
+        assert np.linalg.norm(step - (step @ axis) * axis) < 1e-6, (name, step)
+    assert turned("Left")[1] > 10 and turned("Right")[1] < -10
+    assert turned("Up")[0] < -10 and turned("Down")[0] > 10  # positive pitch looks down
+    assert all(np.allclose(moved(k), 0) for k in ["Left", "Right", "Up", "Down"])
+    assert all(not got[k]["held"] for k in keys)  # every release was seen too

@@ -153,6 +153,7 @@ class Renderer:
         self.lightmap.filter = (moderngl.LINEAR, moderngl.LINEAR)
         self.lightmap.repeat_x = self.lightmap.repeat_y = False
         self.portal_tris = self.portal_lines = None
+        self._line_buffers: list[moderngl.Buffer] = []
         if portals is not None and len(portals[0]):
             self.portal_tris = self._line_vao(portals[0])
             self.portal_lines = self._line_vao(portals[1])
@@ -170,7 +171,20 @@ class Renderer:
 
     def _line_vao(self, points: np.ndarray) -> tuple[moderngl.VertexArray, int]:
         buf = self.ctx.buffer(np.ascontiguousarray(points, dtype="f4").tobytes())
+        self._line_buffers.append(buf)
         return self.ctx.vertex_array(self.colour, [(buf, "3f", "in_pos")]), len(points)
+
+    def release(self) -> None:
+        """Free the GPU copies, as a window that reloads its level does with the old ones."""
+        for pair in (self.portal_tris, self.portal_lines, self.leak):
+            if pair is not None:
+                pair[0].release()
+        for buf in self._line_buffers:
+            buf.release()
+        for tex in [*self.textures, *(f for f in self.fronts if f is not None), self.lightmap]:
+            tex.release()
+        for obj in (self.vao, self.vbo, self.ibo, self.prog, self.colour):
+            obj.release()
 
     def cull(self, camera: Camera, cull: bool = True, pvs_leaf: int | None = None
              ) -> tuple[np.ndarray, CullStats]:

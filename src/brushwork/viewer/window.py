@@ -132,66 +132,93 @@ class Viewer:
         return "  ".join(parts)
 
 
-def open_window(level: Level, camera: Camera, *, size: tuple[int, int] = (1280, 720),
-                mode: str = "textured", cull: bool = True, max_frames: int | None = None,
-                headless: bool = False) -> Viewer:
-    """Run the window until it is closed (or for `max_frames` frames, which is how tests and
-    `headless` runs use it); returns the viewer's final state."""
-    import pyglet
+class ViewerWindow:
+    """The pyglet window around a Viewer: its event handlers, the fly keys and, when asked,
+    a watch on the level file that reloads it in place with the camera where it stands."""
 
-    if headless:
-        pyglet.options["headless"] = True
-    from pyglet.window import key, mouse
+    def __init__(self, level: Level, camera: Camera, *, size: tuple[int, int] = (1280, 720),
+                 mode: str = "textured", cull: bool = True, headless: bool = False,
+                 max_frames: int | None = None, watch: bool = False) -> None:
+        import pyglet
 
-    config = pyglet.gl.Config(major_version=3, minor_version=3, forward_compatible=True,
-                              depth_size=24, double_buffer=True)
-    window = pyglet.window.Window(size[0], size[1], caption=f"brushwork view - {level.path.name}",
-                                  resizable=True, config=config, visible=not headless)
-    ctx = moderngl.create_context()
-    renderer = Renderer(ctx, level.scene, level.culler, level.portals, level.leak)
-    text = TextLine(ctx)
-    helpline = TextLine(ctx)
-    helpline.set(HELP)
-    viewer = Viewer(level, camera, mode, cull)
-    keys = key.KeyStateHandler()
-    window.push_handlers(keys)
-    state = {"frames": 0, "captured": False, "last_text": 0.0, "show_help": True,
-             "last_draw": 0.0}
+        if headless:
+            pyglet.options["headless"] = True
+        from pyglet.window import key
 
-    @window.event
-    def on_draw() -> None:
-        w, h = window.get_framebuffer_size()
+        self.pyglet = pyglet
+        self.key = key
+        config = pyglet.gl.Config(major_version=3, minor_version=3, forward_compatible=True,
+                                  depth_size=24, double_buffer=True)
+        self.window = pyglet.window.Window(size[0], size[1], resizable=True, config=config,
+                                           caption=f"brushwork view - {level.path.name}",
+                                           visible=not headless)
+        self.ctx = moderngl.create_context()
+        self.renderer = Renderer(self.ctx, level.scene, level.culler, level.portals, level.leak)
+        self.text = TextLine(self.ctx)
+        self.helpline = TextLine(self.ctx)
+        self.helpline.set(HELP)
+        self.viewer = Viewer(level, camera, mode, cull)
+        self.max_frames = max_frames
+        self.captured = False
+        self.show_help = True
+        self.last_text = 0.0
+        self.last_draw = 0.0
+        self.reloads = 0
+        self.reload_error: str | None = None
+        self.on_reloaded = None  # called with the time the new level's first frame was drawn
+        self._reloaded_at: float | None = None
+        self._stamp = _file_stamp(level.path) if watch else None
+        self._loading = None  # a thread reading the changed level
+        # The key-state handler gets a frame of its own below the window's handlers, so a
+        # handler of ours for the same event never replaces it: both see every key.
+        self.keys = key.KeyStateHandler()
+        self.window.push_handlers(self.keys)
+        self.window.push_handlers(on_draw=self.on_draw, on_key_press=self.on_key_press,
+                                  on_mouse_press=self.on_mouse_press,
+                                  on_mouse_motion=self.on_mouse_motion, on_close=self.on_close)
+        pyglet.clock.schedule_interval(self.update, 1 / 120)
+        if watch:
+            pyglet.clock.schedule_interval(self.poll, 0.05)
+
+    # events --------------------------------------------------------------------------------
+    def on_draw(self) -> None:
+        viewer, ctx = self.viewer, self.ctx
+        w, h = self.window.get_framebuffer_size()
         ctx.screen.use()
         ctx.viewport = (0, 0, w, h)
         viewer.camera.aspect = w / max(h, 1)
         t = time.perf_counter()
-        viewer.stats = renderer.draw(viewer.camera, mode=viewer.mode, cull=viewer.cull,
-                                     pvs_leaf=viewer.locked_leaf, time_s=t - viewer.t0)
-        if state["last_draw"]:
-            viewer.frame_times.append(t - state["last_draw"])
+        viewer.stats = self.renderer.draw(viewer.camera, mode=viewer.mode, cull=viewer.cull,
+                                          pvs_leaf=viewer.locked_leaf, time_s=t - viewer.t0)
+        if self.last_draw:
+            viewer.frame_times.append(t - self.last_draw)
             del viewer.frame_times[:-120]
-        state["last_draw"] = t
-        if t - state["last_text"] > 0.25:
-            text.set(viewer.status())
-            state["last_text"] = t
-        text.draw(w, h, 0)
-        if state["show_help"]:
-            helpline.draw(w, h, 1)
-        state["frames"] += 1
-        viewer.frames = state["frames"]
-        if max_frames is not None and state["frames"] >= max_frames:
+        self.last_draw = t
+        if t - self.last_text > 0.25:
+            self.text.set(viewer.status())
+            self.last_text = t
+        self.text.draw(w, h, 0)
+        if self.show_help:
+            self.helpline.draw(w, h, 1)
+        viewer.frames += 1
+        if self._reloaded_at is not None:
+            ctx.finish()
+            if self.on_reloaded is not None:
+                self.on_reloaded(time.perf_counter())
+            self._reloaded_at = None
+        if self.max_frames is not None and viewer.frames >= self.max_frames:
             viewer.last_frame = np.frombuffer(ctx.screen.read(components=3, alignment=1),
                                               np.uint8).reshape(h, w, 3)[::-1].copy()
 
-    @window.event
-    def on_key_press(symbol: int, modifiers: int):
+    def on_key_press(self, symbol: int, modifiers: int):
+        key, viewer = self.key, self.viewer
         if symbol == key.ESCAPE:
-            if state["captured"]:
-                window.set_exclusive_mouse(False)
-                state["captured"] = False
+            if self.captured:
+                self.window.set_exclusive_mouse(False)
+                self.captured = False
             else:
-                window.close()
-            return pyglet.event.EVENT_HANDLED
+                self.window.close()
+            return self.pyglet.event.EVENT_HANDLED
         if symbol == key.C:
             viewer.cull = not viewer.cull
         elif symbol == key.L:
@@ -201,21 +228,28 @@ def open_window(level: Level, camera: Camera, *, size: tuple[int, int] = (1280, 
         elif key._1 <= symbol <= key._5:
             viewer.mode = MODES[symbol - key._1]
         elif symbol == key.H:
-            state["show_help"] = not state["show_help"]
+            self.show_help = not self.show_help
         return None
 
-    @window.event
-    def on_mouse_press(x: int, y: int, button: int, modifiers: int) -> None:
-        if button == mouse.LEFT and not state["captured"]:
-            window.set_exclusive_mouse(True)
-            state["captured"] = True
+    def on_mouse_press(self, x: int, y: int, button: int, modifiers: int) -> None:
+        from pyglet.window import mouse
 
-    @window.event
-    def on_mouse_motion(x: int, y: int, dx: int, dy: int) -> None:
-        if state["captured"]:
-            viewer.camera.turn(-dy * MOUSE, -dx * MOUSE)
+        if button == mouse.LEFT and not self.captured:
+            self.window.set_exclusive_mouse(True)
+            self.captured = True
 
-    def update(dt: float) -> None:
+    def on_mouse_motion(self, x: int, y: int, dx: int, dy: int) -> None:
+        if self.captured:
+            self.viewer.camera.turn(-dy * MOUSE, -dx * MOUSE)
+
+    def on_close(self) -> None:
+        _ = self.ctx.error  # pyglet checks glGetError on close; clear what moderngl left
+        self.pyglet.clock.unschedule(self.update)
+        self.pyglet.clock.unschedule(self.poll)
+
+    def update(self, dt: float) -> None:
+        """Move and turn the camera by the keys held down now."""
+        key, keys = self.key, self.keys
         dt = min(dt, 0.1)
         speed = SPEED * dt
         if keys[key.LSHIFT] or keys[key.RSHIFT]:
@@ -226,23 +260,80 @@ def open_window(level: Level, camera: Camera, *, size: tuple[int, int] = (1280, 
         right = (keys[key.D] - keys[key.A]) * speed
         up = (keys[key.E] - keys[key.Q]) * speed
         if fwd or right or up:
-            viewer.camera.move(fwd, right, up)
+            self.viewer.camera.move(fwd, right, up)
         turn = TURN * dt
         dyaw = (keys[key.LEFT] - keys[key.RIGHT]) * turn
         dpitch = (keys[key.DOWN] - keys[key.UP]) * turn
         if dyaw or dpitch:
-            viewer.camera.turn(dpitch, dyaw)
-        if max_frames is not None and state["frames"] >= max_frames:
-            _ = ctx.error  # pyglet checks glGetError on close; clear what moderngl left
-            window.close()
-            pyglet.app.exit()
+            self.viewer.camera.turn(dpitch, dyaw)
+        if self.max_frames is not None and self.viewer.frames >= self.max_frames:
+            self.close()
 
-    pyglet.clock.schedule_interval(update, 1 / 120)
+    # reloading -----------------------------------------------------------------------------
+    def poll(self, dt: float = 0.0) -> None:
+        """Start reading the level again when its file changed; swap it in once read."""
+        path = self.viewer.level.path
+        if self._loading is not None:
+            if not self._loading.done():
+                return
+            future, self._loading = self._loading, None
+            try:
+                level = future.result()
+            except Exception as exc:  # noqa: BLE001 - a half-written or bad file: keep the old
+                self.reload_error = str(exc)
+                return
+            self.swap(level)
+            return
+        stamp = _file_stamp(path)
+        if stamp is None or stamp == self._stamp:
+            return
+        self._stamp = stamp
+        from concurrent.futures import ThreadPoolExecutor
 
-    @window.event
-    def on_close() -> None:
-        _ = ctx.error  # pyglet checks glGetError on close; clear what moderngl left
-        pyglet.clock.unschedule(update)
+        from brushwork.viewer.level import load_level
 
-    pyglet.app.run(interval=0 if max_frames is not None else 1 / 120)
-    return viewer
+        pool = ThreadPoolExecutor(1)
+        self._loading = pool.submit(load_level, path)
+        pool.shutdown(wait=False)
+
+    def swap(self, level: Level) -> None:
+        """Show `level` from where the camera stands now."""
+        old = self.renderer
+        self.renderer = Renderer(self.ctx, level.scene, level.culler, level.portals, level.leak)
+        old.release()
+        self.viewer.level = level
+        self.viewer.locked_leaf = None
+        self.reloads += 1
+        self.reload_error = None
+        self._reloaded_at = time.perf_counter()
+
+    # running -------------------------------------------------------------------------------
+    def close(self) -> None:
+        _ = self.ctx.error
+        self.window.close()
+        self.pyglet.app.exit()
+
+    def run(self) -> Viewer:
+        self.pyglet.app.run(interval=0 if self.max_frames is not None else 1 / 120)
+        return self.viewer
+
+
+def _file_stamp(path) -> tuple[int, int, int] | None:
+    """What tells that a file was replaced: inode, size, modification time."""
+    import os
+
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_ino, st.st_size, st.st_mtime_ns
+
+
+def open_window(level: Level, camera: Camera, *, size: tuple[int, int] = (1280, 720),
+                mode: str = "textured", cull: bool = True, max_frames: int | None = None,
+                headless: bool = False, watch: bool = False) -> Viewer:
+    """Run the window until it is closed (or for `max_frames` frames, which is how tests and
+    `headless` runs use it); returns the viewer's final state. With `watch`, the level is
+    read again whenever its file is replaced."""
+    return ViewerWindow(level, camera, size=size, mode=mode, cull=cull, headless=headless,
+                        max_frames=max_frames, watch=watch).run()
