@@ -1,4 +1,4 @@
-"""The `brushwork` command: `bsp`, `vis`, `light`, `compile`, `view`, `gui`.
+"""The `brushwork` command: `bsp`, `vis`, `light`, `compile`, `check`, `view`, `gui`.
 
 Each stage module offers `add_arguments(parser)` and `run(args, reporter) -> int`; this file
 only wires them up and turns a BrushworkError into one line on stderr and exit status 2.
@@ -19,6 +19,7 @@ COMMANDS = {
     "vis": ("brushwork.vis.compile", "compute the potentially visible set of a .bsp (like vis)"),
     "light": ("brushwork.light.compile", "compute lightmaps for a .bsp (like light)"),
     "compile": ("brushwork.pipeline", "run bsp, vis and light in one go"),
+    "check": ("brushwork.geometry.check", "validate a .bsp from any tool (like bsputil --check)"),
     "view": ("brushwork.viewer", "fly through a compiled level"),
     "gui": ("brushwork.gui", "open the compiler window"),
 }
