@@ -387,7 +387,7 @@ def load_brushes(mapfile: MapFile, texture_set, reporter: Reporter) -> BrushSet:
         in_world = ei == 0 or classname in WORLD_CLASSES
         origin = None
         if not in_world:
-            origin = _origin_brush_center(ent)
+            origin = origin_brush_center(ent)
             if origin is None and "origin" in ent.keys:
                 try:
                     origin = np.array([float(x) for x in ent.keys["origin"].split()][:3])
@@ -420,7 +420,7 @@ def load_brushes(mapfile: MapFile, texture_set, reporter: Reporter) -> BrushSet:
                     entities=mapfile.entities, brush_count=count, dropped=dropped)
 
 
-def _origin_brush_center(ent: MapEntity) -> np.ndarray | None:
+def origin_brush_center(ent: MapEntity) -> np.ndarray | None:
     """The centre of the entity's `origin` brush, which becomes its origin."""
     for mb in ent.brushes:
         if not any(C.texture_kind(f.texture) == "origin" for f in mb.faces):

@@ -113,7 +113,7 @@ def build_hull(brushes: list[Brush], planes: PlaneTable, hull: int, entities=Non
     tree = build_tree(grown, planes, reporter, f"hull {hull}", include_clip=True)
     if entities is not None and grown:
         outside = make_portals(tree, Reporter())
-        flood_outside(tree, outside, entities, Reporter())
+        flood_outside(tree, outside, entities, Reporter(), prefer_sealing=False)
     prune_tree(tree.head)
     return tree.head
 

@@ -15,12 +15,14 @@ from itertools import pairwise
 
 import numpy as np
 
-from brushwork.bsp.tree import Node, Tree, iter_nodes, point_leaf
+from brushwork.bsp.brushes import origin_brush_center
+from brushwork.bsp.tree import Node, Tree, iter_nodes
 from brushwork.formats import contents as C
 from brushwork.formats.mapfile import MapEntity
 from brushwork.progress import Reporter
 
 PTS_SPACING = 4.0  # units between points of the leak trail
+ON_PLANE = 1e-6    # an entity origin this close to a node plane lies on it
 
 
 @dataclass
@@ -48,33 +50,61 @@ def entity_origin(ent: MapEntity) -> np.ndarray | None:
         parts = [float(x) for x in value.split()]
     except ValueError:
         return None
-    if len(parts) != 3:
+    if len(parts) != 3 or not all(np.isfinite(parts)):
         return None
     return np.array(parts)
 
 
-def find_occupants(entities: list[MapEntity], tree: Tree) -> list[Occupant]:
-    """Point entities and their leaves: info_player_start first, then the rest in file order.
+def _no_fill(ent: MapEntity) -> bool:
+    """Entities a mapper may leave in the void on purpose (`_nofill`, light grid hints)."""
+    for key in ("_nofill", "_lightgrid_hint"):
+        try:
+            if int(float(ent.keys.get(key, "0"))):
+                return True
+        except ValueError:
+            pass
+    return False
 
-    A level without point entities is flooded from the origin, as the oldest tools did.
+
+def occupant_leaf(node: Node, point: np.ndarray, planes, prefer_sealing: bool = True) -> Node:
+    """The leaf an entity occupies. A point exactly on a node's plane touches both sides:
+    it takes the one that seals when `prefer_sealing` (a light set flush on the outer face
+    of a wall is not in the void), else the open one (a player start on a hull's floor)."""
+    while not node.is_leaf:
+        d = float(planes.normal(node.planenum) @ point) - planes.dist(node.planenum)
+        if d > ON_PLANE:
+            node = node.children[0]
+        elif d < -ON_PLANE:
+            node = node.children[1]
+        else:
+            front = occupant_leaf(node.children[0], point, planes, prefer_sealing)
+            back = occupant_leaf(node.children[1], point, planes, prefer_sealing)
+            return front if front.opaque == prefer_sealing else back
+    return node
+
+
+def find_occupants(entities: list[MapEntity], tree: Tree,
+                   prefer_sealing: bool = True) -> list[Occupant]:
+    """Entities and their leaves: info_player_start first, then the rest in file order.
+
+    Every entity with an origin occupies the leaf there, brush entities too (their origin
+    key or origin brush), except those at (0 0 0), which is where a brush entity without
+    one sits, and those marked `_nofill`. A level with no occupant is not flooded at all.
     """
     found: list[Occupant] = []
     for ei, ent in enumerate(entities):
-        if ei == 0 or ent.brushes:
+        if ei == 0:
             continue
         origin = entity_origin(ent)
-        if origin is None:
+        if origin is None and ent.brushes:
+            origin = origin_brush_center(ent)
+        if origin is None or np.all(np.abs(origin) < 1e-4) or _no_fill(ent):
             continue
-        leaf = point_leaf(tree.head, origin, tree.planes)
+        leaf = occupant_leaf(tree.head, origin, tree.planes, prefer_sealing)
         if leaf.opaque:
             continue
         found.append(Occupant(ei, ent.keys.get("classname", ""), origin, leaf))
     found.sort(key=lambda o: (o.classname != "info_player_start", o.entity))
-    if not found:
-        origin = np.zeros(3)
-        leaf = point_leaf(tree.head, origin, tree.planes)
-        if not leaf.opaque:
-            found.append(Occupant(-1, "the origin", origin, leaf))
     return found
 
 
@@ -83,14 +113,15 @@ def _passable(a: Node, b: Node) -> bool:
 
 
 def flood_outside(tree: Tree, outside: Node, entities: list[MapEntity],
-                  reporter: Reporter, fill: bool = True) -> FloodResult:
+                  reporter: Reporter, fill: bool = True,
+                  prefer_sealing: bool = True) -> FloodResult:
     """Flood from the entities; on a leak return the trail, else fill the outside solid."""
     reporter.begin("outside")
-    occupants = find_occupants(entities, tree)
+    occupants = find_occupants(entities, tree, prefer_sealing)
     result = FloodResult(leaked=False, occupants=len(occupants))
     if not occupants:
-        reporter.warning("no entity stands in an empty leaf: nothing to flood from, "
-                         "the outside is not filled")
+        reporter.warning("no entity in empty space: nothing to flood from, so the "
+                         "outside is not filled (and no leak can be found)")
         reporter.end()
         return result
     # breadth-first from the void: the first occupied leaf reached is the nearest leak
