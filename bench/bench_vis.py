@@ -67,7 +67,7 @@ def run_vis(compiled: Path, work: Path, mode: str, threads: int | None) -> dict:
 def figures(path: Path) -> dict:
     """Leaves, portals, mean visible leaves and lump size, read back from the files."""
     from brushwork.formats.bspfile import read_bsp
-    from brushwork.vis.compile import decompress_row
+    from brushwork.geometry.bsputil import decompress_row
 
     bsp = read_bsp(path)
     n = int(bsp.models[0]["visleafs"])

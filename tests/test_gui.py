@@ -374,8 +374,8 @@ def test_reference_level_tree_opens_lazily(qtbot, win):
     path = CORPUS / "reference_bsp" / "d3_house.bsp"
     if not path.is_file():
         pytest.skip("../shared/corpus not present")
+    from brushwork.geometry.bsputil import decompress_row
     from brushwork.gui.worker import load_tree
-    from brushwork.vis.compile import decompress_row
 
     tree = load_tree(path)
     win._fill_bsp(tree)

@@ -16,14 +16,9 @@ from brushwork.formats import bspfile
 from brushwork.formats.bspfile import Bsp, read_bsp, write_bsp
 from brushwork.formats.contents import EMPTY, SOLID, TEX_SPECIAL
 from brushwork.formats.miptex import MipTexture, make_mips
+from brushwork.geometry.bsputil import decompress_row, load_palette, point_leaf
 from brushwork.viewer.camera import Camera
-from brushwork.viewer.culling import (
-    Culler,
-    boxes_in_frustum,
-    decompress_row,
-    find_leaf,
-    frustum_planes,
-)
+from brushwork.viewer.culling import Culler, boxes_in_frustum, frustum_planes
 from brushwork.viewer.level import load_level
 from brushwork.viewer.scene import (
     FULLBRIGHT,
@@ -32,7 +27,6 @@ from brushwork.viewer.scene import (
     build_scene,
     face_corners,
     face_extents,
-    load_palette,
     pack_shelves,
 )
 
@@ -176,8 +170,8 @@ def test_room_leaf_and_culling():
     bsp = make_room()
     scene = build_scene(bsp)
     culler = Culler(bsp, scene)
-    assert find_leaf(bsp, (0, 0, 0)) == 1
-    assert find_leaf(bsp, (500, 0, 0)) == 0  # inside the solid outside the walls
+    assert point_leaf(bsp, (0, 0, 0)) == 1
+    assert point_leaf(bsp, (500, 0, 0)) == 0  # inside the solid outside the walls
     faces, stats = culler.cull(np.zeros(3), frustum_planes(np.zeros(3), 0, 0, 90, 1.0))
     assert stats.leaf == 1 and stats.leaves == 1
     # Looking at the east wall with a 90 degree view: the west wall behind is cut.
@@ -620,7 +614,7 @@ def test_locked_pvs_stays_while_the_camera_moves_on(rooms):
     viewer = Viewer(level, Camera(pos=level.scene.camera_pos.copy()))
     viewer.toggle_lock()  # in room A
     locked = viewer.locked_leaf
-    assert locked == find_leaf(level.bsp, level.scene.camera_pos)
+    assert locked == point_leaf(level.bsp, level.scene.camera_pos)
     in_b = np.array([896.0, 480.0, 64.0])
     room_b = level.scene.face_mins[:, 0] >= 768
     own, _ = level.culler.cull(in_b, None)

@@ -11,9 +11,10 @@ import pytest
 from brushwork.errors import BrushworkError
 from brushwork.formats.bspfile import Bsp, empty, read_bsp, write_bsp
 from brushwork.formats.prtfile import PortalFile, read_prt, write_prt
+from brushwork.geometry.bsputil import decompress_row
 from brushwork.progress import Reporter
 from brushwork.vis import compile as vis
-from brushwork.vis.compile import compress_pvs, decompress_row, vis_bsp
+from brushwork.vis.compile import compress_pvs, vis_bsp
 
 CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
 S = 64.0
@@ -228,7 +229,7 @@ def _leaf_pvs(bsp: Bsp) -> np.ndarray:
 
 @pytest.mark.parametrize("fast", [False, True])
 def test_rooms_at_the_ends_of_a_straight_corridor_see_each_other(tmp_path, fast):
-    from brushwork.geometry.bsptrace import point_leaf
+    from brushwork.geometry.bsputil import point_leaf
 
     path = _compiled(tmp_path, "vis_straight")
     vis_bsp(path, fast=fast, threads=1)
@@ -239,7 +240,7 @@ def test_rooms_at_the_ends_of_a_straight_corridor_see_each_other(tmp_path, fast)
 
 
 def test_rooms_at_the_ends_of_an_l_shaped_corridor_do_not(tmp_path):
-    from brushwork.geometry.bsptrace import point_leaf
+    from brushwork.geometry.bsputil import point_leaf
 
     path = _compiled(tmp_path, "vis_lshape")
     result = vis_bsp(path, threads=1)
@@ -258,7 +259,7 @@ def test_rooms_at_the_ends_of_an_l_shaped_corridor_do_not(tmp_path):
 def _segments_check(bsp: Bsp, pvs: np.ndarray, tries: int, seed: int) -> tuple[int, int, list]:
     """Random segments between points in empty leaves; those that touch no solid leaf must
     join leaves that see each other. Returns (tried, kept, misses)."""
-    from brushwork.geometry.bsptrace import point_leaf, segment_leaves
+    from brushwork.geometry.bsputil import point_leaf, segment_leaves
 
     rng = np.random.default_rng(seed)
     n = int(bsp.models[0]["visleafs"])

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from brushwork.geometry.bsputil import luxel_span
 from brushwork.geometry.winding import split_winding
 
 # ---------------------------------------------------------------------------------------
@@ -229,23 +230,6 @@ def merge_into(P: np.ndarray, I: np.ndarray, s1: int, n1: int, s2: int, n2: int,
 
 # ---------------------------------------------------------------------------------------
 # subdivision to the lightmap limit
-
-
-@njit(cache=True, nogil=True)
-def luxel_span(lo: float, hi: float, tol: float):
-    """First and last luxel line a lightmap spanning s = lo..hi reaches.
-
-    An end within `tol` texels of a luxel line counts as past it, since the engine sums
-    in float32 and may land on the other side; an end exactly on a line stays (exact sums
-    such as integer points with power-of-two scales come out the same in float32).
-    """
-    flo = np.floor(lo / 16.0)
-    if lo != flo * 16.0:
-        flo = np.floor((lo - tol) / 16.0)
-    chi = np.ceil(hi / 16.0)
-    if hi != chi * 16.0:
-        chi = np.ceil((hi + tol) / 16.0)
-    return np.int64(flo), np.int64(chi)
 
 
 @njit(cache=True, nogil=True)

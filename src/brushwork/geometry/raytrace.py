@@ -6,40 +6,17 @@ the nodes front to back; the first leaf whose contents block (solid or sky) ends
 Liquids let light through, as they do in Quake's tools. The walk needs no acceleration
 structure beyond the tree the level already has, so there is nothing to build.
 
-The tree is handed to the kernels as a plain tuple of arrays (see `tree_arrays`) so numba can
-take it; every function here is `@njit` and meant to be called from other kernels.
+The tree is handed to the kernels as a plain tuple of arrays (`bsputil.tree_arrays`) so numba
+can take it; every function here is `@njit` and meant to be called from other kernels.
 """
 
 from __future__ import annotations
 
-import numpy as np
 from numba import njit
 
-from brushwork.formats.bspfile import Bsp
 from brushwork.formats.contents import SKY, SOLID
 
 STACK_DEPTH = 256
-
-
-def tree_arrays(bsp: Bsp) -> tuple:
-    """(node planes, node children, plane normals, plane dists, leaf contents) as numba wants."""
-    return (np.ascontiguousarray(bsp.nodes["planenum"], dtype=np.int32),
-            np.ascontiguousarray(bsp.nodes["children"], dtype=np.int32),
-            np.ascontiguousarray(bsp.planes["normal"], dtype=np.float64),
-            np.ascontiguousarray(bsp.planes["dist"], dtype=np.float64),
-            np.ascontiguousarray(bsp.leaves["contents"], dtype=np.int32))
-
-
-@njit(cache=True, nogil=True)
-def point_leaf(tree, head, x, y, z):
-    """The leaf index that contains the point."""
-    node_plane, node_children, pnormal, pdist, _contents = tree
-    node = head
-    while node >= 0:
-        p = node_plane[node]
-        d = pnormal[p, 0] * x + pnormal[p, 1] * y + pnormal[p, 2] * z - pdist[p]
-        node = node_children[node, 0] if d >= 0.0 else node_children[node, 1]
-    return -(node + 1)
 
 
 @njit(cache=True, nogil=True)
@@ -98,27 +75,3 @@ def first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
         node = stack_node[sp]
         f1 = stack_f[2 * sp]
         f2 = stack_f[2 * sp + 1]
-
-
-@njit(cache=True, nogil=True)
-def blocked(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
-    """True when solid or sky lies between the two points."""
-    c, _f = first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f)
-    return c != 0
-
-
-def make_stack() -> tuple[np.ndarray, np.ndarray]:
-    """Scratch arrays for `first_hit` (one pair per thread)."""
-    return np.empty(STACK_DEPTH, np.int32), np.empty(2 * STACK_DEPTH, np.float64)
-
-
-@njit(cache=True, nogil=True)
-def trace_many(tree, head, starts, ends, out_contents, out_frac):
-    """`first_hit` for many segments (serial; used by tests and the benchmark)."""
-    sn = np.empty(STACK_DEPTH, np.int32)
-    sf = np.empty(2 * STACK_DEPTH, np.float64)
-    for i in range(starts.shape[0]):
-        c, f = first_hit(tree, head, starts[i, 0], starts[i, 1], starts[i, 2],
-                         ends[i, 0], ends[i, 1], ends[i, 2], sn, sf)
-        out_contents[i] = c
-        out_frac[i] = f

@@ -34,7 +34,7 @@ class PvsInfo:
 
 def pvs_counts(bsp: Bsp) -> PvsInfo | None:
     """Decode each world leaf's visibility row; None when the level has no vis data."""
-    from brushwork.vis.compile import decompress_row
+    from brushwork.geometry.bsputil import decompress_row
 
     if len(bsp.models) == 0 or not bsp.visibility:
         return None

@@ -42,7 +42,7 @@ from brushwork.formats.bspfile import Bsp, read_bsp, unparse_entities, write_bsp
 from brushwork.formats.contents import LAVA, SLIME, SOLID, TEX_SPECIAL, WATER
 from brushwork.formats.litfile import write_lit
 from brushwork.formats.radfile import GlowTexture, lights_for_level
-from brushwork.geometry.raytrace import tree_arrays
+from brushwork.geometry.bsputil import load_palette, palette_colors, tree_arrays
 from brushwork.light import kernels as K
 from brushwork.progress import Reporter, Summary
 
@@ -54,7 +54,6 @@ GLOW_BLOCK = 2        # glowing faces emit from patches of 2 x 2 luxels (32 unit
 BOUNCE_BLOCK = 4      # bounce patches of 4 x 4 luxels (64 units)
 DOME_SUNS = 64        # `_sunlight2`: the sky dome is this many suns over the hemisphere
 CHUNKS = 24           # progress-bar steps per pass
-PALETTE_PATH = Path(__file__).resolve().parents[1] / "data" / "palette.lmp"
 
 
 @dataclass
@@ -268,20 +267,15 @@ def parse_lights(ents: list[dict[str, str]], reporter: Reporter) -> LevelLights:
 
 
 # Textures --------------------------------------------------------------------------------------
-def load_palette() -> np.ndarray:
-    """The Quake palette as a (256, 3) float array, 0-1."""
-    return np.frombuffer(PALETTE_PATH.read_bytes(), np.uint8).reshape(256, 3) / 255.0
-
-
 def texture_colors(bsp: Bsp) -> np.ndarray:
     """Average colour (0-1) of every texture: what a surface reflects when light bounces."""
-    pal = load_palette()
+    pal = load_palette() / 255.0
     out = np.full((max(len(bsp.textures), 1), 3), 0.5)
     for i, tex in enumerate(bsp.textures):
         if tex is None or not tex.mips or not tex.mips[0]:
             continue
         p = pal if tex.palette is None else \
-            np.frombuffer(tex.palette[:768], np.uint8).reshape(256, 3) / 255.0
+            palette_colors(tex.palette) / 255.0
         idx = np.frombuffer(tex.mips[0], np.uint8)
         out[i] = p[idx].mean(axis=0)
     return out

@@ -13,7 +13,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from brushwork.geometry.raytrace import STACK_DEPTH, first_hit, point_leaf
+from brushwork.geometry.bsputil import decode_row, leaf_at, luxel_span
+from brushwork.geometry.raytrace import STACK_DEPTH, first_hit
 
 # Columns of the light table -----------------------------------------------------------------
 L_X, L_Y, L_Z = 0, 1, 2          # origin (or patch centre)
@@ -126,10 +127,12 @@ def face_geometry(f_plane, f_side, f_firstedge, f_numedges, f_texinfo, surfedges
         out_centroid[f, 1] = cy
         out_centroid[f, 2] = cz
         out_area[f] = area
-        out_texmins[f, 0] = math.floor(smin / 16.0)
-        out_texmins[f, 1] = math.floor(tmin / 16.0)
-        out_extents[f, 0] = math.ceil(smax / 16.0) - math.floor(smin / 16.0)
-        out_extents[f, 1] = math.ceil(tmax / 16.0) - math.floor(tmin / 16.0)
+        s0, s1 = luxel_span(smin, smax, 0.0)
+        t0, t1 = luxel_span(tmin, tmax, 0.0)
+        out_texmins[f, 0] = s0
+        out_texmins[f, 1] = t0
+        out_extents[f, 0] = s1 - s0
+        out_extents[f, 1] = t1 - t0
         out_mid[f, 0] = cx * tex_vecs[ti, 0, 0] + cy * tex_vecs[ti, 0, 1] \
             + cz * tex_vecs[ti, 0, 2] + tex_vecs[ti, 0, 3]
         out_mid[f, 1] = cx * tex_vecs[ti, 1, 0] + cy * tex_vecs[ti, 1, 1] \
@@ -198,7 +201,7 @@ def sample_points(faces, first, texmins, extents, mid, inv, fdist, normal, tex_v
         mx = midp[0, 0]
         my = midp[0, 1]
         mz = midp[0, 2]
-        mid_leaf = point_leaf(tree, head, mx, my, mz)
+        mid_leaf = leaf_at(tree, head, mx, my, mz)
         mid_ok = tree[4][mid_leaf] != -2
         sn = np.empty(STACK_DEPTH, np.int32)
         sf = np.empty(2 * STACK_DEPTH, np.float64)
@@ -275,17 +278,19 @@ def inside_face(faces, first, texmins, extents, f_firstedge, f_numedges, f_texin
 @njit(parallel=True, cache=True)
 def sample_leaves(pos, tree, head, out_leaf):
     for i in prange(pos.shape[0]):
-        out_leaf[i] = point_leaf(tree, head, pos[i, 0], pos[i, 1], pos[i, 2])
+        out_leaf[i] = leaf_at(tree, head, pos[i, 0], pos[i, 1], pos[i, 2])
 
 
 @njit(parallel=True, cache=True)
 def face_visibility(first, count, sleaf, vis, visofs, nvis, out_bits, out_all):
     """For each face, the leaves that any of its samples' leaves can see (bit per leaf).
 
-    A face whose samples are in leaves without vis data (or only in solid) sees everything.
+    A face whose samples are in leaves without vis data (or only in solid) sees everything,
+    as does one in a leaf whose row does not decode (`bsputil.decode_row`).
     """
     rowbytes = (nvis + 7) // 8
     for j in prange(first.shape[0]):
+        row = np.empty(rowbytes, np.uint8)
         seen = np.empty(count[j], np.int32)
         nseen = 0
         for k in range(count[j]):
@@ -301,26 +306,17 @@ def face_visibility(first, count, sleaf, vis, visofs, nvis, out_bits, out_all):
                 continue
             seen[nseen] = leaf
             nseen += 1
-            if leaf > nvis or visofs[leaf] < 0:
+            if leaf > nvis or decode_row(vis, visofs[leaf], row) < 0:
                 out_all[j] = 1
                 continue
             out_bits[j, leaf >> 3] |= np.uint8(1 << (leaf & 7))
-            i = visofs[leaf]
-            byte = 0
-            while byte < rowbytes and i < vis.shape[0]:
-                b = vis[i]
+            for byte in range(rowbytes):
+                b = row[byte]
                 if b != 0:
                     for bit in range(8):
                         if b & (1 << bit):
                             lf = byte * 8 + bit + 1
                             out_bits[j, lf >> 3] |= np.uint8(1 << (lf & 7))
-                    byte += 1
-                    i += 1
-                else:
-                    if i + 1 >= vis.shape[0]:
-                        break
-                    byte += vis[i + 1]
-                    i += 2
         if nseen == 0:
             out_all[j] = 1
 

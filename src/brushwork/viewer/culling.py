@@ -14,57 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from brushwork.formats.bspfile import Bsp
+from brushwork.geometry.bsputil import decompress_row, point_leaf, tree_arrays
 from brushwork.viewer.scene import Scene, _ranges
-
-
-def find_leaf(bsp: Bsp, point: np.ndarray, headnode: int | None = None) -> int:
-    """The BSP leaf index containing `point` (0, the solid leaf, when it is inside a wall)."""
-    if len(bsp.nodes) == 0:
-        return 0
-    node = int(bsp.models[0]["headnode"][0]) if headnode is None else headnode
-    normals = bsp.planes["normal"]
-    dists = bsp.planes["dist"]
-    p = np.asarray(point, dtype=np.float64)
-    guard = len(bsp.nodes) + 1
-    while node >= 0 and guard > 0:
-        rec = bsp.nodes[node]
-        pn = int(rec["planenum"])
-        d = float(normals[pn] @ p) - float(dists[pn])
-        node = int(rec["children"][0 if d >= 0 else 1])
-        guard -= 1
-    if node >= 0:
-        return 0
-    return -node - 1
-
-
-def decompress_row(visibility: bytes, offset: int, num_visleafs: int) -> np.ndarray:
-    """One leaf's PVS as a boolean array over vis leaves (index j = BSP leaf j + 1).
-
-    Rows are run-length coded: a 0 byte is followed by a count of zero bytes; any other byte
-    is 8 leaves' bits, least significant first. An offset of -1, an empty lump or a row that
-    runs off the end means nothing is known, so everything is visible.
-    """
-    row_bytes = (num_visleafs + 7) // 8
-    if offset < 0 or not visibility or offset >= len(visibility):
-        return np.ones(num_visleafs, dtype=bool)
-    out = bytearray()
-    i = offset
-    n = len(visibility)
-    while len(out) < row_bytes:
-        if i >= n:
-            return np.ones(num_visleafs, dtype=bool)
-        b = visibility[i]
-        i += 1
-        if b:
-            out.append(b)
-        else:
-            if i >= n:
-                return np.ones(num_visleafs, dtype=bool)
-            out.extend(b"\0" * visibility[i])
-            i += 1
-    bits = np.unpackbits(np.frombuffer(bytes(out[:row_bytes]), dtype=np.uint8),
-                         bitorder="little")
-    return bits[:num_visleafs].astype(bool)
 
 
 @dataclass
@@ -101,6 +52,7 @@ class Culler:
         self.world_face = drawn & (scene.face_model == 0)
         self.model_face = drawn & (scene.face_model > 0)
         self._pvs_cache: dict[int, np.ndarray] = {}
+        self.tree = tree_arrays(bsp)
 
     def pvs(self, leaf: int) -> np.ndarray:
         """Boolean mask over BSP leaves that `leaf` may see (all world leaves if unknown)."""
@@ -126,7 +78,7 @@ class Culler:
              pvs_leaf: int | None = None) -> tuple[np.ndarray, CullStats]:
         """Faces to draw from `eye`. `planes` is the frustum (None: no frustum test);
         `pvs_leaf` replaces the camera's leaf when the PVS is locked."""
-        leaf = find_leaf(self.bsp, eye)
+        leaf = point_leaf(self.bsp, eye, tree=self.tree)
         if not use_pvs:
             faces = self.world_face | self.model_face
             if planes is not None:

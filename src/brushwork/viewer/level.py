@@ -11,9 +11,10 @@ import numpy as np
 
 from brushwork.errors import BrushworkError
 from brushwork.formats.bspfile import Bsp, read_bsp
+from brushwork.geometry.bsputil import load_palette
 from brushwork.progress import Reporter
 from brushwork.viewer.culling import Culler
-from brushwork.viewer.scene import Scene, build_scene, leak_trail, load_palette, portal_geometry
+from brushwork.viewer.scene import Scene, build_scene, leak_trail, portal_geometry
 
 
 @dataclass

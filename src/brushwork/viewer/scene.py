@@ -9,10 +9,8 @@ are sorted by texture so the renderer draws each texture's visible faces with on
 from __future__ import annotations
 
 import math
-import os
 import struct
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -20,9 +18,9 @@ import numpy as np
 from brushwork.errors import BrushworkError
 from brushwork.formats.bspfile import Bsp
 from brushwork.formats.contents import TEX_SPECIAL, texture_kind
+from brushwork.geometry.bsputil import LUXEL, lightmap_extents, load_palette
 from brushwork.progress import Reporter
 
-LUXEL = 16  # world units per lightmap sample (texture-space units, as Quake measures them)
 FULLBRIGHT = 128  # the lightmap value that leaves a texture exactly as painted
 FIRST_FULLBRIGHT = 224  # palette entries from here on glow: drawn without the lightmap
 FULLBRIGHT_ALPHA = 127  # just under half, so the shader reads it as wholly glowing
@@ -30,22 +28,6 @@ HIDDEN_KINDS = ("clip", "skip", "trigger", "hint", "origin")
 
 # Draw kinds: how the shader treats a texture.
 KIND_NORMAL, KIND_SKY, KIND_LIQUID, KIND_FENCE = 0, 1, 2, 3
-
-
-def load_palette(path: str | os.PathLike | None = None) -> np.ndarray:
-    """The 256 RGB colours Quake textures index into: `path`, or the palette that ships."""
-    if path is None:
-        data = resources.files("brushwork").joinpath("data/palette.lmp").read_bytes()
-        name = "palette.lmp"
-    else:
-        try:
-            data = Path(path).read_bytes()
-        except OSError as exc:
-            raise BrushworkError(f"cannot read palette: {exc.strerror}", str(path)) from None
-        name = str(path)
-    if len(data) < 768:
-        raise BrushworkError(f"a palette is 768 bytes of RGB; this one has {len(data)}", name)
-    return np.frombuffer(data[:768], dtype=np.uint8).reshape(256, 3).copy()
 
 
 @dataclass
@@ -255,7 +237,7 @@ def face_corners(bsp: Bsp) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def face_extents(bsp: Bsp, pos: np.ndarray, fid: np.ndarray, first: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per corner texture coordinates (s, t) in texels, and per face the lightmap's origin in
-    luxels (floor(min/16)) and size (ceil(max/16) - floor(min/16) + 1), as engines compute."""
+    luxels and its size in luxels (`bsputil.lightmap_extents`, plus one)."""
     ti = bsp.faces["texinfo"].astype(np.int64)
     ti = np.clip(ti, 0, max(len(bsp.texinfo) - 1, 0))
     vecs = bsp.texinfo["vecs"].astype(np.float64)[ti]  # (F, 2, 4)
@@ -271,9 +253,10 @@ def face_extents(bsp: Bsp, pos: np.ndarray, fid: np.ndarray, first: np.ndarray
         hi[:] = np.maximum.reduceat(st, starts, axis=0)
     lo[~nonempty] = 0
     hi[~nonempty] = 0
-    origin = np.floor(lo / LUXEL).astype(np.int64)
-    size = np.ceil(hi / LUXEL).astype(np.int64) - origin + 1
-    return st, origin, size
+    origin = np.zeros((F, 2), np.int64)
+    extents = np.zeros((F, 2), np.int64)
+    lightmap_extents(lo, hi, origin, extents)
+    return st, origin, extents + 1
 
 
 # Lightmaps -----------------------------------------------------------------------------------

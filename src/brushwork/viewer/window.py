@@ -107,9 +107,9 @@ class Viewer:
 
     def toggle_lock(self) -> None:
         if self.locked_leaf is None:
-            from brushwork.viewer.culling import find_leaf
+            from brushwork.geometry.bsputil import point_leaf
 
-            self.locked_leaf = find_leaf(self.level.bsp, self.camera.pos)
+            self.locked_leaf = point_leaf(self.level.bsp, self.camera.pos)
         else:
             self.locked_leaf = None
 

@@ -43,6 +43,7 @@ import numpy as np
 from brushwork.errors import BrushworkError
 from brushwork.formats.bspfile import Bsp, atomic_write, read_bsp, write_bsp
 from brushwork.formats.prtfile import PortalFile, read_prt
+from brushwork.geometry.bsputil import decode_row
 from brushwork.progress import Reporter, Summary
 from brushwork.vis import kernels as K
 
@@ -258,7 +259,7 @@ def warm_up() -> None:
     for p in range(P):
         f.flow(p)
     K.compress_rows(np.zeros((1, 1), np.uint8), np.zeros(4, np.uint8), np.zeros(2, np.int64))
-    K.decompress_into(np.zeros(2, np.uint8), 0, np.zeros(1, np.uint8))
+    decode_row(np.zeros(2, np.uint8), 0, np.zeros(1, np.uint8))
 
 
 # ---------------------------------------------------------------------------------------
@@ -348,20 +349,6 @@ def compress_pvs(rows: np.ndarray, num_leafs: int) -> tuple[bytes, np.ndarray]:
             lump += chunk
         result[i] = ofs
     return bytes(lump), result
-
-
-def decompress_row(vis: bytes, offset: int, num_leafs: int) -> np.ndarray:
-    """One leaf's visible set as booleans over the vis leaves (index j = BSP leaf j + 1).
-
-    `offset` is the leaf's visofs; -1 means "no vis data" and, as engines do, every leaf."""
-    if offset < 0:
-        return np.ones(num_leafs, dtype=bool)
-    rowbytes = (num_leafs + 7) // 8
-    out = np.zeros(rowbytes, np.uint8)
-    data = np.frombuffer(vis, dtype=np.uint8)
-    if offset > len(data) or K.decompress_into(data, offset, out) < 0:
-        raise BrushworkError(f"visibility data ends inside the row at offset {offset}")
-    return np.unpackbits(out, bitorder="little")[:num_leafs].astype(bool)
 
 
 # ---------------------------------------------------------------------------------------

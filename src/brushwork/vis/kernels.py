@@ -536,31 +536,3 @@ def compress_rows(rows, out, offsets):
             pos += 1
     offsets[nrows] = pos
     return pos
-
-
-@njit(cache=True, error_model="numpy")
-def decompress_into(data, offset, out):
-    """Expand one compressed row starting at `offset` into `out` (bytes). Returns the end
-    position, or -1 when the data ends early."""
-    n = out.shape[0]
-    j = 0
-    pos = offset
-    while j < n:
-        if pos >= data.shape[0]:
-            return -1
-        b = data[pos]
-        pos += 1
-        if b != 0:
-            out[j] = b
-            j += 1
-            continue
-        if pos >= data.shape[0]:
-            return -1
-        rep = data[pos]
-        pos += 1
-        for _ in range(rep):
-            if j >= n:
-                break
-            out[j] = 0
-            j += 1
-    return pos
