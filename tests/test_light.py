@@ -199,12 +199,13 @@ def room(nx: int, ny: int, nz: int) -> np.ndarray:
 
 def lightmaps(bsp: Bsp, lit: np.ndarray | None = None):
     """Yield (face index, luxel world points one unit off the face, mono values (styles, n),
-    colour values) for every lit face, computed the way engines size lightmaps."""
+    colour values) for every lightmapped face, computed the way engines size lightmaps.
+    A face that no light reached has no lightmap; it is drawn black, so it yields zeros."""
     for f in range(len(bsp.faces)):
         face = bsp.faces[f]
-        if face["lightofs"] < 0:
-            continue
         ti = bsp.texinfo[face["texinfo"]]
+        if ti["flags"] & TEX_SPECIAL:
+            continue
         vecs = ti["vecs"].astype(float)
         pts = bsp.face_vertices(f)
         s = pts @ vecs[0, :3] + vecs[0, 3]
@@ -220,8 +221,12 @@ def lightmaps(bsp: Bsp, lit: np.ndarray | None = None):
         rhs = np.stack([ss.ravel() - vecs[0, 3], tt.ravel() - vecs[1, 3],
                         np.full(w * h, d + 1.0)], axis=1)
         world = np.linalg.solve(m, rhs.T).T
-        nstyles = int((face["styles"] != 255).sum())
         ofs = int(face["lightofs"])
+        if ofs < 0:
+            yield f, world, np.zeros((1, w * h)), None if lit is None else \
+                np.zeros((1, w * h, 3), np.uint8)
+            continue
+        nstyles = int((face["styles"] != 255).sum())
         mono = np.frombuffer(bsp.lighting, np.uint8)[ofs:ofs + w * h * nstyles]
         mono = mono.reshape(nstyles, w * h).astype(float)
         col = None if lit is None else lit[ofs:ofs + w * h * nstyles].reshape(nstyles, w * h, 3)
@@ -415,8 +420,7 @@ def test_colour_and_lit_file(tmp_path):
     c = cols[bright].astype(float)
     assert np.all(np.abs(c[:, 1] - c[:, 0] * 128 / 255) <= 1.01)
     assert np.all(c[:, 2] == 0)
-    # the 8-bit lightmap is the mean of red, green and blue
-    assert np.all(np.abs(vals[bright] - c.sum(axis=1) / 3) <= 1.0)
+    assert np.all(vals[bright] == c.max(axis=1))     # the 8-bit map: brightest channel
 
 
 def _glow_room():
@@ -500,7 +504,6 @@ def test_styles_and_switchable_lights(tmp_path):
     styles = {tuple(int(x) for x in s) for s in bsp.faces["styles"]}
     assert (0, 255, 255, 255) in styles
     assert any(5 in s for s in styles) and any(32 in s for s in styles)
-    assert all(s[0] == 0 for s in styles)
     # the switchable light got style 32, written into the entities
     ents_out = bsp.entity_list()
     switch = next(e for e in ents_out if e.get("targetname") == "switch1")
@@ -511,7 +514,8 @@ def test_styles_and_switchable_lights(tmp_path):
         if 5 in st and face_normal(bsp, f)[2] > 0.99 and world[:, 0].min() > 600:
             k = st.index(5)
             assert mono[k].max() > 50
-            assert mono[0].max() < mono[k].max()
+            assert 0 not in st or mono[st.index(0)].max() < mono[k].max()
+            assert k == 0                 # the brightest style comes first
             break
     else:
         pytest.fail("no floor face with style 5")
@@ -810,3 +814,27 @@ def test_matches_the_original_tools_on_d3(tmp_path):
     assert len(ratios) > 5000 and b.max() > 200
     assert np.median(ratios) == pytest.approx(1.0, abs=0.02)
     assert np.mean(np.abs(ratios - 1) < 0.1) > 0.9
+
+
+def test_unlit_faces_get_no_lightmap_and_compare_scores(tmp_path):
+    """Two sealed rooms, a light in one: the dark room's faces get no lightmap (drawn black,
+    as ericw-tools leaves them); a lighting compared with itself agrees everywhere and one
+    made darker is scored so."""
+    from brushwork.light.compare import compare_lightmaps
+
+    g = np.zeros((12, 6, 4), int)
+    g[1:5, 1:5, 1:3] = E
+    g[7:11, 1:5, 1:3] = E
+    ent = {"classname": "light", "origin": "192 192 128", "light": "300"}
+    path = write_level(tmp_path, grid_level(g, entities=[ent]))
+    light_bsp(path, bounce=0)
+    bsp = read_bsp(path)
+    for f in range(len(bsp.faces)):
+        x = bsp.face_vertices(f)[:, 0].mean()
+        assert (bsp.faces[f]["lightofs"] >= 0) == (x < 6 * 64), f
+    same = compare_lightmaps(bsp, bsp)
+    assert same.within8 == 1.0 and same.mean_ratio == 1.0 and same.correlation > 0.999
+    dark = read_bsp(path)
+    dark.lighting = (np.frombuffer(bsp.lighting, np.uint8) // 2).tobytes()
+    half = compare_lightmaps(dark, bsp)
+    assert half.mean_ratio == pytest.approx(0.5, abs=0.02) and half.within8 < 0.9

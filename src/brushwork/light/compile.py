@@ -7,8 +7,8 @@ into the BSP and the colour one into LEVEL.lit (QLIT version 1).
 
 Light units follow Quake's tools: a `light` 300 entity adds 300 at its own position (less
 with distance by its `delay` formula), the result is multiplied by worldspawn `_range`
-(default 0.5) and clamped to 255 when it is stored. The 8-bit lightmap is the mean of the
-colour one's red, green and blue, as ericw-tools writes it.
+(default 0.5) and clamped to 255 when it is stored. The 8-bit lightmap is the brightest
+channel of the colour one, as ericw-tools writes it.
 
 Keys read. Light entities (`light*`): `light` (300), `wait`, `delay` 0 linear, 1 inverse,
 2 inverse square, 3 none, 4 local minimum light, 5 inverse square offset by 128 units (as
@@ -140,6 +140,7 @@ class LevelLights:
     minlight: float
     minlight_color: tuple[float, float, float]
     rangescale: float
+    gamma: float
     bouncescale: float
     bounce_key: int | None
     entities_changed: bool
@@ -261,6 +262,7 @@ def parse_lights(ents: list[dict[str, str]], reporter: Reporter) -> LevelLights:
     bounce_key = int(_float(world, "_bounce", -1))
     return LevelLights(rows=rows, suns=suns, minlight=minlight, minlight_color=mcolor,
                        rangescale=_float(world, "_range", 0.5),
+                       gamma=_float(world, "_gamma", 1.0) or 1.0,
                        bouncescale=_float(world, "_bouncescale", 1.0),
                        bounce_key=bounce_key if bounce_key >= 0 else None,
                        entities_changed=changed)
@@ -710,7 +712,7 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
 
     t0 = time.perf_counter()
     reporter.begin("write")
-    lighting, lit = _assemble(bsp, lt, lux, styles, lv.rangescale, reporter)
+    lighting, lit = _assemble(bsp, lt, lux, styles, lv.rangescale, lv.gamma, reporter)
     bsp.lighting = lighting
     lit_path = bsp_path.with_suffix(".lit")
     write_lit(lit_path, lit)
@@ -741,28 +743,47 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
                        warnings=list(reporter.warnings), summary=summary)
 
 
+def finish_colors(lux: np.ndarray, rangescale: float, gamma: float) -> np.ndarray:
+    """Light units to stored values: negatives cut, times `_range`, then worldspawn `_gamma`
+    (above 1 brightens), not yet clamped."""
+    col = np.maximum(lux, 0.0) * rangescale
+    if gamma != 1.0:
+        col = np.power(col / 255.0, 1.0 / gamma) * 255.0
+    return col
+
+
 def _assemble(bsp: Bsp, lt: _Lighter, lux: np.ndarray, styles: list[int], rangescale: float,
-              reporter: Reporter) -> tuple[bytes, np.ndarray]:
-    """Pick each face's styles, scale and clamp, lay out the lighting lump and the .lit."""
+              gamma: float, reporter: Reporter) -> tuple[bytes, np.ndarray]:
+    """Pick each face's styles, scale and clamp, lay out the lighting lump and the .lit.
+
+    A style whose brightest luxel is below 1 is not stored, so a face that no light reaches
+    gets no lightmap at all (engines draw it black); a face's styles go brightest first.
+    Stored values are truncated, a colour brighter than 255 is scaled down with its hue kept,
+    and the 8-bit map holds the brightest channel of the colour one, as ericw-tools writes
+    them (engines that show both then agree on brightness).
+    """
     nf = len(bsp.faces)
     bsp.faces["lightofs"] = -1
     bsp.faces["styles"] = 255
     if lt.nlux == 0:
         return b"", np.zeros((0, 3), np.uint8)
-    # which slots reach each face (style 0 always)
-    used = np.zeros((len(styles), len(lt.faces)), bool)
-    used[0] = True
-    if len(styles) > 1:
-        hit = np.maximum.reduceat(lux[1:].max(axis=2), lt.lfirst, axis=1) >= 1.0
-        used[1:] = hit
+    nslots = len(styles)
+    col = finish_colors(lux, rangescale, gamma)           # (slots, luxels, 3)
+    bright = col.mean(axis=2)
+    maxb = np.maximum.reduceat(bright, lt.lfirst, axis=1)
+    avgb = np.add.reduceat(bright, lt.lfirst, axis=1) / lt.lcount
+    used = maxb >= 1.0
+    # rank of each used slot among its face's styles, brightest first
+    key = np.where(used, -avgb, np.inf)
+    order = np.argsort(key, axis=0, kind="stable")
+    rank_of = np.empty_like(order)
+    np.put_along_axis(rank_of, order, np.arange(nslots)[:, None].repeat(len(lt.faces), 1),
+                      axis=0)
     over = used.sum(axis=0) > MAX_STYLES
     if over.any():
         reporter.warning(f"{int(over.sum())} faces are reached by more than {MAX_STYLES} "
-                         f"light styles; the extra styles are left out")
-        for j in np.flatnonzero(over):
-            keep = np.flatnonzero(used[:, j])[:MAX_STYLES]
-            used[:, j] = False
-            used[keep, j] = True
+                         f"light styles; the faintest are left out")
+    used &= rank_of < MAX_STYLES
     nstyles = used.sum(axis=0)
     sizes = lt.lcount * nstyles
     ofs = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
@@ -770,25 +791,24 @@ def _assemble(bsp: Bsp, lt: _Lighter, lux: np.ndarray, styles: list[int], ranges
     out_mono = np.zeros(total, np.uint8)
     out_rgb = np.zeros((total, 3), np.uint8)
     face_styles = np.full((nf, 4), 255, np.uint8)
-    for slot in range(len(styles)):
+    for slot in range(nslots):
         faces_with = np.flatnonzero(used[slot])
         if len(faces_with) == 0:
             continue
-        # position of this slot among the face's styles
-        rank = used[:slot, faces_with].sum(axis=0)
+        rank = rank_of[slot, faces_with]
         face_styles[lt.faces[faces_with], rank] = styles[slot]
         n = lt.lcount[faces_with]
         src = np.repeat(lt.lfirst[faces_with], n) + _ramp(n)
         dst = np.repeat(ofs[faces_with] + rank * lt.lcount[faces_with], n) + _ramp(n)
-        # scale, then bring any sample brighter than 255 down with its hue kept
-        col = np.maximum(lux[slot, src], 0.0) * rangescale
-        peak = col.max(axis=1, keepdims=True)
-        col = np.where(peak > 255.0, col * (255.0 / np.maximum(peak, 1e-9)), col)
-        out_mono[dst] = np.rint(col.mean(axis=1)).astype(np.uint8)
-        out_rgb[dst] = np.rint(col).astype(np.uint8)
+        c = col[slot, src]
+        peak = c.max(axis=1, keepdims=True)
+        c = np.where(peak > 255.0, c * (255.0 / np.maximum(peak, 1e-9)), c) + 1e-4
+        out_rgb[dst] = np.clip(c, 0, 255).astype(np.uint8)
+        out_mono[dst] = np.clip(c.max(axis=1), 0, 255).astype(np.uint8)
     bsp.faces["styles"] = face_styles
     lightofs = np.full(nf, -1, np.int64)
-    lightofs[lt.faces] = ofs
+    has = nstyles > 0
+    lightofs[lt.faces[has]] = ofs[has]
     bsp.faces["lightofs"] = lightofs
     return out_mono.tobytes(), out_rgb
 
