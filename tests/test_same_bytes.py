@@ -4,10 +4,10 @@ Each file is compared with a SHA-256 digest recorded from a known-good compile, 
 meant only to reshape the code cannot change what a level compiles to. A change that is
 meant to change the output (a fix in the tree, in light) updates the table on purpose:
 
-    PYTHONPATH=src python tests/test_same_bytes.py
+    PYTHONPATH=src python tests/test_same_bytes.py --write
 
-prints the digests of the current code in the table's form, to paste over DIGESTS below (say
-in the commit message why the bytes changed).
+compiles the levels with the current code and rewrites DIGESTS below (without `--write` it only
+prints the table). Say in the commit message why the bytes changed.
 """
 
 from __future__ import annotations
@@ -71,17 +71,28 @@ def test_corpus_level_compiles_to_the_recorded_bytes(name, tmp_path):
     assert compile_digests(name, tmp_path) == DIGESTS[name]
 
 
-if __name__ == "__main__":
+def _table() -> str:
     import tempfile
 
-    if not CORPUS.is_dir():
-        sys.exit(f"{CORPUS} not present")
-    print("DIGESTS = {")
+    lines = ["DIGESTS = {"]
     for level in LEVELS:
         with tempfile.TemporaryDirectory() as tmp:
             digests = compile_digests(level, Path(tmp))
-        print(f'    "{level}": {{')
-        for key, value in digests.items():
-            print(f'        "{key}": "{value}",')
-        print("    },")
-    print("}")
+        lines.append(f'    "{level}": {{')
+        lines += [f'        "{key}": "{value}",' for key, value in digests.items()]
+        lines.append("    },")
+    return "\n".join(lines) + "\n}\n"
+
+
+if __name__ == "__main__":
+    if not CORPUS.is_dir():
+        sys.exit(f"{CORPUS} not present")
+    table = _table()
+    print(table, end="")
+    if "--write" in sys.argv[1:]:
+        me = Path(__file__)
+        text = me.read_text()
+        start = text.index("DIGESTS = {\n")
+        end = text.index("\n}\n", start) + 3
+        me.write_text(text[:start] + table + text[end:])
+        print(f"written to {me}")
