@@ -1,7 +1,8 @@
 """The `brushwork` command: `bsp`, `vis`, `light`, `compile`, `check`, `view`, `gui`.
 
 Each stage module offers `add_arguments(parser)` and `run(args, reporter) -> int`; this file
-only wires them up and turns a BrushworkError into one line on stderr and exit status 2.
+only wires them up, takes ericw-tools' command lines (see ericw.py), writes LEVEL.log, and
+turns a BrushworkError into one line on stderr and exit status 2.
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from pathlib import Path
 
 from brushwork import __version__
 from brushwork.errors import BrushworkError, Cancelled
@@ -24,47 +26,145 @@ COMMANDS = {
     "gui": ("brushwork.gui", "open the compiler window"),
 }
 
+# the stages that compile, take ericw's options and write LEVEL.log
+STAGES = ("bsp", "vis", "light", "compile")
 
-def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
+
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="brushwork",
                                      description="Quake level compiler and viewer.")
-    parser.add_argument("--version", action="version", version=f"brushwork {__version__}")
+    parser.add_argument("--version", "-version", action="version",
+                        version=f"brushwork {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    subparsers = {}
     for name, (_, help_text) in COMMANDS.items():
-        subparsers[name] = sub.add_parser(name, help=help_text, description=help_text)
-    return parser, subparsers
+        sub.add_parser(name, help=help_text, description=help_text)
+    return parser
+
+
+def stage_parser(command: str) -> argparse.ArgumentParser:
+    """The parser of one command: its errors show its own usage."""
+    help_text = COMMANDS[command][1]
+    return argparse.ArgumentParser(prog=f"brushwork {command}", description=help_text,
+                                   allow_abbrev=False)
+
+
+def add_output_options(parser: argparse.ArgumentParser) -> None:
+    """What every stage prints and logs; ericw's spellings are taken too."""
+    g = parser.add_argument_group("output")
+    g.add_argument("-q", "--quiet", "-quiet", action="store_true",
+                   help="warnings and errors only")
+    g.add_argument("-v", "--verbose", "-verbose", action="store_true",
+                   help="every step's time, in a terminal too")
+    g.add_argument("--nolog", "-nolog", dest="log", action="store_false",
+                   help="do not write LEVEL.log beside the level")
+    g.add_argument("--log", "-log", dest="log", action="store_true",
+                   help="write LEVEL.log beside the level (the default)")
+    g.add_argument("--noprogress", "-noprogress", "-nopercent", dest="progress",
+                   action="store_false", help="no progress bars")
+    g.add_argument("--nocolor", "-nocolor", dest="color", action="store_false",
+                   help="no colours")
+    g.add_argument("--nostat", "-nostat", dest="stats", action="store_false",
+                   help="no summary tables")
+
+
+def find_input(path: Path, suffix: str) -> Path:
+    """The file as given, or with `suffix` added when it was left out (as qbsp finds it)."""
+    if path.exists() or path.suffix.lower() == suffix:
+        return path
+    other = path.with_name(path.name + suffix)
+    return other if other.exists() else path
+
+
+def _resolve_paths(command: str, args: argparse.Namespace) -> Path | None:
+    """Fill in left-out extensions; returns LEVEL.log's path."""
+    if command in ("bsp", "compile"):
+        args.map = find_input(args.map, ".map")
+        if args.output is not None and not args.output.suffix:
+            args.output = args.output.with_name(args.output.name + ".bsp")
+        bsp = args.output or args.map.with_suffix(".bsp")
+    else:
+        args.bsp = find_input(Path(args.bsp), ".bsp")
+        bsp = args.bsp
+    return bsp.with_suffix(".log")
+
+
+def _write_log(path: Path, lines: list[str], *, fresh: bool, failed: bool) -> None:
+    """A run starts LEVEL.log afresh (bsp, compile) or adds to it (vis, light). A failed run
+    writes only into a log that is there already: bad input leaves no new file."""
+    if failed and not path.exists():
+        return
+    try:
+        with open(path, "w" if fresh else "a", encoding="utf-8") as fh:
+            fh.write("\n".join(lines) + "\n")
+    except OSError:
+        pass  # the log is a convenience: a read-only folder does not fail the compile
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    parser, subparsers = build_parser()
+    parser = build_parser()
     # Only the chosen command's module is imported, so `brushwork bsp` never loads Qt or GL.
     command = next((a for a in argv if not a.startswith("-")), None)
     if command not in COMMANDS:
-        parser.print_help() if command is None else parser.parse_args(argv)
-        return 0 if command is None else 2
+        if command is None and not argv:
+            parser.print_help()
+            return 0
+        parser.parse_args(argv)  # --version, --help, or an error naming the commands
+        return 2
     try:
         module = importlib.import_module(COMMANDS[command][0])
     except ImportError as exc:
         print(f"brushwork {command}: not available: {exc}", file=sys.stderr)
         return 2
-    module.add_arguments(subparsers[command])
-    args = parser.parse_args(argv)
+    index = argv.index(command)
+    rest = argv[:index] + argv[index + 1:]
+    sub = stage_parser(command)
+    module.add_arguments(sub)
+    foreign: list[str] = []
+    if command in STAGES:
+        add_output_options(sub)
+        from brushwork.ericw import translate
+
+        rest = translate(command, rest, foreign.append)
+    args = sub.parse_args(rest)
     from brushwork.console import ConsoleReporter
 
-    reporter = ConsoleReporter(quiet=getattr(args, "quiet", False))
+    reporter = ConsoleReporter(quiet=getattr(args, "quiet", False),
+                               verbose=getattr(args, "verbose", False),
+                               progress=getattr(args, "progress", True),
+                               color=getattr(args, "color", True),
+                               stats=getattr(args, "stats", True),
+                               stage=command if command in STAGES else "")
+    log_path = None
+    if command in STAGES:
+        log_path = _resolve_paths(command, args)
+        if not args.log:
+            log_path = None
+        reporter.log_lines.append(f"{command}: brushwork {__version__} " +
+                                  " ".join(argv[index + 1:]))
+    for message in foreign:
+        reporter.warning(message)
+    failed = True
     try:
-        return int(module.run(args, reporter) or 0)
+        code = int(module.run(args, reporter) or 0)
+        failed = False
+        return code
     except BrushworkError as exc:
+        reporter.error(str(exc))
         print(str(exc), file=sys.stderr)
         return 2
     except Cancelled:
+        reporter.error("cancelled")
         print("cancelled", file=sys.stderr)
         return 130
     except KeyboardInterrupt:
+        reporter.error("interrupted")
         print("interrupted", file=sys.stderr)
         return 130
+    finally:
+        if log_path is not None:
+            _write_log(log_path, reporter.log_lines, fresh=command in ("bsp", "compile"),
+                       failed=failed)
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from brushwork.bsp.options import QbspOptions, add_options, options_from
 from brushwork.progress import Reporter, Summary
 
 STAGES = ("bsp", "vis", "light")
@@ -19,18 +20,17 @@ STAGES = ("bsp", "vis", "light")
 
 @dataclass
 class CompileOptions:
-    wadpath: list[Path] = field(default_factory=list)
-    output: Path | None = None
-    noclip: bool = False
-    bsp2: bool = False
-    onepass: bool = False
+    bsp: QbspOptions = field(default_factory=QbspOptions)
     novis: bool = False
     fast_vis: bool = False
+    vis_level: int | None = None
     nolight: bool = False
     bounce: int | None = None
     extra: bool = False
+    extra4: bool = False
     lights_file: Path | None = None
     threads: int | None = None
+    worldspawn: dict[str, str] = field(default_factory=dict)  # light's key overrides
 
 
 @dataclass
@@ -71,20 +71,19 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
             on_stage_done(name, result.summary)
 
     t = stage("bsp")
-    bsp_result = compile_map(map_path, wadpath=opts.wadpath, reporter=reporter,
-                             output=opts.output, noclip=opts.noclip, bsp2=opts.bsp2,
-                             onepass=opts.onepass)
+    bsp_result = compile_map(map_path, reporter=reporter, options=opts.bsp)
     finished("bsp", bsp_result, t)
     bsp_path = bsp_result.bsp_path
     if not opts.novis:
         t = stage("vis")
         vis_result = vis_bsp(bsp_path, fast=opts.fast_vis, threads=opts.threads,
-                             reporter=reporter)
+                             level=opts.vis_level, reporter=reporter)
         finished("vis", vis_result, t)
     if not opts.nolight:
         t = stage("light")
         light_result = light_bsp(bsp_path, bounce=opts.bounce, extra=opts.extra,
-                                 lights_file=opts.lights_file, threads=opts.threads,
+                                 extra4=opts.extra4, lights_file=opts.lights_file,
+                                 threads=opts.threads, worldspawn=opts.worldspawn,
                                  reporter=reporter)
         finished("light", light_result, t)
     return CompileResult(bsp_path=bsp_path, leaked=bsp_result.leaked, summaries=summaries,
@@ -92,43 +91,59 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("map", type=Path, help="the .map file to compile")
+    from brushwork.light.compile import add_options as light_options
+    from brushwork.vis.compile import add_options as vis_options
+
+    parser.add_argument("map", type=Path, help="the .map file to compile (the .map may be "
+                        "left out)")
     parser.add_argument("output", type=Path, nargs="?", help="the .bsp to write "
                         "(default: beside the map)")
-    g = parser.add_argument_group("bsp")
-    g.add_argument("--wadpath", "-wadpath", action="append", type=Path, default=[],
-                   metavar="DIR", help="a folder to look for wads in (repeatable)")
-    g.add_argument("--noclip", "-noclip", action="store_true", help="leave out the clip hulls")
-    g.add_argument("--bsp2", "-bsp2", action="store_true", help="always write BSP2")
-    g.add_argument("--onepass", action="store_true", help="build the tree once (faster)")
+    add_options(parser.add_argument_group("bsp"))
     g = parser.add_argument_group("vis")
-    g.add_argument("--novis", action="store_true", help="skip vis")
-    g.add_argument("--fast", "-fast", action="store_true", help="fast vis only")
+    g.add_argument("-novis", "--novis", action="store_true", help="skip vis")
+    vis_options(g)
     g = parser.add_argument_group("light")
-    g.add_argument("--nolight", action="store_true", help="skip light")
-    g.add_argument("--bounce", "-bounce", type=int, default=None, metavar="N",
-                   help="radiosity passes (default: worldspawn _bounce, else 1)")
-    g.add_argument("--extra", "-extra", action="store_true", help="four samples a luxel")
-    g.add_argument("--lights", type=Path, default=None, metavar="FILE",
-                   help="glowing textures file (lights.rad syntax)")
-    parser.add_argument("--threads", type=int, default=None, metavar="N",
+    g.add_argument("-nolight", "--nolight", action="store_true", help="skip light")
+    light_options(g)
+    parser.add_argument("-threads", "--threads", type=int, default=None, metavar="N",
                         help="cores for vis and light (default: all)")
-    parser.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
+
+
+def options_from_args(args: argparse.Namespace) -> CompileOptions:
+    from brushwork.light.compile import worldspawn_from
+
+    return CompileOptions(bsp=options_from(args), novis=args.novis, fast_vis=args.fast,
+                          vis_level=args.level, nolight=args.nolight, bounce=args.bounce,
+                          extra=args.extra, extra4=args.extra4, lights_file=args.lights,
+                          threads=args.threads, worldspawn=worldspawn_from(args))
 
 
 def run(args: argparse.Namespace, reporter: Reporter) -> int:
-    opts = CompileOptions(wadpath=args.wadpath, output=args.output, noclip=args.noclip,
-                          bsp2=args.bsp2, onepass=args.onepass, novis=args.novis,
-                          fast_vis=args.fast, nolight=args.nolight, bounce=args.bounce,
-                          extra=args.extra, lights_file=args.lights, threads=args.threads)
-    result = compile_level(args.map, opts, reporter)
+    """Each stage's figures and files are shown as the stage ends, not after light."""
     show = getattr(reporter, "summary", None)
+
+    def started(name: str) -> None:
+        if hasattr(reporter, "stage"):
+            reporter.stage = name
+
+    def done(name: str, summary: Summary) -> None:
+        if callable(show):
+            show(summary)
+
+    result = compile_level(args.map, options_from_args(args), reporter, on_stage=started,
+                           on_stage_done=done)
+    if hasattr(reporter, "stage"):
+        reporter.stage = "compile"
+    written = [result.bsp_path]
+    bsp = result.results["bsp"]
+    written += [p for p in (bsp.prt_path, bsp.pts_path) if p is not None and p.exists()]
+    if "light" in result.results:
+        written.append(result.results["light"].lit_path)
     if callable(show):
-        for s in result.summaries:
-            show(s)
         total = Summary("compile")
         for name, t in result.stage_times.items():
             total.add(f"time {name}", f"{t:.2f} s")
         total.add("time total", f"{sum(result.stage_times.values()):.2f} s")
         show(total)
+    reporter.info("wrote " + ", ".join(str(p) for p in written))
     return 0

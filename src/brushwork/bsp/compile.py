@@ -19,6 +19,7 @@ from brushwork.bsp.external import expand_external_maps
 from brushwork.bsp.faces import make_faces
 from brushwork.bsp.hulls import HullBuilder
 from brushwork.bsp.merge import Face, merge_faces, subdivide_faces
+from brushwork.bsp.options import QbspOptions, add_options, options_from
 from brushwork.bsp.outside import flood_outside, prune_tree, write_pts
 from brushwork.bsp.portals import all_portals, make_portals
 from brushwork.bsp.tjunc import build_edges
@@ -32,15 +33,6 @@ from brushwork.formats.prtfile import PortalFile, write_prt
 from brushwork.formats.wad import TextureSet, find_wads
 from brushwork.geometry.winding import is_tiny, winding_plane
 from brushwork.progress import Reporter, Summary
-
-
-@dataclass
-class QbspOptions:
-    wadpath: list[Path] = field(default_factory=list)
-    output: Path | None = None       # the .bsp to write; default beside the map
-    noclip: bool = False
-    bsp2: bool = False               # write BSP2 even when BSP29 would do
-    onepass: bool = False            # build the tree once (faster, more leaves)
 
 
 @dataclass
@@ -58,12 +50,18 @@ class QbspResult:
 
 def compile_map(map_path: str | os.PathLike, *, wadpath=(), reporter: Reporter | None = None,
                 output: str | os.PathLike | None = None, noclip: bool = False,
-                bsp2: bool = False, onepass: bool = False) -> QbspResult:
-    """Compile a .map into LEVEL.bsp and LEVEL.prt (and LEVEL.pts when it leaks)."""
+                bsp2: bool = False, onepass: bool = False,
+                options: QbspOptions | None = None) -> QbspResult:
+    """Compile a .map into LEVEL.bsp and LEVEL.prt (and LEVEL.pts when it leaks).
+
+    The options come either as keywords or, from the command line and the window, as one
+    QbspOptions (which then wins)."""
     reporter = reporter or Reporter()
-    opts = QbspOptions(wadpath=[Path(p) for p in wadpath],
-                       output=Path(output) if output else None, noclip=noclip, bsp2=bsp2,
-                       onepass=onepass)
+    opts = options or QbspOptions(wadpath=list(wadpath), output=output, noclip=noclip,
+                                  bsp2=bsp2, onepass=onepass)
+    opts = QbspOptions(wadpath=[Path(p) for p in opts.wadpath],
+                       output=Path(opts.output) if opts.output else None, noclip=opts.noclip,
+                       bsp2=opts.bsp2, onepass=opts.onepass)
     return _compile(Path(map_path), opts, reporter)
 
 
@@ -91,7 +89,8 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
         # no wad key: every wad in the wad folders, in name order, as a mapper would expect
         wads = sorted({p for d in opts.wadpath if d.is_dir() for p in d.glob("*.wad")})
         reporter.warning("worldspawn has no \"wad\" key: looking for textures in " +
-                         (", ".join(str(d) for d in opts.wadpath) or "no folder (use --wadpath)"))
+                         (", ".join(str(d) for d in opts.wadpath) or "no folder: name the folder of the "
+                          "level's wads"))
     textures = TextureSet(wads, reporter)
     reporter.end()
 
@@ -358,24 +357,18 @@ def _entities_text(brushset: BrushSet) -> str:
 
 # command line ---------------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("map", type=Path, help="the .map file to compile")
+    parser.add_argument("map", type=Path, help="the .map file to compile (the .map may be "
+                        "left out)")
     parser.add_argument("output", type=Path, nargs="?", help="the .bsp to write "
                         "(default: beside the map)")
-    parser.add_argument("--wadpath", "-wadpath", action="append", type=Path, default=[],
-                        metavar="DIR", help="a folder to look for wads in (repeatable)")
-    parser.add_argument("--noclip", "-noclip", action="store_true",
-                        help="leave out the clip hulls")
-    parser.add_argument("--bsp2", "-bsp2", action="store_true",
-                        help="write BSP2 even when the level fits BSP29")
-    parser.add_argument("--onepass", action="store_true",
-                        help="build the tree once, not twice: faster, but more leaves")
-    parser.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
+    add_options(parser)
 
 
 def run(args: argparse.Namespace, reporter: Reporter) -> int:
-    result = compile_map(args.map, wadpath=args.wadpath, reporter=reporter,
-                         output=args.output, noclip=args.noclip, bsp2=args.bsp2,
-                         onepass=args.onepass)
+    result = compile_map(args.map, reporter=reporter, options=options_from(args))
     if hasattr(reporter, "summary"):
         reporter.summary(result.summary)
+    reporter.info("wrote " + ", ".join(str(p) for p in (result.bsp_path, result.prt_path,
+                                                         result.pts_path)
+                                     if p is not None and p.exists()))
     return 0

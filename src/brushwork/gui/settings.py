@@ -11,6 +11,7 @@ from pathlib import Path
 
 from PySide6.QtCore import QSettings
 
+from brushwork.bsp.options import QbspOptions
 from brushwork.pipeline import CompileOptions
 
 ORGANISATION = "brushwork"
@@ -36,7 +37,8 @@ class GuiOptions:
     threads: int | None = None       # None: all cores
 
     def to_compile_options(self) -> CompileOptions:
-        return CompileOptions(wadpath=[Path(p) for p in self.wadpath], novis=self.novis,
+        return CompileOptions(bsp=QbspOptions(wadpath=[Path(p) for p in self.wadpath]),
+                              novis=self.novis,
                               fast_vis=self.fast_vis, nolight=self.nolight,
                               bounce=self.bounce, extra=self.extra,
                               lights_file=Path(self.lights_file) if self.lights_file else None,

@@ -119,7 +119,7 @@ class CompileWorker(QThread):
         self.options = options
         self.preview_size = preview_size
         self.reporter = QtReporter()
-        self.bsp_path = options.output or self.map_path.with_suffix(".bsp")
+        self.bsp_path = options.bsp.output or self.map_path.with_suffix(".bsp")
         self._stage: str | None = None
         self._stage_t0 = 0.0
 

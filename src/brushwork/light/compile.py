@@ -552,12 +552,14 @@ class _Lighter:
 
 def light_bsp(bsp_path: str | os.PathLike, *, bounce: int | None = None, extra: bool = False,
               lights_file: str | os.PathLike | None = None, threads: int | None = None,
-              reporter: Reporter | None = None) -> LightResult:
+              reporter: Reporter | None = None, extra4: bool = False,
+              worldspawn: dict[str, str] | None = None) -> LightResult:
     """Light a compiled level in place: lighting lump, face styles and offsets, LEVEL.lit.
 
     `bounce` is the number of radiosity passes (None: worldspawn `_bounce`, else 1);
-    `extra` takes four samples a luxel; `lights_file` names the glowing textures (else
-    lights.rad beside the level, then LEVEL.rad); `threads` caps the cores used.
+    `extra` takes four samples a luxel (`extra4` sixteen); `lights_file` names the glowing
+    textures (else lights.rad beside the level, then LEVEL.rad); `threads` caps the cores
+    used; `worldspawn` keys override the level's for this run (ericw's `-dist 2`).
     """
     reporter = reporter or Reporter()
     bsp_path = Path(bsp_path)
@@ -574,15 +576,22 @@ def light_bsp(bsp_path: str | os.PathLike, *, bounce: int | None = None, extra: 
     if threads is not None:
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     try:
-        return _light(bsp, bsp_path, glow, bounce, extra, reporter, t_start)
+        return _light(bsp, bsp_path, glow, bounce, 4 if extra4 else 2 if extra else 1,
+                      reporter, t_start, worldspawn or {})
     finally:
         numba.set_num_threads(before)
 
 
 def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int | None,
-           extra: bool, reporter: Reporter, t_start: float) -> LightResult:
+           oversample: int, reporter: Reporter, t_start: float,
+           worldspawn: dict[str, str]) -> LightResult:
     ents = bsp.entity_list()
+    world = dict(ents[0]) if ents else {}
+    if ents and worldspawn:
+        ents[0].update(worldspawn)
     lv = parse_lights(ents, reporter)
+    if ents:
+        ents[0] = world  # the overrides are for this run, not written into the level
     if bounce is None:
         bounce = lv.bounce_key if lv.bounce_key is not None else 1
     bounce = max(bounce, 0)
@@ -591,7 +600,7 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
 
     times: dict[str, float] = {}
     t0 = time.perf_counter()
-    lt = _Lighter(bsp, reporter, 2 if extra else 1)
+    lt = _Lighter(bsp, reporter, oversample)
     reporter.begin("sample points")
     lt.setup()
     lt.visibility()
@@ -725,7 +734,7 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     summary.add("faces lit", f"{len(lt.faces)} of {len(bsp.faces)}")
     summary.add("luxels", lt.nlux)
     if lt.os > 1:
-        summary.add("samples (--extra)", nsamp)
+        summary.add("samples (-extra)", nsamp)
     summary.add("lights", len(lv.rows) + len(lv.suns))
     if nglow:
         summary.add("glowing patches", nglow)
@@ -822,23 +831,58 @@ def _ramp(n: np.ndarray) -> np.ndarray:
 
 
 # Command line ----------------------------------------------------------------------------------
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bsp", metavar="LEVEL.bsp", help="compiled level to light (in place)")
-    parser.add_argument("--bounce", type=int, default=None, metavar="N",
-                        help="radiosity passes (default: worldspawn _bounce, else 1)")
-    parser.add_argument("--extra", action="store_true",
+def add_options(parser) -> None:
+    """light's options (also taken by `brushwork compile`), in ericw-tools' spelling too;
+    the worldspawn keys light reads are options as well (`-dist 2`), as in ericw's light."""
+    from brushwork.ericw import LIGHT_WORLDSPAWN
+
+    parser.add_argument("-bounce", "--bounce", type=int, default=None, metavar="N",
+                        help="radiosity passes; -bounce alone is 1 (default: worldspawn "
+                        "_bounce, else 1)")
+    parser.add_argument("-extra", "--extra", action="store_true",
                         help="four samples a luxel, for smoother shadow edges")
-    parser.add_argument("--lights", metavar="FILE", default=None,
+    parser.add_argument("-extra4", "--extra4", action="store_true",
+                        help="sixteen samples a luxel")
+    parser.add_argument("-radlights", "--lights", dest="lights", metavar="FILE", default=None,
                         help="glowing textures file (default: lights.rad, then LEVEL.rad)")
-    parser.add_argument("--threads", type=int, default=None, metavar="N",
+    parser.add_argument("-lit", "--lit", action="store_true",
+                        help="write LEVEL.lit (always done; taken for ericw's command lines)")
+    group = parser.add_argument_group("worldspawn keys, overriding the level's for this run")
+    for name, (key, count) in LIGHT_WORLDSPAWN.items():
+        group.add_argument(f"-{name}", dest=f"worldspawn_{name}", nargs=count, default=None,
+                           metavar="N", help=f'"{key}"')
+
+
+def worldspawn_from(args: argparse.Namespace) -> dict[str, str]:
+    """The worldspawn keys given as options, as key -> value text."""
+    from brushwork.ericw import LIGHT_WORLDSPAWN, is_number
+
+    out = {}
+    for name, (key, _) in LIGHT_WORLDSPAWN.items():
+        values = getattr(args, f"worldspawn_{name}", None)
+        if values is None:
+            continue
+        bad = [v for v in values if not is_number(v)]
+        if bad:
+            raise BrushworkError(f"-{name} takes numbers, not {bad[0]!r}")
+        out[key] = " ".join(values)
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bsp", metavar="LEVEL.bsp", type=Path,
+                        help="compiled level to light, in place (the .bsp may be left out)")
+    add_options(parser)
+    parser.add_argument("-threads", "--threads", type=int, default=None, metavar="N",
                         help="cores to use (default: all)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def run(args: argparse.Namespace, reporter: Reporter) -> int:
-    result = light_bsp(args.bsp, bounce=args.bounce, extra=args.extra, lights_file=args.lights,
-                       threads=args.threads, reporter=reporter)
+    result = light_bsp(args.bsp, bounce=args.bounce, extra=args.extra, extra4=args.extra4,
+                       lights_file=args.lights, threads=args.threads, reporter=reporter,
+                       worldspawn=worldspawn_from(args))
     show = getattr(reporter, "summary", None)
     if callable(show):
         show(result.summary)
+    reporter.info(f"wrote {result.bsp_path}, {result.lit_path}")
     return 0

@@ -572,22 +572,32 @@ def _store(bsp: Bsp, lump: bytes, offsets: np.ndarray, visleafs: int) -> None:
 
 # ---------------------------------------------------------------------------------------
 # command line
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bsp", help="the compiled level (LEVEL.bsp, with LEVEL.prt beside it)")
-    parser.add_argument("--fast", action="store_true",
+def add_options(parser) -> None:
+    """vis's options (also taken by `brushwork compile`), in ericw-tools' spelling too."""
+    parser.add_argument("-fast", "--fast", action="store_true",
                         help="only the rough 'might see' sets (quick, larger PVS)")
-    parser.add_argument("--threads", type=int, default=None, metavar="N",
-                        help="worker processes (default: every core)")
-    parser.add_argument("--no-resume", action="store_true",
+    parser.add_argument("-level", "--level", type=int, default=None, choices=range(5),
+                        metavar="N", help="how hard the full vis tests each chain of "
+                        "portals, 0 to 4 (default: 2, or 3 on large portal graphs)")
+    parser.add_argument("-nostate", "--no-resume", dest="no_resume", action="store_true",
                         help="start afresh even when a stopped run left a state file")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bsp", type=Path, help="the compiled level (LEVEL.bsp, with "
+                        "LEVEL.prt beside it; the .bsp may be left out)")
+    add_options(parser)
+    parser.add_argument("-threads", "--threads", type=int, default=None, metavar="N",
+                        help="worker processes (default: every core)")
 
 
 def run(args: argparse.Namespace, reporter: Reporter) -> int:
     if args.threads is not None and args.threads < 1:
         raise BrushworkError("--threads must be at least 1")
     result = vis_bsp(args.bsp, fast=args.fast, threads=args.threads, reporter=reporter,
-                     resume=not args.no_resume)
+                     resume=not args.no_resume, level=args.level)
     show = getattr(reporter, "summary", None)
     if callable(show):
         show(result.summary)
+    reporter.info(f"wrote {result.bsp_path}")
     return 0

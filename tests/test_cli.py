@@ -1,0 +1,119 @@
+"""The command lines a mapper types or a TrenchBroom profile written for ericw-tools runs,
+on the example level: ericw's spellings on every stage, LEVEL.log, plain lines off a
+terminal, the stage's usage on a bad option, --version."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from brushwork import __version__
+from brushwork.formats.bspfile import read_bsp
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def run(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "brushwork", *args], capture_output=True,
+                          text=True, timeout=300, check=False, cwd=cwd)
+
+
+@pytest.fixture(scope="module")
+def level(tmp_path_factory) -> Path:
+    """The example level in maps/, its wad in a folder of its own."""
+    root = tmp_path_factory.mktemp("ericw")
+    (root / "maps").mkdir()
+    (root / "wads").mkdir()
+    shutil.copy(EXAMPLES / "example.map", root / "maps" / "example.map")
+    shutil.copy(EXAMPLES / "example.rad", root / "maps" / "example.rad")
+    shutil.copy(EXAMPLES / "example.wad", root / "wads" / "example.wad")
+    return root
+
+
+def summary(out: str, stage: str, name: str) -> str:
+    """A figure of a stage's summary as printed off a terminal: `stage:   name   value`."""
+    m = re.search(rf"^{stage}:\s+{re.escape(name)}\s+(.+)$", out, re.MULTILINE)
+    assert m, f"no {name!r} in {stage}'s summary:\n{out}"
+    return m.group(1).strip()
+
+
+def test_ericw_profile_command_lines(level):
+    root = level
+    # qbsp -wadpath DIR in.map out.bsp, with the .map left out as qbsp allows
+    r = run("bsp", "-wadpath", "wads", "maps/example", "out.bsp", cwd=root)
+    assert r.returncode == 0, r.stderr
+    assert (root / "out.bsp").is_file() and (root / "out.prt").is_file()
+    assert "bsp: wrote out.bsp, out.prt" in r.stderr
+    # never wrapped, every line named: a long warning stays on one line
+    assert all(line.startswith(("bsp:", "warning: bsp:")) for line in
+               (r.stdout + r.stderr).splitlines()), r.stdout + r.stderr
+    assert re.search(r"^bsp: tree [\d.]+ s$", r.stderr, re.MULTILINE)
+    log = (root / "out.log").read_text()
+    assert log.startswith("bsp: brushwork") and "bsp: wrote out.bsp" in log
+
+    r = run("vis", "-fast", "out.bsp", cwd=root)
+    assert r.returncode == 0, r.stderr
+    assert "visible leaves, full" not in r.stdout
+    fast = summary(r.stdout, "vis", "visible leaves, fast")
+    r = run("vis", "-level", "4", "-threads", "2", "out", cwd=root)
+    assert r.returncode == 0, r.stderr
+    full = summary(r.stdout, "vis", "visible leaves, full")
+    assert float(full.split()[0]) <= float(fast.split()[0])
+    assert len(read_bsp(root / "out.bsp").visibility) > 0
+
+    r = run("light", "-extra", "-bounce", "2", "-threads", "2", "out.bsp", cwd=root)
+    assert r.returncode == 0, r.stderr
+    assert summary(r.stdout, "light", "bounces") == "2"
+    extra = int(summary(r.stdout, "light", "samples (-extra)"))
+    luxels = int(summary(r.stdout, "light", "luxels"))
+    assert extra == 4 * luxels
+    assert "light: wrote out.bsp, out.lit" in r.stderr
+
+    # -bounce without its number is one bounce; ericw options brushwork lacks are named,
+    # skipped with their values, and the run goes on
+    r = run("light", "-soft", "2", "-gamma", "1.5", "-bounce", "out.bsp", cwd=root)
+    assert r.returncode == 0, r.stderr
+    assert summary(r.stdout, "light", "bounces") == "1"
+    assert "warning: light: -soft 2: an ericw-tools option that brushwork light does not " \
+        "implement; ignored" in r.stderr
+    assert "-gamma 1.5" in r.stderr
+
+    r = run("light", "-extra4", "-lit", "-dist", "2", "out.bsp", cwd=root)
+    assert r.returncode == 0, r.stderr
+    assert int(summary(r.stdout, "light", "samples (-extra)")) == 16 * luxels
+    bsp = read_bsp(root / "out.bsp")
+    assert len(bsp.lighting) > 0 and (root / "out.lit").stat().st_size > 8
+    # the worldspawn override was for that run only
+    assert "_dist" not in bsp.entity_list()[0]
+
+    log = (root / "out.log").read_text()
+    for stage in ("bsp", "vis", "light"):
+        assert f"\n{stage}: brushwork {__version__}" in "\n" + log
+
+
+def test_bad_option_shows_that_stages_usage(level):
+    r = run("light", "-nosuchoption", "out.bsp", cwd=level)
+    assert r.returncode == 2
+    assert r.stderr.startswith("usage: brushwork light ")
+    assert "unrecognized arguments: -nosuchoption" in r.stderr
+    r = run("vis", "-level", "9", "out.bsp", cwd=level)
+    assert r.returncode == 2 and r.stderr.startswith("usage: brushwork vis ")
+
+
+def test_version(tmp_path):
+    for flag in ("--version", "-version"):
+        r = run(flag, cwd=tmp_path)
+        assert r.returncode == 0 and r.stdout.strip() == f"brushwork {__version__}"
+
+
+def test_bad_map_leaves_no_log(tmp_path):
+    bad = tmp_path / "bad.map"
+    bad.write_text('{\n"classname" "worldspawn"\n{\n( 0 0 0 ) ( 1 0 0 ) foo\n}\n}\n')
+    r = run("bsp", "bad", cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.startswith("bad.map:4:")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.map"]
