@@ -145,6 +145,9 @@ def test_compile_reports_every_stage_in_order_on_the_window_thread(qtbot, win, r
     # the stages start in order; each one's steps and progress come between its start and end
     assert [a[0] for s, a, _ in log if s == "stage"] == ["bsp", "vis", "light"]
     assert [a[0] for s, a, _ in log if s == "stage_end"] == ["bsp", "vis", "light"]
+    # no wad key and no wad folder: the log says so in the window's terms, not a flag's
+    assert '"wad" key' in win.log_text()
+    assert "--wadpath" not in win.log_text()
     current, step, last = None, None, 0
     steps: dict[str, list[str]] = {}
     for slot, args, _ in log:
@@ -411,3 +414,26 @@ def test_reporter_throttles_progress(qtbot):
     r.end()
     assert ("bsp", 10, 10) in got and len(got) < 20
     assert all(done <= total for _, done, total in got)
+
+
+# The real window on a real X server (the xcb platform, as on a desktop) ------------------------
+def test_window_opens_on_xcb_and_fits_a_small_screen(xvfb_display, rooms):
+    """Qt's xcb platform loads (every library it needs is there), the window maps, paints,
+    and fits the 1280x720 screen."""
+    import json
+    import subprocess
+
+    env = dict(os.environ, DISPLAY=xvfb_display, QT_QPA_PLATFORM="xcb")
+    env.pop("WAYLAND_DISPLAY", None)
+    r = subprocess.run([sys.executable, str(Path(__file__).with_name("gui_driver.py")),
+                        str(rooms)], capture_output=True, text=True, env=env, timeout=120,
+                       check=False)
+    assert r.returncode == 0, f"exit {r.returncode}: {r.stderr[-3000:]}"
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    assert got["platform"] == "xcb"
+    assert got["screen"] == [1280, 720]
+    x, y, w, h = got["frame"]
+    assert x >= 0 and y >= 0 and x + w <= 1280 and y + h <= 720, got
+    assert got["visible"] and got["exposed"]
+    assert "rooms.map" in got["title"]
+    assert got["pixels_std"] > 5  # the window drew itself: not one flat colour

@@ -154,7 +154,17 @@ class MainWindow(QMainWindow):
         self._timer = QTimer(self)
         self._timer.setInterval(100)
         self._timer.timeout.connect(self._tick)
-        self.resize(1280, 800)
+        self._fit_screen(1280, 800)
+
+    def _fit_screen(self, width: int, height: int) -> None:
+        """Open at `width` x `height`, or smaller where the screen is (a laptop's 1280x720),
+        leaving room for the title bar."""
+        screen = self.screen()
+        if screen is not None:
+            room = screen.availableGeometry()
+            width = min(width, room.width())
+            height = min(height, room.height() - 40)
+        self.resize(width, height)
 
     # building --------------------------------------------------------------------------
     def _build(self) -> None:
