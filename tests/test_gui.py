@@ -331,7 +331,7 @@ def test_options_are_remembered(qtbot, settings, tmp_path, rooms):
     assert o.wadpath == [str(tmp_path / "wads"), str(tmp_path / "more")]
     c = o.to_compile_options()
     assert c.lights_file == tmp_path / "lights.rad" and c.fast_vis and c.extra
-    assert c.wadpath == [tmp_path / "wads", tmp_path / "more"]
+    assert c.bsp.wadpath == [tmp_path / "wads", tmp_path / "more"]
     # the default bounce count is "whatever the level says"
     second.bounce.setValue(-1)
     assert second.options().to_compile_options().bounce is None

@@ -60,7 +60,7 @@ UNIMPLEMENTED: dict[str, dict[str, Arity]] = {
         "-bspxhdr": 0, "-novanilla": 0, "-wrnormals": 0, "-arghradcompat": 0,
         "-lightgrid": 0, "-lightgrid_dist": 3, "-lightgrid_format": 1,
         # worldspawn keys given as options, which brushwork's light does not read
-        "-dirt": "?", "-gamma": 1, "-maxlight": 1, "-sunlight_penumbra": 1, "-sun2": 1,
+        "-dirt": "?", "-maxlight": 1, "-sunlight_penumbra": 1, "-sun2": 1,
         "-sun2_color": 3, "-sun2_mangle": 3, "-sunlight3": 1, "-sunlight_color3": 3,
         "-sunlight_dirt": 1, "-sunlight2_dirt": 1, "-minlight_dirt": 1, "-dirtmode": 1,
         "-dirtdepth": 1, "-dirtscale": 1, "-dirtgain": 1, "-dirtangle": 1,
@@ -89,7 +89,7 @@ LIGHT_WORLDSPAWN: dict[str, tuple[str, int]] = {
     "sunlight_mangle": ("_sunlight_mangle", 3), "sun_mangle": ("_sun_mangle", 3),
     "sunlight_color": ("_sunlight_color", 3), "sunlight2": ("_sunlight2", 1),
     "sunlight_color2": ("_sunlight_color2", 3), "sunlight2_color": ("_sunlight2_color", 3),
-    "bouncescale": ("_bouncescale", 1),
+    "bouncescale": ("_bouncescale", 1), "gamma": ("_gamma", 1),
 }
 
 
