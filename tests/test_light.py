@@ -740,7 +740,7 @@ def test_glowing_liquid_without_lightmap_still_emits(tmp_path):
         return "*lava1" if axis == 2 and normal_sign > 0 else "wall"   # the floor is lava
     path = write_level(tmp_path, grid_level(g, texture_of=tex))
     (tmp_path / "lights.rad").write_text("*LAVA1 255 100 0 200\n")
-    res = light_bsp(path, bounce=0)
+    res = light_bsp(path, bounce=0, glow_mode="area")
     bsp = read_bsp(path)
     assert res.glow_patches > 0
     lit = read_lit(path.with_suffix(".lit"))

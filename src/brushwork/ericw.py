@@ -51,7 +51,7 @@ UNIMPLEMENTED: dict[str, dict[str, Arity]] = {
         **_COMMON,
         "-gate": 1, "-sunsamples": "?", "-surflight_subdivide": "?", "-emissivequality": 1,
         "-world_units_per_luxel": 1, "-onlyents": 0, "-litonly": 0, "-nolighting": 0,
-        "-nolights": 0, "-facestyles": 1, "-exportobj": 0, "-lmshift": 1, "-soft": "?",
+        "-nolights": 0, "-facestyles": 1, "-exportobj": 0, "-lmshift": 1,
         "-dirtdebug": 0, "-phongdebug": 0, "-bouncedebug": 0, "-bouncelightsdebug": 0,
         "-surflight_dump": 0, "-visapprox": 1, "-novisapprox": 0, "-phongdebug_obj": 0,
         "-debugoccluded": 0, "-debugneighbours": 0, "-debugmottle": 0, "-debugface": 3,
@@ -60,10 +60,7 @@ UNIMPLEMENTED: dict[str, dict[str, Arity]] = {
         "-bspxhdr": 0, "-novanilla": 0, "-wrnormals": 0, "-arghradcompat": 0,
         "-lightgrid": 0, "-lightgrid_dist": 3, "-lightgrid_format": 1,
         # worldspawn keys given as options, which brushwork's light does not read
-        "-dirt": "?", "-maxlight": 1, "-sunlight_penumbra": 1, "-sun2": 1,
-        "-sun2_color": 3, "-sun2_mangle": 3, "-sunlight3": 1, "-sunlight_color3": 3,
-        "-sunlight_dirt": 1, "-sunlight2_dirt": 1, "-minlight_dirt": 1, "-dirtmode": 1,
-        "-dirtdepth": 1, "-dirtscale": 1, "-dirtgain": 1, "-dirtangle": 1,
+        "-maxlight": 1, "-sun2": 1, "-sun2_color": 3, "-sun2_mangle": 3,
         "-lightmap_scale": 1, "-bouncecolorscale": 1, "-bouncelightsubdivision": 1,
         "-surflightscale": 1, "-surflight_atten": 1, "-surflightskyscale": 1,
         "-surflightsubdivision": 1, "-bouncestyled": 1, "-spotlightautofalloff": 1,
@@ -76,8 +73,8 @@ UNIMPLEMENTED["compile"] = {**UNIMPLEMENTED["bsp"], **UNIMPLEMENTED["vis"],
 
 # Implemented options whose number may be left out, and the number that stands for it.
 OPTIONAL_NUMBER: dict[str, dict[str, str]] = {
-    "light": {"-bounce": "1"},
-    "compile": {"-bounce": "1"},
+    "light": {"-bounce": "1", "-dirt": "1", "-soft": "-1"},
+    "compile": {"-bounce": "1", "-dirt": "1", "-soft": "-1"},
 }
 
 # Worldspawn keys that light reads and that ericw's light takes as options (`-dist 2`),
@@ -90,6 +87,12 @@ LIGHT_WORLDSPAWN: dict[str, tuple[str, int]] = {
     "sunlight_color": ("_sunlight_color", 3), "sunlight2": ("_sunlight2", 1),
     "sunlight_color2": ("_sunlight_color2", 3), "sunlight2_color": ("_sunlight2_color", 3),
     "bouncescale": ("_bouncescale", 1), "gamma": ("_gamma", 1),
+    "dirt": ("_dirt", 1), "sunlight_penumbra": ("_sunlight_penumbra", 1),
+    "sunlight3": ("_sunlight3", 1), "sunlight_color3": ("_sunlight_color3", 3),
+    "sunlight_dirt": ("_sunlight_dirt", 1), "sunlight2_dirt": ("_sunlight2_dirt", 1),
+    "minlight_dirt": ("_minlight_dirt", 1), "dirtmode": ("_dirtmode", 1),
+    "dirtdepth": ("_dirtdepth", 1), "dirtscale": ("_dirtscale", 1),
+    "dirtgain": ("_dirtgain", 1), "dirtangle": ("_dirtangle", 1),
 }
 
 

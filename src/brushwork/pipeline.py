@@ -31,6 +31,9 @@ class CompileOptions:
     lights_file: Path | None = None
     threads: int | None = None
     worldspawn: dict[str, str] = field(default_factory=dict)  # light's key overrides
+    radiosity: bool = False
+    glow_mode: str = "points"
+    soft: int | None = None
 
 
 @dataclass
@@ -84,7 +87,8 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
         light_result = light_bsp(bsp_path, bounce=opts.bounce, extra=opts.extra,
                                  extra4=opts.extra4, lights_file=opts.lights_file,
                                  threads=opts.threads, worldspawn=opts.worldspawn,
-                                 reporter=reporter)
+                                 radiosity=opts.radiosity, glow_mode=opts.glow_mode,
+                                 soft=opts.soft, reporter=reporter)
         finished("light", light_result, t)
     return CompileResult(bsp_path=bsp_path, leaked=bsp_result.leaked, summaries=summaries,
                          stage_times=times, results=results)
@@ -115,7 +119,8 @@ def options_from_args(args: argparse.Namespace) -> CompileOptions:
     return CompileOptions(bsp=options_from(args), novis=args.novis, fast_vis=args.fast,
                           vis_level=args.level, nolight=args.nolight, bounce=args.bounce,
                           extra=args.extra, extra4=args.extra4, lights_file=args.lights,
-                          threads=args.threads, worldspawn=worldspawn_from(args))
+                          threads=args.threads, worldspawn=worldspawn_from(args),
+                          radiosity=args.radiosity, glow_mode=args.glow, soft=args.soft)
 
 
 def run(args: argparse.Namespace, reporter: Reporter) -> int:

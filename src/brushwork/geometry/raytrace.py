@@ -3,7 +3,9 @@
 The light stage asks millions of questions of one kind: does the segment from a sample point
 to a light pass through solid or sky? The BSP tree answers it by walking the segment through
 the nodes front to back; the first leaf whose contents block (solid or sky) ends the walk.
-Liquids let light through, as they do in Quake's tools. The walk needs no acceleration
+Liquids let light through, as they do in Quake's tools, except a liquid leaf whose contents
+the caller has set to SEALED_LIQUID: a segment may not pass between such a leaf and any
+other, as though its surface were a wall. The walk needs no acceleration
 structure beyond the tree the level already has, so there is nothing to build.
 
 The tree is handed to the kernels as a plain tuple of arrays (`bsputil.tree_arrays`) so numba
@@ -17,6 +19,7 @@ from numba import njit
 from brushwork.formats.contents import SKY, SOLID
 
 STACK_DEPTH = 256
+SEALED_LIQUID = -100    # leaf contents code: liquid whose surface stops rays
 
 
 @njit(cache=True, nogil=True)
@@ -25,7 +28,8 @@ def first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
 
     Returns (contents, fraction): the contents of the first solid or sky leaf the segment
     enters and the fraction along the segment where it enters it, or (0, 1.0) when the whole
-    segment stays in open space or liquid. `stack_node` (int32) and `stack_f` (float64,
+    segment stays in open space or liquid. Passing into or out of a SEALED_LIQUID leaf
+    counts as entering solid. `stack_node` (int32) and `stack_f` (float64,
     2 per entry) are scratch arrays of STACK_DEPTH entries that the caller owns.
     """
     node_plane, node_children, pnormal, pdist, contents = tree
@@ -36,6 +40,7 @@ def first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
     node = head
     f1 = 0.0
     f2 = 1.0
+    medium = -1
     while True:
         # Descend to a leaf, pushing the far part of every segment that a plane splits.
         while node >= 0:
@@ -69,6 +74,11 @@ def first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
         c = contents[-(node + 1)]
         if c == SOLID or c == SKY:
             return c, f1
+        sealed = 1 if c == SEALED_LIQUID else 0
+        if medium < 0:
+            medium = sealed
+        elif sealed != medium:
+            return SOLID, f1
         if sp == 0:
             return 0, 1.0
         sp -= 1

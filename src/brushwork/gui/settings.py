@@ -30,7 +30,7 @@ class GuiOptions:
     fast_vis: bool = False
     novis: bool = False
     nolight: bool = False
-    bounce: int | None = None        # None: worldspawn's _bounce, else 1
+    bounce: int | None = None        # None: worldspawn's _bounce, else none
     extra: bool = False
     lights_file: str = ""
     wadpath: list[str] = field(default_factory=list)

@@ -1,28 +1,28 @@
-"""The light stage: lightmaps from light entities, the sun, glowing textures and radiosity.
+"""The light stage: lightmaps from light entities, the sun, glowing textures and bounced light.
 
 `light_bsp(LEVEL.bsp)` computes one sample per 16 texture units over every face (as engines
 size lightmaps), gathers what every light that can reach it adds (a ray through the BSP tree
-for each), bounces the result off the level's textures, and writes the 8-bit lighting lump
-into the BSP and the colour one into LEVEL.lit (QLIT version 1).
+for each), bounces the result, and writes the 8-bit lighting lump into the BSP and the colour
+one into LEVEL.lit (QLIT version 1).
 
-Light units follow Quake's tools: a `light` 300 entity adds 300 at its own position (less
-with distance by its `delay` formula), the result is multiplied by worldspawn `_range`
-(default 0.5) and clamped to 255 when it is stored. The 8-bit lightmap is the brightest
-channel of the colour one, as ericw-tools writes it.
+The keys mean what ericw-tools' light gives them (see `brushwork.light.lights` for the list),
+and the output follows its conventions, so a level lit by either looks the same: light units
+times worldspawn `_range` (0.5), `_gamma`, each colour clamped to 255 with its hue kept, the
+8-bit map the brightest channel, a style stored only where it reaches 1. What is drawn from
+the reference on purpose (and where brushwork offers its own way):
 
-Keys read. Light entities (`light*`): `light` (300), `wait`, `delay` 0 linear, 1 inverse,
-2 inverse square, 3 none, 4 local minimum light, 5 inverse square offset by 128 units (as
-ericw-tools defines them), `_color`, `style` (and switchable lights with a `targetname`
-get styles from 32 up, as id's tool did), spotlights by `target` or `mangle` with `angle`
-(40) and `_softangle`, `_anglescale`, `_sun 1`. Worldspawn: `_sunlight`,
-`_sunlight_mangle` (or `_sun_mangle`, default straight down), `_sunlight_color`, `_sunlight2`
-(a dome of 64 suns over the upper hemisphere), `light` (minimum light), `_minlight_color`,
-`_range`, `_dist`, `_anglescale`, `_bounce`, `_bouncescale`.
+- bounced light: every face that receives light passes half of its mean light on from one
+  point above its centre, falling off with the square of the distance past 128 units (the
+  reference's bounce). `--radiosity` takes patch radiosity instead: 64-unit patches that pass
+  on their light times their texture's colour, with the physical 1/(pi d^2) falloff.
+- glowing textures (a lights file): each face with such a texture holds one point light per
+  128-unit piece, two units off the face, of the file's intensity (the reference's
+  `-radlights`, and what `_surface` light entities do). `--glow area` makes them area
+  emitters instead, whose brightness is the physical radiance of the texture.
 
-Shadows come from rays through the BSP tree (brushwork.geometry.raytrace); the PVS, when the level
-has one, decides which lights a face considers. Radiosity cuts faces into 64-unit patches
-that pass on their light times their texture's average colour, gathered on a half-resolution
-grid of each face's luxels and spread back over them.
+Shadows come from rays through the BSP tree (brushwork.geometry.raytrace) and the trees of
+brush models with `_shadow`; the PVS, when the level has one, decides which lights a face
+considers.
 """
 
 from __future__ import annotations
@@ -39,20 +39,41 @@ import numpy as np
 
 from brushwork.errors import BrushworkError
 from brushwork.formats.bspfile import Bsp, read_bsp, unparse_entities, write_bsp
-from brushwork.formats.contents import LAVA, SLIME, SOLID, TEX_SPECIAL, WATER
+from brushwork.formats.contents import SOLID
 from brushwork.formats.litfile import write_lit
 from brushwork.formats.radfile import GlowTexture, lights_for_level
 from brushwork.geometry.bsputil import load_palette, palette_colors, tree_arrays
 from brushwork.light import kernels as K
+from brushwork.light.lights import (
+    LevelLights,
+    Light,
+    light_table,
+    parse_lights,
+    sun_table,
+    surface_lights,
+)
+from brushwork.light.surfaces import (
+    FaceGeometry,
+    Samples,
+    Visibility,
+    face_geometry,
+    face_visibility,
+    ray_contents,
+    sample_grid,
+    sealed_liquids,
+    texture_names,
+)
 from brushwork.progress import Reporter, Summary
 
 MAX_STYLES = 4
 GATE = 0.1            # light units below which a light's share at a sample is not traced
 GLOW_GATE = 0.1
-BOUNCE_GATE = 0.5
-GLOW_BLOCK = 2        # glowing faces emit from patches of 2 x 2 luxels (32 units)
-BOUNCE_BLOCK = 4      # bounce patches of 4 x 4 luxels (64 units)
-DOME_SUNS = 64        # `_sunlight2`: the sky dome is this many suns over the hemisphere
+BOUNCE_GATE = 0.1
+GLOW_BLOCK = 2        # area glow: patches of 2 x 2 luxels (32 units)
+BOUNCE_BLOCK = 4      # --radiosity: patches of 4 x 4 luxels (64 units)
+BOUNCE_GREY = 127.0 / 255.0   # the reference's bounce: the share of light a face passes on
+DIRT_ANGLE_STEPS = 16
+DIRT_ELEVATION_STEPS = 3
 CHUNKS = 24           # progress-bar steps per pass
 
 
@@ -75,197 +96,38 @@ class LightResult:
     summary: Summary = field(default_factory=lambda: Summary("light"))
 
 
-# Entity keys -----------------------------------------------------------------------------------
-def _floats(text: str | None, count: int | None = None) -> list[float] | None:
-    if text is None:
-        return None
-    try:
-        vals = [float(x) for x in text.split()]
-    except ValueError:
-        return None
-    if count is not None and len(vals) < count:
-        return None
-    return vals
-
-
-def _float(ent: dict[str, str], key: str, default: float) -> float:
-    vals = _floats(ent.get(key))
-    return vals[0] if vals else default
-
-
-def _color(text: str | None) -> tuple[float, float, float] | None:
-    vals = _floats(text, 3)
-    if vals is None:
-        return None
-    r, g, b = vals[:3]
-    if max(r, g, b) > 1.0:
-        r, g, b = r / 255.0, g / 255.0, b / 255.0
-    return (max(r, 0.0), max(g, 0.0), max(b, 0.0))
-
-
-def vec_from_mangle(yaw: float, pitch: float) -> np.ndarray:
-    """Direction from Quake `mangle` angles (degrees; pitch 90 is straight up)."""
-    y, p = math.radians(yaw), math.radians(pitch)
-    return np.array([math.cos(y) * math.cos(p), math.sin(y) * math.cos(p), math.sin(p)])
-
-
-def dome_directions(n: int) -> np.ndarray:
-    """n directions spread evenly over the upper hemisphere (a spiral), pointing up."""
-    k = np.arange(n) + 0.5
-    z = 1.0 - k / n                      # evenly in z: evenly in solid angle
-    r = np.sqrt(np.maximum(1.0 - z * z, 0.0))
-    phi = k * math.pi * (3.0 - math.sqrt(5.0))
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-
-
-def _fadedist(formula: int, value: float, atten: float) -> float:
-    v = abs(value)
-    if v <= 0:
-        return 0.0
-    if formula == K.F_LINEAR:
-        return v / atten
-    if formula == K.F_INVERSE:
-        return K.LF_SCALE * v / (GATE * atten)
-    if formula == K.F_INVERSE2:
-        return K.LF_SCALE * math.sqrt(v / GATE) / atten
-    if formula == K.F_INVERSE2A:
-        return max(K.LF_SCALE * (math.sqrt(v / GATE) - 1.0), 0.0) / atten
-    return 1e9
-
-
 @dataclass
-class LevelLights:
-    rows: list[np.ndarray]              # L table rows (style number in L_SLOT for now)
-    suns: list[np.ndarray]              # sun rows (style number in slot column)
-    minlight: float
-    minlight_color: tuple[float, float, float]
-    rangescale: float
-    gamma: float
-    bouncescale: float
-    bounce_key: int | None
-    entities_changed: bool
+class ModelKeys:
+    """Keys of brush-model entities, per model number."""
+
+    minlight: np.ndarray          # (nmodels,) -1 where the model has no `_minlight`
+    minlight_color: np.ndarray    # (nmodels, 3)
+    shadow: np.ndarray            # (nmodels,) bool: casts shadows (`_shadow 1`)
+    shadowself: np.ndarray        # (nmodels,) bool: shadows itself
+    nodirt: np.ndarray            # (nmodels,) bool: `_dirt -1`
+    nobounce: np.ndarray          # (nmodels,) bool: `_bounce -1`
 
 
-def parse_lights(ents: list[dict[str, str]], reporter: Reporter) -> LevelLights:
-    """Light entities and worldspawn keys, with Quake's meaning of each key."""
-    world = ents[0] if ents and ents[0].get("classname") == "worldspawn" else {}
-    scaledist = _float(world, "_dist", 1.0) or 1.0
-    anglescale = _float(world, "_anglescale", _float(world, "_anglesense", 0.5))
-    anglescale = min(max(anglescale, 0.0), 1.0)
-    by_name: dict[str, dict[str, str]] = {}
+def model_keys(bsp: Bsp, ents: list[dict[str, str]]) -> ModelKeys:
+    from brushwork.light.lights import color, number
+    n = len(bsp.models)
+    mk = ModelKeys(np.full(n, -1.0), np.ones((n, 3)), np.zeros(n, bool), np.zeros(n, bool),
+                   np.zeros(n, bool), np.zeros(n, bool))
     for ent in ents:
-        if "targetname" in ent:
-            by_name.setdefault(ent["targetname"], ent)
-    # Switchable lights (a targetname and no style) get a style of their own from 32 up, as
-    # id's light tool did; the style is written back so the game's code finds it.
-    changed = False
-    switch_styles: dict[str, int] = {}
-    for ent in ents:
-        if not ent.get("classname", "").startswith("light") or "targetname" not in ent:
+        m = ent.get("model", "")
+        if not m.startswith("*") or not m[1:].isdigit() or not 0 < int(m[1:]) < n:
             continue
-        if int(_float(ent, "style", 0)) != 0:
-            continue
-        name = ent["targetname"]
-        if name not in switch_styles:
-            switch_styles[name] = 32 + len(switch_styles)
-        ent["style"] = str(switch_styles[name])
-        changed = True
-    rows = []
-    suns_from_ents: list[np.ndarray] = []
-    for ent in ents:
-        if not ent.get("classname", "").startswith("light"):
-            continue
-        origin = _floats(ent.get("origin"), 3)
-        if origin is None:
-            reporter.warning(f"{ent.get('classname')} without an origin ignored")
-            continue
-        row = np.zeros(K.L_COLS)
-        row[0:3] = origin[:3]
-        lv = _floats(ent.get("light", ent.get("_light")))
-        color = _color(ent.get("_color"))
-        value = 300.0
-        if lv:
-            if len(lv) >= 4:       # Half-Life form: "r g b intensity"
-                color = _color(" ".join(str(x) for x in lv[:3]))
-                value = lv[3]
-            else:
-                value = lv[0]
-        if value == 0:
-            continue
-        color = color or (1.0, 1.0, 1.0)
-        row[K.L_R:K.L_B + 1] = color
-        row[K.L_VALUE] = value
-        wait = _float(ent, "wait", 1.0)
-        if wait <= 0:
-            wait = 1.0
-        row[K.L_ATTEN] = wait * scaledist
-        row[K.L_ANGLESCALE] = min(max(_float(ent, "_anglescale",
-                                             _float(ent, "_anglesense", anglescale)), 0), 1)
-        formula = int(_float(ent, "delay", 0))
-        if formula not in (0, 1, 2, 3, 4, 5):
-            reporter.warning(f"light at {ent.get('origin')}: unknown delay {formula}, "
-                             f"using linear")
-            formula = K.F_LINEAR
-        row[K.L_FORMULA] = formula
-        row[K.L_FADEDIST] = _fadedist(formula, value, row[K.L_ATTEN])
-        style = int(_float(ent, "style", 0))
-        if not 0 <= style <= 254:
-            reporter.warning(f"light at {ent.get('origin')}: style {style} out of range")
-            style = 0
-        row[K.L_SLOT] = style
-        spot = None
-        if "target" in ent and ent["target"] in by_name:
-            tgt = _floats(by_name[ent["target"]].get("origin"), 3)
-            if tgt is not None:
-                spot = np.array(tgt[:3]) - np.array(origin[:3])
-        elif "mangle" in ent:
-            m = _floats(ent["mangle"], 2)
-            if m is not None:
-                spot = vec_from_mangle(m[0], m[1])
-        if _float(ent, "_sun", 0.0) == 1.0:
-            # ericw-tools' sun entity: a light with `_sun 1` shines like the sky's sun
-            travel = spot if spot is not None and np.linalg.norm(spot) > 0 \
-                else np.array([0.0, 0.0, -1.0])
-            toward = -travel / np.linalg.norm(travel)
-            suns_from_ents.append(np.array([*toward, value, *color, anglescale,
-                                            float(style)]))
-            continue
-        if spot is not None and np.linalg.norm(spot) > 0:
-            spot = spot / np.linalg.norm(spot)
-            angle = _float(ent, "angle", 40.0)
-            if angle <= 0:
-                angle = 40.0
-            soft = _float(ent, "_softangle", 0.0)
-            if soft <= 0 or soft > angle:
-                soft = angle
-            row[K.L_SPOT] = 1.0
-            row[K.L_SPOTX:K.L_SPOTZ + 1] = spot
-            row[K.L_SPOTFALLOFF] = -math.cos(math.radians(angle) / 2)
-            row[K.L_SPOTFALLOFF2] = -math.cos(math.radians(soft) / 2)
-        rows.append(row)
-    suns = suns_from_ents
-    sunlight = _float(world, "_sunlight", 0.0)
-    if sunlight != 0:
-        mangle = _floats(world.get("_sunlight_mangle", world.get("_sun_mangle")), 2) \
-            or [0.0, -90.0]
-        toward = -vec_from_mangle(mangle[0], mangle[1])
-        scolor = _color(world.get("_sunlight_color")) or (1.0, 1.0, 1.0)
-        suns.append(np.array([*toward, sunlight, *scolor, anglescale, 0.0]))
-    dome = _float(world, "_sunlight2", 0.0)
-    if dome != 0:
-        dcolor = _color(world.get("_sunlight_color2", world.get("_sunlight2_color"))) \
-            or (1.0, 1.0, 1.0)
-        for toward in dome_directions(DOME_SUNS):
-            suns.append(np.array([*toward, dome / DOME_SUNS, *dcolor, anglescale, 0.0]))
-    minlight = _float(world, "light", _float(world, "_minlight", 0.0))
-    mcolor = _color(world.get("_minlight_color")) or (1.0, 1.0, 1.0)
-    bounce_key = int(_float(world, "_bounce", -1))
-    return LevelLights(rows=rows, suns=suns, minlight=minlight, minlight_color=mcolor,
-                       rangescale=_float(world, "_range", 0.5),
-                       gamma=_float(world, "_gamma", 1.0) or 1.0,
-                       bouncescale=_float(world, "_bouncescale", 1.0),
-                       bounce_key=bounce_key if bounce_key >= 0 else None,
-                       entities_changed=changed)
+        i = int(m[1:])
+        if number(ent, "_minlight", -1.0) >= 0:
+            mk.minlight[i] = number(ent, "_minlight", 0.0)
+        c = color(ent.get("_minlight_color", ent.get("_mincolor")))
+        if c is not None:
+            mk.minlight_color[i] = c
+        mk.shadow[i] = number(ent, "_shadow", 0) == 1
+        mk.shadowself[i] = mk.shadow[i] or number(ent, ("_shadowself", "_selfshadow"), 0) == 1
+        mk.nodirt[i] = number(ent, "_dirt", 0) == -1
+        mk.nobounce[i] = number(ent, "_bounce", 0) == -1
+    return mk
 
 
 # Textures --------------------------------------------------------------------------------------
@@ -283,8 +145,17 @@ def texture_colors(bsp: Bsp) -> np.ndarray:
     return out
 
 
-def texture_names(bsp: Bsp) -> list[str]:
-    return [t.name if t is not None else "" for t in bsp.textures]
+def dirt_vectors(angle: float) -> np.ndarray:
+    """Directions of the ambient-occlusion rays in tangent space (z along the normal): 16
+    yaws by 3 rings of elevation spread over the `_dirtangle` cone."""
+    step = math.radians(angle / DIRT_ELEVATION_STEPS)
+    out = []
+    for i in range(DIRT_ANGLE_STEPS):
+        a = math.radians(360.0 / DIRT_ANGLE_STEPS) * i
+        for k in range(DIRT_ELEVATION_STEPS):
+            e = step * (k + 0.5)
+            out.append((math.sin(e) * math.cos(a), math.sin(e) * math.sin(a), math.cos(e)))
+    return np.array(out)
 
 
 # The stage -------------------------------------------------------------------------------------
@@ -299,122 +170,29 @@ def _csr_lists(kernel, args: tuple, ng: int) -> tuple[np.ndarray, np.ndarray, np
 
 
 class _Lighter:
-    """One level's worth of prepared arrays and the passes over them."""
+    """The passes over one level: each takes the records built before it (faces, samples,
+    visibility) and a light table, and adds into an output array it is given."""
 
-    def __init__(self, bsp: Bsp, reporter: Reporter, oversample: int) -> None:
+    def __init__(self, bsp: Bsp, tree: tuple, geo: FaceGeometry, sm: Samples,
+                 vis: Visibility, shadow_heads: np.ndarray, self_head: np.ndarray,
+                 reporter: Reporter) -> None:
         self.bsp = bsp
-        self.reporter = reporter
-        self.os = oversample
-        self.tree = tree_arrays(bsp)
+        self.tree = tree
         self.head = int(bsp.models[0]["headnode"][0]) if len(bsp.models) else 0
+        self.geo = geo
+        self.sm = sm
+        self.vis = vis
+        self.shadow_heads = shadow_heads
+        self.self_head = self_head
+        self.reporter = reporter
         self.rays = 0
         self.rng = np.random.default_rng(1)
-
-    # geometry -------------------------------------------------------------------------------
-    def setup(self) -> None:
-        bsp = self.bsp
-        fa = bsp.faces
-        nf = len(fa)
-        self.normal = np.zeros((nf, 3))
-        self.fdist = np.zeros(nf)
-        self.centroid = np.zeros((nf, 3))
-        self.area = np.zeros(nf)
-        self.texmins = np.zeros((nf, 2), np.int64)
-        self.extents = np.zeros((nf, 2), np.int64)
-        self.mid = np.zeros((nf, 2))
-        self.inv = np.zeros((nf, 3, 3))
-        valid = np.zeros(nf, np.int32)
-        self.tex_vecs = np.ascontiguousarray(bsp.texinfo["vecs"], dtype=np.float64)
-        self.f_texinfo = np.ascontiguousarray(fa["texinfo"], dtype=np.int64)
-        self.f_firstedge = np.ascontiguousarray(fa["firstedge"], dtype=np.int64)
-        self.f_numedges = np.ascontiguousarray(fa["numedges"], dtype=np.int64)
-        self.surfedges = np.ascontiguousarray(bsp.surfedges, dtype=np.int64)
-        self.edge_v = np.ascontiguousarray(bsp.edges["v"], dtype=np.int64)
-        self.verts = np.ascontiguousarray(bsp.vertices["point"], dtype=np.float64)
-        if nf:
-            K.face_geometry(np.ascontiguousarray(fa["planenum"], dtype=np.int64),
-                            np.ascontiguousarray(fa["side"], dtype=np.int64),
-                            self.f_firstedge, self.f_numedges, self.f_texinfo, self.surfedges,
-                            self.edge_v, self.verts, self.tree[2], self.tree[3],
-                            self.tex_vecs,
-                            np.ascontiguousarray(bsp.texinfo["flags"], dtype=np.int64),
-                            TEX_SPECIAL, self.normal, self.fdist, self.centroid, self.area,
-                            self.texmins, self.extents, self.mid, self.inv, valid)
-        bad = np.flatnonzero(valid == 2)
-        if len(bad):
-            self.reporter.warning(f"{len(bad)} faces have texture axes in their own plane and "
-                                  f"get no lightmap")
-        too_big = np.flatnonzero((valid == 1) & (self.extents.max(axis=1) > 17))
-        if len(too_big):
-            self.reporter.warning(f"{len(too_big)} faces have lightmaps wider than 18 luxels, "
-                                  f"which classic engines refuse")
-        self.faces = np.flatnonzero((valid == 1) & (self.f_numedges >= 3)).astype(np.int64)
-        self.valid = valid
-        ex = self.extents[self.faces]
-        self.lcount = (ex[:, 0] + 1) * (ex[:, 1] + 1)
-        self.lfirst = np.concatenate([[0], np.cumsum(self.lcount)[:-1]]).astype(np.int64) \
-            if len(self.faces) else np.zeros(0, np.int64)
-        self.nlux = int(self.lcount.sum())
-        self.lpos = np.zeros((self.nlux, 3))
-        fixed = np.zeros(len(self.faces), np.int64)
-        K.sample_points(self.faces, self.lfirst, self.texmins, self.extents, self.mid, self.inv,
-                        self.fdist, self.normal, self.tex_vecs, self.f_texinfo, 1, self.tree,
-                        self.head, self.lpos, fixed)
-        if self.os > 1:
-            self.scount = self.lcount * self.os * self.os
-            self.sfirst = self.lfirst * self.os * self.os
-            self.spos = np.zeros((int(self.scount.sum()), 3))
-            K.sample_points(self.faces, self.sfirst, self.texmins, self.extents, self.mid,
-                            self.inv, self.fdist, self.normal, self.tex_vecs, self.f_texinfo,
-                            self.os, self.tree, self.head, self.spos, fixed)
-        else:
-            self.scount, self.sfirst, self.spos = self.lcount, self.lfirst, self.lpos
-        self.inside = np.zeros(self.nlux, np.uint8)
-        K.inside_face(self.faces, self.lfirst, self.texmins, self.extents, self.f_firstedge,
-                      self.f_numedges, self.f_texinfo, self.surfedges, self.edge_v, self.verts,
-                      self.tex_vecs, self.inside)
-        # bounding boxes of each face's samples (for range tests), a little padded
-        self.bmin = np.zeros((len(self.faces), 3))
-        self.bmax = np.zeros((len(self.faces), 3))
-        if self.nlux:
-            self.bmin = np.minimum.reduceat(self.lpos, self.lfirst, axis=0) - 8.0
-            self.bmax = np.maximum.reduceat(self.lpos, self.lfirst, axis=0) + 8.0
-        self.g_normal = np.ascontiguousarray(self.normal[self.faces])
-        self.g_dist = np.ascontiguousarray(self.fdist[self.faces])
-        self.world_face = np.zeros(len(bsp.faces), bool)
         if len(bsp.models):
             m0 = bsp.models[0]
-            self.world_face[int(m0["firstface"]):int(m0["firstface"]) + int(m0["numfaces"])] \
-                = True
             size = np.asarray(m0["maxs"], float) - np.asarray(m0["mins"], float)
             self.skydist = float(np.linalg.norm(size)) * 2 + 1024.0
         else:
             self.skydist = 65536.0
-
-    def visibility(self) -> None:
-        bsp = self.bsp
-        self.liquid_leaf = np.isin(bsp.leaves["contents"], (WATER, SLIME, LAVA))
-        self.nvis = int(bsp.models[0]["visleafs"]) if len(bsp.models) else 0
-        ng = len(self.faces)
-        if bsp.visibility and self.nvis > 0 and ng:
-            sleaf = np.zeros(self.nlux, np.int64)
-            K.sample_leaves(self.lpos, self.tree, self.head, sleaf)
-            self.vbits = np.zeros((ng, (len(bsp.leaves) + 8) // 8), np.uint8)
-            self.vall = np.zeros(ng, np.uint8)
-            self.has_vis = True
-            K.face_visibility(self.lfirst, self.lcount, sleaf,
-                              np.frombuffer(bsp.visibility, np.uint8),
-                              np.ascontiguousarray(bsp.leaves["visofs"], dtype=np.int64),
-                              self.nvis, self.vbits, self.vall)
-            # Quake's PVS does not see through liquid surfaces (portals join only leaves of
-            # the same contents), but light does: faces in liquid consider every light.
-            liquid = self.liquid_leaf[sleaf].astype(np.uint8)
-            if len(liquid):
-                self.vall |= np.maximum.reduceat(liquid, self.lfirst)
-        else:
-            self.has_vis = False
-            self.vbits = np.zeros((max(ng, 1), 1), np.uint8)
-            self.vall = np.ones(max(ng, 1), np.uint8)
 
     def leaf_of(self, points: np.ndarray) -> np.ndarray:
         out = np.zeros(len(points), np.int64)
@@ -423,22 +201,28 @@ class _Lighter:
                             self.head, out)
         return out
 
-    # passes ---------------------------------------------------------------------------------
+    def table(self, lights: list[Light], slot_of: dict[int, int], gate: float) -> np.ndarray:
+        L = light_table(lights, slot_of, gate)
+        if len(L):
+            L[:, K.L_LEAF] = self.leaf_of(L[:, 0:3])
+        return L
+
     def light_lists(self, L: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """CSR lists (start, count, light indices) of the lights that may reach each face."""
-        ng = len(self.faces)
+        sm, vis = self.sm, self.vis
+        ng = len(sm.faces)
         if len(L) == 0 or ng == 0:
             return np.zeros(ng, np.int64), np.zeros(ng, np.int64), np.zeros(0, np.int64)
-        if self.has_vis:
+        if vis.has_vis:
             leaf = L[:, K.L_LEAF].astype(np.int64)
             # lights in liquid are seen past the PVS, as faces in liquid see past it
-            inside = (leaf > 0) & (leaf <= self.nvis) & ~self.liquid_leaf[leaf]
+            inside = (leaf > 0) & (leaf <= vis.nvis) & ~vis.liquid_leaf[leaf]
             always = np.flatnonzero(~inside).astype(np.int64)
             sel = np.flatnonzero(inside)
             items = sel[np.argsort(leaf[sel], kind="stable")].astype(np.int64)
-            leaf_start = np.searchsorted(leaf[items], np.arange(self.nvis + 2)).astype(np.int64)
-            args = (self.bmin, self.bmax, self.g_normal, self.g_dist, self.vbits, self.vall,
-                    self.nvis, L, leaf_start, items, always)
+            leaf_start = np.searchsorted(leaf[items], np.arange(vis.nvis + 2)).astype(np.int64)
+            args = (sm.bmin, sm.bmax, sm.normal, sm.dist, vis.bits, vis.sees_all, vis.nvis, L,
+                    leaf_start, items, always)
             return _csr_lists(K.light_lists_pvs, args, ng)
         pos = L[:, 0:3]
         rmax = float(min(L[:, K.L_FADEDIST].max(), 1e7))
@@ -451,8 +235,8 @@ class _Lighter:
         cid = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
         items = np.argsort(cid, kind="stable").astype(np.int64)
         cell_start = np.searchsorted(cid[items], np.arange(int(dims.prod()) + 1)).astype(np.int64)
-        args = (self.bmin, self.bmax, self.g_normal, self.g_dist, self.vbits, self.vall,
-                self.nvis, L, lo, csize, dims, cell_start, items, rmax)
+        args = (sm.bmin, sm.bmax, sm.normal, sm.dist, vis.bits, vis.sees_all, vis.nvis, L, lo,
+                csize, dims, cell_start, items, rmax)
         return _csr_lists(K.light_lists, args, ng)
 
     def _chunks(self, step: str, work: np.ndarray):
@@ -471,54 +255,73 @@ class _Lighter:
             self.reporter.end()
 
     def gather(self, step: str, L: np.ndarray, first: np.ndarray, count: np.ndarray,
-               pos: np.ndarray, out: np.ndarray, mode: int, gate: float) -> None:
+               pos: np.ndarray, out: np.ndarray, mode: int, gate: float,
+               occlusion: np.ndarray) -> None:
         start, lcount, idx = self.light_lists(L)
-        rays = np.zeros(len(self.faces), np.int64)
+        rays = np.zeros(len(self.sm.faces), np.int64)
         for part in self._chunks(step, lcount * count if len(L) else lcount):
-            K.gather(part, first, count, self.faces, self.normal, pos, start, lcount, idx, L,
-                     self.tree, self.head, mode, gate, out, rays)
+            K.gather(part, first, count, self.sm.faces, self.geo.normal, pos, start, lcount,
+                     idx, L, self.tree, self.head, self.shadow_heads, self.self_head, mode,
+                     gate, occlusion, out, rays)
         self.rays += int(rays.sum())
 
-    def gather_sun(self, step: str, suns: np.ndarray, out: np.ndarray) -> None:
-        rays = np.zeros(len(self.faces), np.int64)
-        for part in self._chunks(step, self.scount):
-            K.gather_sun(part, self.sfirst, self.scount, self.faces, self.normal, self.spos,
-                         suns, self.skydist, self.tree, self.head, out, rays)
+    def gather_sun(self, step: str, suns: np.ndarray, out: np.ndarray, occlusion: np.ndarray,
+                   dirt_scale: float, dirt_gain: float) -> None:
+        sm = self.sm
+        rays = np.zeros(len(sm.faces), np.int64)
+        for part in self._chunks(step, sm.scount):
+            K.gather_sun(part, sm.sfirst, sm.scount, sm.faces, self.geo.normal, sm.spos, suns,
+                         self.skydist, self.tree, self.head, self.shadow_heads, self.self_head,
+                         occlusion, dirt_scale, dirt_gain, out, rays)
         self.rays += int(rays.sum())
+
+    def occlusion(self, vectors: np.ndarray, depth: float, nodirt: np.ndarray) -> np.ndarray:
+        """Ambient occlusion of every sample (0 on faces that take no dirt)."""
+        sm = self.sm
+        out = np.zeros(len(sm.spos))
+        work = np.where(nodirt, 0, sm.scount)
+        for part in self._chunks("ambient occlusion", work):
+            K.dirt_occlusion(part, sm.sfirst, sm.scount, sm.faces, self.geo.normal, sm.spos,
+                             vectors, depth, self.tree, self.head, self.shadow_heads,
+                             self.self_head, out)
+        self.rays += int(work.sum()) * len(vectors)
+        return out
 
     def patches(self, faces_mask: np.ndarray, light: np.ndarray, block: int):
         """Patches over the chosen groups: (positions, light, area, face ids)."""
+        sm, geo = self.sm, self.geo
         sel = np.flatnonzero(faces_mask)
         if len(sel) == 0:
             return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64)
-        faces = self.faces[sel]
-        lfirst = self.lfirst[sel]
-        ex = self.extents[faces]
+        faces = sm.faces[sel]
+        lfirst = sm.lfirst[sel]
+        ex = geo.extents[faces]
         maxp = int((((ex[:, 0] + block) // block) * ((ex[:, 1] + block) // block)).sum()) + 1
         pos = np.zeros((maxp, 3))
         plight = np.zeros((maxp, 3))
         parea = np.zeros(maxp)
         pface = np.zeros(maxp, np.int64)
-        n = K.make_patches(faces, lfirst, self.extents, self.lpos, self.inside,
-                           np.ascontiguousarray(light), self.area, self.centroid, self.normal,
+        n = K.make_patches(faces, lfirst, geo.extents, sm.lpos, sm.inside,
+                           np.ascontiguousarray(light), geo.area, geo.centroid, geo.normal,
                            block, pos, plight, parea, pface)
         return pos[:n], plight[:n], parea[:n], pface[:n]
 
     def glow_patches(self, face_ids: np.ndarray, rgb: np.ndarray):
         """Emitting patches over glowing faces, lit or not (lava and water have no lightmap
         but can glow): sample grids of their own, cut into GLOW_BLOCK patches."""
-        ex = self.extents[face_ids]
+        geo = self.geo
+        ex = geo.extents[face_ids]
         cnt = (ex[:, 0] + 1) * (ex[:, 1] + 1)
         first = np.concatenate([[0], np.cumsum(cnt)[:-1]]).astype(np.int64)
         pos = np.zeros((int(cnt.sum()), 3))
         fixed = np.zeros(len(face_ids), np.int64)
-        K.sample_points(face_ids, first, self.texmins, self.extents, self.mid, self.inv,
-                        self.fdist, self.normal, self.tex_vecs, self.f_texinfo, 1, self.tree,
-                        self.head, pos, fixed)
+        K.sample_points(face_ids, first, geo.texmins, geo.extents, geo.mid, geo.inv, geo.dist,
+                        geo.normal, geo.tex_vecs, geo.f_texinfo, 1, self.tree, self.head, pos,
+                        fixed)
         inside = np.zeros(len(pos), np.uint8)
-        K.inside_face(face_ids, first, self.texmins, self.extents, self.f_firstedge,
-                      self.f_numedges, self.f_texinfo, self.surfedges, self.edge_v,
-                      self.verts, self.tex_vecs, inside)
+        K.inside_face(face_ids, first, geo.texmins, geo.extents, geo.f_firstedge,
+                      geo.f_numedges, geo.f_texinfo, geo.surfedges, geo.edge_v, geo.verts,
+                      geo.tex_vecs, inside)
         light = np.repeat(rgb, cnt, axis=0)
         maxp = int((((ex[:, 0] + GLOW_BLOCK) // GLOW_BLOCK)
                     * ((ex[:, 1] + GLOW_BLOCK) // GLOW_BLOCK)).sum()) + 1
@@ -526,12 +329,12 @@ class _Lighter:
         plight = np.zeros((maxp, 3))
         parea = np.zeros(maxp)
         pface = np.zeros(maxp, np.int64)
-        n = K.make_patches(face_ids, first, self.extents, pos, inside, light, self.area,
-                           self.centroid, self.normal, GLOW_BLOCK, ppos, plight, parea, pface)
+        n = K.make_patches(face_ids, first, geo.extents, pos, inside, light, geo.area,
+                           geo.centroid, geo.normal, GLOW_BLOCK, ppos, plight, parea, pface)
         return ppos[:n], plight[:n], parea[:n], pface[:n]
 
     def area_rows(self, pos, radiosity, area, face, gate) -> np.ndarray:
-        """Light-table rows for emitting patches."""
+        """Light-table rows for emitting patches (physical area emitters)."""
         bright = radiosity.max(axis=1) * area
         keep = bright > gate * 4.0
         pos, radiosity, area, face = pos[keep], radiosity[keep], area[keep], face[keep]
@@ -544,22 +347,67 @@ class _Lighter:
         L[:, K.L_ATTEN] = 1.0
         L[:, K.L_FORMULA] = K.F_AREA
         L[:, K.L_FADEDIST] = np.sqrt(radiosity.max(axis=1) * area / (math.pi * gate))
-        L[:, K.L_NX:K.L_NZ + 1] = self.normal[face]
+        L[:, K.L_NX:K.L_NZ + 1] = self.geo.normal[face]
         L[:, K.L_AREA] = area
         L[:, K.L_LEAF] = self.leaf_of(pos)
+        return L
+
+    def bounce_rows(self, received: np.ndarray, faces_mask: np.ndarray, scale: float,
+                    scaledist: float, dirt: bool, dirt_scale: float, dirt_gain: float,
+                    gate: float) -> np.ndarray:
+        """The reference's bounce emitters: each chosen face passes on BOUNCE_GREY of the mean
+        light its luxels received, from one point a unit above the middle of its polygon,
+        with the face's whole area."""
+        sm, geo, bsp = self.sm, self.geo, self.bsp
+        sel = np.flatnonzero(faces_mask)
+        if len(sel) == 0 or sm.nlux == 0:
+            return np.zeros((0, K.L_COLS))
+        mean = np.add.reduceat(received, sm.lfirst, axis=0)[sel] / sm.lcount[sel, None]
+        emit = mean * BOUNCE_GREY
+        intensity = emit.max(axis=1)
+        faces = sm.faces[sel]
+        area = geo.area[faces]
+        keep = (intensity > 0) & (area >= 1.0)
+        emit, intensity, faces, area = emit[keep], intensity[keep], faces[keep], area[keep]
+        col = np.where(intensity[:, None] > 1.0, emit / np.maximum(intensity, 1e-9)[:, None],
+                       emit)
+        value = scale * 0.5 * intensity * area
+        mids = np.array([bsp.face_vertices(int(f)).mean(axis=0) for f in faces]) \
+            if len(faces) else np.zeros((0, 3))
+        L = np.zeros((len(faces), K.L_COLS))
+        if len(faces) == 0:
+            return L
+        L[:, 0:3] = mids + geo.normal[faces]
+        L[:, K.L_R:K.L_B + 1] = col
+        L[:, K.L_VALUE] = value
+        L[:, K.L_ATTEN] = scaledist
+        L[:, K.L_FORMULA] = K.F_BOUNCE
+        bright = value * col.max(axis=1)
+        L[:, K.L_FADEDIST] = np.maximum(np.sqrt(bright / gate), K.LF_SCALE) / scaledist
+        L[:, K.L_NX:K.L_NZ + 1] = geo.normal[faces]
+        L[:, K.L_DIRT] = 1.0 if dirt else 0.0
+        L[:, K.L_DIRTSCALE] = dirt_scale
+        L[:, K.L_DIRTGAIN] = dirt_gain
+        L = L[bright / K.LF_SCALE ** 2 >= gate]
+        L[:, K.L_LEAF] = self.leaf_of(L[:, 0:3])
         return L
 
 
 def light_bsp(bsp_path: str | os.PathLike, *, bounce: int | None = None, extra: bool = False,
               lights_file: str | os.PathLike | None = None, threads: int | None = None,
               reporter: Reporter | None = None, extra4: bool = False,
-              worldspawn: dict[str, str] | None = None) -> LightResult:
+              worldspawn: dict[str, str] | None = None, radiosity: bool = False,
+              glow_mode: str = "points", soft: int | None = None) -> LightResult:
     """Light a compiled level in place: lighting lump, face styles and offsets, LEVEL.lit.
 
-    `bounce` is the number of radiosity passes (None: worldspawn `_bounce`, else 1);
-    `extra` takes four samples a luxel (`extra4` sixteen); `lights_file` names the glowing
-    textures (else lights.rad beside the level, then LEVEL.rad); `threads` caps the cores
-    used; `worldspawn` keys override the level's for this run (ericw's `-dist 2`).
+    `bounce` is the number of bounces (None: worldspawn `_bounce`, else none, as the
+    reference); `radiosity` bounces by patch radiosity instead of the reference's way;
+    `extra` takes 2 x 2 samples a luxel (`extra4` 4 x 4); `soft` N averages each luxel
+    with its neighbours N luxels around (-1: as many as the oversampling, 1 without it;
+    None or 0: none); `worldspawn` keys override the level's for this run (ericw's
+    `-dist 2`); `lights_file` names the glowing textures (else lights.rad
+    beside the level, then LEVEL.rad), which `glow_mode` "points" lights as the reference's
+    surface lights and "area" as area emitters; `threads` caps the cores used.
     """
     reporter = reporter or Reporter()
     bsp_path = Path(bsp_path)
@@ -572,156 +420,218 @@ def light_bsp(bsp_path: str | os.PathLike, *, bounce: int | None = None, extra: 
         raise BrushworkError(f"--threads must be at least 1, not {threads}")
     if bounce is not None and bounce < 0:
         raise BrushworkError(f"--bounce must be 0 or more, not {bounce}")
+    if glow_mode not in ("points", "area"):
+        raise BrushworkError(f"--glow must be points or area, not {glow_mode}")
+    os_ = 4 if extra4 else 2 if extra else 1
+    if soft == -1:
+        soft = {1: 1, 2: 2, 4: 3}[os_]
+    if soft is not None and not 0 <= soft <= 8:
+        raise BrushworkError(f"-soft must be 0 to 8, not {soft}")
     before = numba.get_num_threads()
     if threads is not None:
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     try:
-        return _light(bsp, bsp_path, glow, bounce, 4 if extra4 else 2 if extra else 1,
-                      reporter, t_start, worldspawn or {})
+        return _light(bsp, bsp_path, glow, bounce, os_, radiosity, glow_mode, soft, reporter,
+                      t_start, worldspawn or {})
     finally:
         numba.set_num_threads(before)
 
 
+def _style_slots(lv: LevelLights, extra: list[Light]) -> tuple[list[int], dict[int, int]]:
+    """Output slots: 0 is style 0; the other styles in order of first use."""
+    styles = [0]
+    for st in [lt.style for lt in lv.lights + extra] + [s.style for s in lv.suns]:
+        if st not in styles:
+            styles.append(st)
+    return styles, {st: i for i, st in enumerate(styles)}
+
+
 def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int | None,
-           oversample: int, reporter: Reporter, t_start: float,
-           worldspawn: dict[str, str]) -> LightResult:
+           oversample: int, radiosity: bool, glow_mode: str, soft: int | None,
+           reporter: Reporter, t_start: float, worldspawn: dict[str, str]) -> LightResult:
     ents = bsp.entity_list()
-    world = dict(ents[0]) if ents else {}
+    world_keys = dict(ents[0]) if ents else {}
     if ents and worldspawn:
         ents[0].update(worldspawn)
     lv = parse_lights(ents, reporter)
     if ents:
-        ents[0] = world  # the overrides are for this run, not written into the level
+        ents[0] = world_keys  # the overrides are for this run, not written into the level
+    world = lv.world
     if bounce is None:
-        bounce = lv.bounce_key if lv.bounce_key is not None else 1
-    bounce = max(bounce, 0)
+        bounce = world.bounce if world.bounce is not None else 0
     if lv.entities_changed:
         bsp.entities = unparse_entities(ents)
+    names = texture_names(bsp)
+    mk = model_keys(bsp, ents)
 
     times: dict[str, float] = {}
     t0 = time.perf_counter()
-    lt = _Lighter(bsp, reporter, oversample)
     reporter.begin("sample points")
-    lt.setup()
-    lt.visibility()
+    tree = tree_arrays(bsp)
+    sealed = sealed_liquids(bsp, names)
+    if sealed.any():
+        tree = (*tree[:4], ray_contents(bsp, sealed))
+    head = int(bsp.models[0]["headnode"][0])
+    geo = face_geometry(bsp, tree, names)
+    bad = int((geo.valid == 2).sum())
+    if bad:
+        reporter.warning(f"{bad} faces have texture axes in their own plane and get no "
+                         f"lightmap")
+    too_big = int((geo.lightmapped & (geo.extents.max(axis=1) > 17)).sum())
+    if too_big:
+        reporter.warning(f"{too_big} faces have lightmaps wider than 18 luxels, which "
+                         f"classic engines refuse")
+    sm = sample_grid(geo, tree, head, oversample)
+    vis = face_visibility(bsp, sm, tree, head)
+    shadow_heads = np.array([int(bsp.models[i]["headnode"][0])
+                             for i in np.flatnonzero(mk.shadow)], np.int64)
+    fmodel = geo.model[sm.faces]
+    self_head = np.where(mk.shadowself[fmodel] & ~mk.shadow[fmodel],
+                         bsp.models["headnode"][fmodel, 0], -1).astype(np.int64)
+    lt = _Lighter(bsp, tree, geo, sm, vis, shadow_heads, self_head, reporter)
     reporter.end()
     times["setup"] = time.perf_counter() - t0
 
-    # Style slots: 0 is style 0; others in order of first use.
-    styles = [0]
-    for st in [int(r[K.L_SLOT]) for r in lv.rows] + [int(r[8]) for r in lv.suns]:
-        if st not in styles:
-            styles.append(st)
-    slot_of = {st: i for i, st in enumerate(styles)}
-    for row in lv.rows:
-        row[K.L_SLOT] = slot_of[int(row[K.L_SLOT])]
-    for row in lv.suns:
-        row[8] = slot_of[int(row[8])]
+    # surface lights: `_surface` templates, and the glowing textures in "points" mode
+    templates = list(lv.templates)
+    if glow_mode == "points":
+        from brushwork.light.lights import SurfaceTemplate
+        for name, g in glow.items():
+            if g.intensity > 0:
+                templates.append(SurfaceTemplate(name, Light(origin=np.zeros(3),
+                                                             value=g.intensity,
+                                                             color=tuple(g.color))))
+    surf_lights, emits = surface_lights(bsp, templates, names,
+                                         lambda p: vis.liquid_leaf[lt.leaf_of(p)])
+    all_lights = lv.lights + surf_lights
+    styles, slot_of = _style_slots(lv, surf_lights)
     nslots = len(styles)
-    nsamp = int(lt.scount.sum())
+    nsamp = len(sm.spos)
     direct = np.zeros((nslots, nsamp, 3))
 
-    positive = [r for r in lv.rows if r[K.L_VALUE] > 0 and r[K.L_FORMULA] != K.F_LOCALMIN]
-    negative = [r for r in lv.rows if r[K.L_VALUE] < 0 and r[K.L_FORMULA] != K.F_LOCALMIN]
-    localmin = [r for r in lv.rows if r[K.L_FORMULA] == K.F_LOCALMIN and r[K.L_VALUE] > 0]
-
-    def table(rows: list[np.ndarray]) -> np.ndarray:
-        if not rows:
-            return np.zeros((0, K.L_COLS))
-        L = np.array(rows)
-        L[:, K.L_LEAF] = lt.leaf_of(L[:, 0:3])
-        return L
-
-    if lv.rows:
-        where = lt.leaf_of(np.array(lv.rows)[:, 0:3])
+    positive = [x for x in all_lights if x.value > 0 and x.formula != K.F_LOCALMIN]
+    negative = [x for x in all_lights if x.value < 0 and x.formula != K.F_LOCALMIN]
+    localmin = [x for x in all_lights if x.formula == K.F_LOCALMIN and x.value > 0]
+    if all_lights:
+        where = lt.leaf_of(np.array([x.origin for x in all_lights]))
         stuck = int((bsp.leaves["contents"][where] == SOLID).sum())
         if stuck:
             reporter.warning(f"{stuck} lights are inside solid and light nothing")
 
     t0 = time.perf_counter()
-    lt.gather("direct light", table(positive), lt.sfirst, lt.scount, lt.spos, direct,
-              K.MODE_ADD, GATE)
+    star = np.array([n.startswith("*") for n in names] + [False], bool)
+    fmt = bsp.texinfo["miptex"][geo.f_texinfo[sm.faces]]
+    liquid_face = star[np.where((fmt >= 0) & (fmt < len(names)), fmt, len(names))]
+    nodirt = mk.nodirt[fmodel] | liquid_face      # lit liquids take no dirt
+    occ = np.zeros(0)
+    if lv.dirt_used and nsamp:
+        occ = lt.occlusion(dirt_vectors(world.dirt_angle), world.dirt_depth, nodirt)
+    times["dirt"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    lt.gather("direct light", lt.table(positive, slot_of, GATE), sm.sfirst, sm.scount,
+              sm.spos, direct, K.MODE_ADD, GATE, occ)
     if lv.suns:
-        lt.gather_sun("sunlight", np.array(lv.suns), direct)
-    # glowing textures: any face with a usable texture projection, lightmapped or not
-    names = texture_names(bsp)
+        lt.gather_sun("sunlight", sun_table(lv.suns, slot_of), direct, occ, world.dirt_scale,
+                      world.dirt_gain)
+    # glowing textures as area emitters: any face with a usable texture projection
     lit_index = np.full(len(bsp.faces), -1, np.int64)
-    lit_index[lt.faces] = np.arange(len(lt.faces))
+    lit_index[sm.faces] = np.arange(len(sm.faces))
     glow_ids, glow_rgb_list = [], []
-    for f in np.flatnonzero((lt.valid != 2) & (lt.f_numedges >= 3)):
-        mt = int(bsp.texinfo["miptex"][lt.f_texinfo[f]])
-        name = names[mt].lower() if 0 <= mt < len(names) else ""
-        g: GlowTexture | None = glow.get(name)
-        if g is not None and g.intensity > 0:
-            glow_ids.append(f)
-            glow_rgb_list.append(np.array(g.color) * g.intensity)
-    nglow = 0
+    if glow_mode == "area":
+        for f in np.flatnonzero((geo.valid != 2) & (geo.f_numedges >= 3)):
+            mt = int(bsp.texinfo["miptex"][geo.f_texinfo[f]])
+            name = names[mt].lower() if 0 <= mt < len(names) else ""
+            g: GlowTexture | None = glow.get(name)
+            if g is not None and g.intensity > 0:
+                glow_ids.append(f)
+                glow_rgb_list.append(np.array(g.color) * g.intensity)
+    nglow = len(surf_lights)
     if glow_ids:
         gids = np.array(glow_ids, np.int64)
         grgb = np.array(glow_rgb_list)
         gpos, glight, garea, gface = lt.glow_patches(gids, grgb)
         G = lt.area_rows(gpos, glight, garea, gface, GLOW_GATE)
-        nglow = len(G)
-        lt.gather("glowing surfaces", G, lt.sfirst, lt.scount, lt.spos, direct, K.MODE_ADD,
-                  GLOW_GATE)
+        nglow += len(G)
+        lt.gather("glowing surfaces", G, sm.sfirst, sm.scount, sm.spos, direct, K.MODE_ADD,
+                  GLOW_GATE, occ)
     times["direct"] = time.perf_counter() - t0
 
-    if lt.os > 1:
-        lux = np.zeros((nslots, lt.nlux, 3))
-        K.downsample(lt.faces, lt.sfirst, lt.lfirst, lt.extents, lt.os, direct, lux)
+    if oversample > 1:
+        lux = np.zeros((nslots, sm.nlux, 3))
+        K.downsample(sm.faces, sm.sfirst, sm.lfirst, geo.extents, oversample, direct, lux)
+        occ_lux = np.zeros(0)
+        if len(occ):
+            o = np.zeros((1, sm.nlux, 3))
+            K.downsample(sm.faces, sm.sfirst, sm.lfirst, geo.extents, oversample,
+                         np.repeat(occ[None, :, None], 3, axis=2), o)
+            occ_lux = np.ascontiguousarray(o[0, :, 0])
     else:
         lux = direct
+        occ_lux = occ
     # What bounces: direct light of style 0 before any minimum is applied.
     emitted = lux[0].copy()
 
-    # minimum light, glowing faces' own light, local minlights, negative lights
+    # bounced light
+    nbounce_patches = 0
+    if bounce > 0 and sm.nlux:
+        t0 = time.perf_counter()
+        bounces_from = ~mk.nobounce[fmodel] & ~emits[sm.faces]
+        if radiosity:
+            nbounce_patches = _radiosity(lt, bsp, emitted, lux, bounce, world.bouncescale,
+                                         bounces_from)
+        else:
+            incoming = emitted
+            scaledist = world.scaledist
+            for b in range(bounce):
+                P = lt.bounce_rows(incoming, bounces_from, world.bouncescale, scaledist,
+                                   lv.dirt_used, world.dirt_scale, world.dirt_gain,
+                                   BOUNCE_GATE)
+                nbounce_patches += len(P)
+                got = np.zeros((1, sm.nlux, 3))
+                lt.gather(f"bounce {b + 1}", P, sm.lfirst, sm.lcount, sm.lpos, got,
+                          K.MODE_ADD, BOUNCE_GATE, occ_lux)
+                lux[0] += got[0]
+                incoming = got[0]
+                if len(P) == 0:
+                    break
+        times["bounce"] = time.perf_counter() - t0
+
+    # minimum light: a brush model's `_minlight` in place of worldspawn's, then glowing
+    # faces' own light, local minimum lights, negative lights
+    face_min = np.where(mk.minlight[fmodel] >= 0, mk.minlight[fmodel], world.minlight)
+    face_col = np.where((mk.minlight[fmodel] >= 0)[:, None], mk.minlight_color[fmodel],
+                        np.array(world.minlight_color))
+    if (face_min > 0).any() and sm.nlux:
+        floor = np.repeat(face_min[:, None] * face_col, sm.lcount, axis=0)
+        if world.minlight_dirt and len(occ_lux):
+            fac = 1.0 - np.minimum(np.minimum(np.maximum(occ_lux, 0) ** world.dirt_gain, 1)
+                                   * world.dirt_scale, 1.0)
+            fac = np.where(np.repeat(nodirt, sm.lcount), 1.0, fac)
+            floor = floor * fac[:, None]
+        np.maximum(lux[0], floor, out=lux[0])
     if glow_ids:
         # a glowing face is at least as bright as its own light
         own = lit_index[gids]
         for j, rgb in zip(own, grgb):
             if j >= 0:
-                seg = lux[0, lt.lfirst[j]:lt.lfirst[j] + lt.lcount[j]]
+                seg = lux[0, sm.lfirst[j]:sm.lfirst[j] + sm.lcount[j]]
                 np.maximum(seg, rgb, out=seg)
-    if lv.minlight > 0:
-        np.maximum(lux[0], lv.minlight * np.array(lv.minlight_color), out=lux[0])
     if localmin:
-        lt.gather("local minimum light", table(localmin), lt.lfirst, lt.lcount, lt.lpos, lux,
-                  K.MODE_MAX, 0.0)
+        lt.gather("local minimum light", lt.table(localmin, slot_of, 0.0), sm.lfirst,
+                  sm.lcount, sm.lpos, lux, K.MODE_MAX, 0.0, occ_lux)
     if negative:
-        lt.gather("negative lights", table(negative), lt.lfirst, lt.lcount, lt.lpos, lux,
-                  K.MODE_ADD, GATE)
+        lt.gather("negative lights", lt.table(negative, slot_of, GATE), sm.lfirst, sm.lcount,
+                  sm.lpos, lux, K.MODE_ADD, GATE, occ_lux)
 
-    # radiosity
-    nbounce_patches = 0
-    if bounce > 0 and lt.nlux:
-        t0 = time.perf_counter()
-        refl = texture_colors(bsp)
-        face_refl = refl[np.clip(bsp.texinfo["miptex"][lt.f_texinfo], 0, len(refl) - 1)]
-        world = lt.world_face[lt.faces]
-        ex = lt.extents[lt.faces]
-        ccount = np.array([K.coarse_size(int(a) + 1) * K.coarse_size(int(b) + 1)
-                           for a, b in ex], np.int64)
-        cfirst = np.concatenate([[0], np.cumsum(ccount)[:-1]]).astype(np.int64)
-        cpos = np.zeros((int(ccount.sum()), 3))
-        K.pick_coarse(lt.faces, lt.lfirst, cfirst, lt.extents, lt.lpos, cpos)
-        incoming = emitted
-        for b in range(bounce):
-            ppos, plight, parea, pface = lt.patches(world, incoming, BOUNCE_BLOCK)
-            radiosity = plight * face_refl[pface] * lv.bouncescale
-            P = lt.area_rows(ppos, radiosity, parea, pface, BOUNCE_GATE)
-            nbounce_patches += len(P)
-            coarse = np.zeros((1, len(cpos), 3))
-            lt.gather(f"bounce {b + 1}", P, cfirst, ccount, cpos, coarse, K.MODE_ADD,
-                      BOUNCE_GATE)
-            got = np.zeros((lt.nlux, 3))
-            K.upsample(lt.faces, lt.lfirst, cfirst, lt.extents, coarse[0], got)
-            lux[0] += got
-            incoming = got
-        times["bounce"] = time.perf_counter() - t0
+    soft_n = soft if soft is not None else 0
+    if soft_n > 0 and sm.nlux:
+        for slot in range(nslots):
+            lux[slot] = _soften(sm, geo, lux[slot], soft_n)
 
     t0 = time.perf_counter()
     reporter.begin("write")
-    lighting, lit = _assemble(bsp, lt, lux, styles, lv.rangescale, lv.gamma, reporter)
+    lighting, lit = _assemble(bsp, sm, lux, styles, world.rangescale, world.gamma, reporter)
     bsp.lighting = lighting
     lit_path = bsp_path.with_suffix(".lit")
     write_lit(lit_path, lit)
@@ -730,26 +640,75 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     times["write"] = time.perf_counter() - t0
     times["total"] = time.perf_counter() - t_start
 
+    nlights = len(all_lights) + len(lv.suns)
     summary = Summary("light")
-    summary.add("faces lit", f"{len(lt.faces)} of {len(bsp.faces)}")
-    summary.add("luxels", lt.nlux)
-    if lt.os > 1:
-        summary.add("samples (-extra)", nsamp)
-    summary.add("lights", len(lv.rows) + len(lv.suns))
+    summary.add("faces lit", f"{len(sm.faces)} of {len(bsp.faces)}")
+    summary.add("luxels", sm.nlux)
+    if oversample > 1:
+        summary.add("samples", nsamp)
+    summary.add("lights", nlights)
     if nglow:
-        summary.add("glowing patches", nglow)
+        summary.add("glowing lights", nglow)
     summary.add("bounces", bounce)
     if bounce:
-        summary.add("bounce patches", nbounce_patches)
+        summary.add("bounce emitters", nbounce_patches)
     summary.add("rays", f"{lt.rays:,}")
     for name, secs in times.items():
         summary.add(f"time {name}", f"{secs:.2f} s")
     summary.add("lighting lump", f"{len(lighting):,} bytes")
     return LightResult(bsp_path=bsp_path, lit_path=lit_path, faces=len(bsp.faces),
-                       lit_faces=len(lt.faces), luxels=lt.nlux, rays=lt.rays,
-                       lights=len(lv.rows) + len(lv.suns), glow_patches=nglow,
+                       lit_faces=len(sm.faces), luxels=sm.nlux, rays=lt.rays,
+                       lights=nlights, glow_patches=nglow,
                        bounce_patches=nbounce_patches, bounces=bounce, pass_times=times,
                        warnings=list(reporter.warnings), summary=summary)
+
+
+def _radiosity(lt: _Lighter, bsp: Bsp, emitted: np.ndarray, lux: np.ndarray, bounce: int,
+               bouncescale: float, bounces_from: np.ndarray) -> int:
+    """Patch radiosity (`--radiosity`): 64-unit patches pass on their light times their
+    texture's colour, gathered on a half-resolution grid of the luxels."""
+    sm, geo = lt.sm, lt.geo
+    refl = texture_colors(bsp)
+    face_refl = refl[np.clip(bsp.texinfo["miptex"][geo.f_texinfo], 0, len(refl) - 1)]
+    ex = geo.extents[sm.faces]
+    ccount = np.array([K.coarse_size(int(a) + 1) * K.coarse_size(int(b) + 1)
+                       for a, b in ex], np.int64)
+    cfirst = np.concatenate([[0], np.cumsum(ccount)[:-1]]).astype(np.int64)
+    cpos = np.zeros((int(ccount.sum()), 3))
+    K.pick_coarse(sm.faces, sm.lfirst, cfirst, geo.extents, sm.lpos, cpos)
+    incoming = emitted
+    count = 0
+    for b in range(bounce):
+        ppos, plight, parea, pface = lt.patches(bounces_from, incoming, BOUNCE_BLOCK)
+        rad = plight * face_refl[pface] * bouncescale
+        P = lt.area_rows(ppos, rad, parea, pface, 0.5)
+        count += len(P)
+        coarse = np.zeros((1, len(cpos), 3))
+        lt.gather(f"bounce {b + 1}", P, cfirst, ccount, cpos, coarse, K.MODE_ADD, 0.5,
+                  np.zeros(0))
+        got = np.zeros((sm.nlux, 3))
+        K.upsample(sm.faces, sm.lfirst, cfirst, geo.extents, coarse[0], got)
+        lux[0] += got
+        incoming = got
+    return count
+
+
+def _soften(sm: Samples, geo: FaceGeometry, lux: np.ndarray, n: int) -> np.ndarray:
+    """`-soft N`: each luxel becomes the mean of the (2N+1)^2 luxels around it on its face."""
+    out = lux.copy()
+    for j, f in enumerate(sm.faces):
+        w, h = int(geo.extents[f, 0]) + 1, int(geo.extents[f, 1]) + 1
+        a = lux[sm.lfirst[j]:sm.lfirst[j] + w * h].reshape(h, w, 3)
+        pad = np.pad(a, ((n, n), (n, n), (0, 0)))
+        ones = np.pad(np.ones((h, w)), n)
+        acc = np.zeros_like(a)
+        cnt = np.zeros((h, w))
+        for dy in range(2 * n + 1):
+            for dx in range(2 * n + 1):
+                acc += pad[dy:dy + h, dx:dx + w]
+                cnt += ones[dy:dy + h, dx:dx + w]
+        out[sm.lfirst[j]:sm.lfirst[j] + w * h] = (acc / cnt[:, :, None]).reshape(-1, 3)
+    return out
 
 
 def finish_colors(lux: np.ndarray, rangescale: float, gamma: float) -> np.ndarray:
@@ -761,7 +720,7 @@ def finish_colors(lux: np.ndarray, rangescale: float, gamma: float) -> np.ndarra
     return col
 
 
-def _assemble(bsp: Bsp, lt: _Lighter, lux: np.ndarray, styles: list[int], rangescale: float,
+def _assemble(bsp: Bsp, sm: Samples, lux: np.ndarray, styles: list[int], rangescale: float,
               gamma: float, reporter: Reporter) -> tuple[bytes, np.ndarray]:
     """Pick each face's styles, scale and clamp, lay out the lighting lump and the .lit.
 
@@ -774,19 +733,19 @@ def _assemble(bsp: Bsp, lt: _Lighter, lux: np.ndarray, styles: list[int], ranges
     nf = len(bsp.faces)
     bsp.faces["lightofs"] = -1
     bsp.faces["styles"] = 255
-    if lt.nlux == 0:
+    if sm.nlux == 0:
         return b"", np.zeros((0, 3), np.uint8)
     nslots = len(styles)
     col = finish_colors(lux, rangescale, gamma)           # (slots, luxels, 3)
     bright = col.mean(axis=2)
-    maxb = np.maximum.reduceat(bright, lt.lfirst, axis=1)
-    avgb = np.add.reduceat(bright, lt.lfirst, axis=1) / lt.lcount
+    maxb = np.maximum.reduceat(bright, sm.lfirst, axis=1)
+    avgb = np.add.reduceat(bright, sm.lfirst, axis=1) / sm.lcount
     used = maxb >= 1.0
     # rank of each used slot among its face's styles, brightest first
     key = np.where(used, -avgb, np.inf)
     order = np.argsort(key, axis=0, kind="stable")
     rank_of = np.empty_like(order)
-    np.put_along_axis(rank_of, order, np.arange(nslots)[:, None].repeat(len(lt.faces), 1),
+    np.put_along_axis(rank_of, order, np.arange(nslots)[:, None].repeat(len(sm.faces), 1),
                       axis=0)
     over = used.sum(axis=0) > MAX_STYLES
     if over.any():
@@ -794,7 +753,7 @@ def _assemble(bsp: Bsp, lt: _Lighter, lux: np.ndarray, styles: list[int], ranges
                          f"light styles; the faintest are left out")
     used &= rank_of < MAX_STYLES
     nstyles = used.sum(axis=0)
-    sizes = lt.lcount * nstyles
+    sizes = sm.lcount * nstyles
     ofs = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
     total = int(sizes.sum())
     out_mono = np.zeros(total, np.uint8)
@@ -805,10 +764,10 @@ def _assemble(bsp: Bsp, lt: _Lighter, lux: np.ndarray, styles: list[int], ranges
         if len(faces_with) == 0:
             continue
         rank = rank_of[slot, faces_with]
-        face_styles[lt.faces[faces_with], rank] = styles[slot]
-        n = lt.lcount[faces_with]
-        src = np.repeat(lt.lfirst[faces_with], n) + _ramp(n)
-        dst = np.repeat(ofs[faces_with] + rank * lt.lcount[faces_with], n) + _ramp(n)
+        face_styles[sm.faces[faces_with], rank] = styles[slot]
+        n = sm.lcount[faces_with]
+        src = np.repeat(sm.lfirst[faces_with], n) + _ramp(n)
+        dst = np.repeat(ofs[faces_with] + rank * sm.lcount[faces_with], n) + _ramp(n)
         c = col[slot, src]
         peak = c.max(axis=1, keepdims=True)
         c = np.where(peak > 255.0, c * (255.0 / np.maximum(peak, 1e-9)), c) + 1e-4
@@ -817,7 +776,7 @@ def _assemble(bsp: Bsp, lt: _Lighter, lux: np.ndarray, styles: list[int], ranges
     bsp.faces["styles"] = face_styles
     lightofs = np.full(nf, -1, np.int64)
     has = nstyles > 0
-    lightofs[lt.faces[has]] = ofs[has]
+    lightofs[sm.faces[has]] = ofs[has]
     bsp.faces["lightofs"] = lightofs
     return out_mono.tobytes(), out_rgb
 
@@ -837,12 +796,21 @@ def add_options(parser) -> None:
     from brushwork.ericw import LIGHT_WORLDSPAWN
 
     parser.add_argument("-bounce", "--bounce", type=int, default=None, metavar="N",
-                        help="radiosity passes; -bounce alone is 1 (default: worldspawn "
-                        "_bounce, else 1)")
+                        help="bounces of light; -bounce alone is 1 (default: worldspawn "
+                        "_bounce, else none)")
     parser.add_argument("-extra", "--extra", action="store_true",
-                        help="four samples a luxel, for smoother shadow edges")
+                        help="2 x 2 samples a luxel, for smoother shadow edges")
     parser.add_argument("-extra4", "--extra4", action="store_true",
-                        help="sixteen samples a luxel")
+                        help="4 x 4 samples a luxel")
+    parser.add_argument("-soft", "--soft", type=int, default=None, metavar="N",
+                        help="average each luxel with those N around it (-soft alone: 1, "
+                        "2 with -extra, 3 with -extra4)")
+    parser.add_argument("-radiosity", "--radiosity", action="store_true",
+                        help="bounce by patch radiosity (texture colours, physical falloff) "
+                        "instead of the reference's face emitters")
+    parser.add_argument("-glow", "--glow", choices=["points", "area"], default="points",
+                        help="glowing textures as the reference's surface lights (points, "
+                        "default) or as area emitters")
     parser.add_argument("-radlights", "--lights", dest="lights", metavar="FILE", default=None,
                         help="glowing textures file (default: lights.rad, then LEVEL.rad)")
     parser.add_argument("-lit", "--lit", action="store_true",
@@ -880,7 +848,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, reporter: Reporter) -> int:
     result = light_bsp(args.bsp, bounce=args.bounce, extra=args.extra, extra4=args.extra4,
                        lights_file=args.lights, threads=args.threads, reporter=reporter,
-                       worldspawn=worldspawn_from(args))
+                       worldspawn=worldspawn_from(args), radiosity=args.radiosity,
+                       glow_mode=args.glow, soft=args.soft)
     show = getattr(reporter, "summary", None)
     if callable(show):
         show(result.summary)

@@ -32,9 +32,24 @@ L_SLOT = 17                      # output style slot
 L_NX, L_NY, L_NZ = 18, 19, 20    # patch normal
 L_AREA = 21                      # patch area
 L_LEAF = 22                      # leaf that holds the light
-L_COLS = 23
+L_FALLOFF = 23                   # `_falloff` distance of a linear light (0: none)
+L_DIRT = 24                      # 1 when ambient occlusion darkens this light
+L_DIRTSCALE = 25
+L_DIRTGAIN = 26
+L_COLS = 27
 
-F_LINEAR, F_INVERSE, F_INVERSE2, F_INFINITE, F_LOCALMIN, F_INVERSE2A, F_AREA = range(7)
+# Columns of the sun table
+S_X, S_Y, S_Z = 0, 1, 2          # unit direction toward the sun
+S_VALUE = 3
+S_R, S_G, S_B = 4, 5, 6
+S_ANGLESCALE = 7
+S_SLOT = 8
+S_DIRT = 9
+S_COLS = 10
+
+# F_BOUNCE: a face passing on light, value / max(distance, 128)^2 times both cosines
+F_LINEAR, F_INVERSE, F_INVERSE2, F_INFINITE, F_LOCALMIN, F_INVERSE2A, F_AREA, F_BOUNCE = \
+    range(8)
 LF_SCALE = 128.0
 
 MODE_ADD = 0
@@ -419,7 +434,7 @@ def _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
     dz = max(bmin[j, 2] - z, 0.0, z - bmax[j, 2])
     if dx * dx + dy * dy + dz * dz > L[li, L_FADEDIST] * L[li, L_FADEDIST]:
         return False
-    if L[li, L_FORMULA] == F_AREA:
+    if L[li, L_FORMULA] == F_AREA or L[li, L_FORMULA] == F_BOUNCE:
         # some corner of the face's box must be in front of the patch
         front = False
         for cx in (bmin[j, 0], bmax[j, 0]):
@@ -433,7 +448,35 @@ def _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
     return _sees(bits, allvis, j, int(L[li, L_LEAF]), nvis)
 
 
+@njit(cache=True, nogil=True)
+def occluder(tree, head, shadow_heads, self_head, sx, sy, sz, ex, ey, ez, sn, sf):
+    """What stops the segment: the world's first solid or sky (as `first_hit`), else -2 when
+    a shadow-casting brush model (or the face's own model, `self_head` >= 0) is in the
+    way, else 0."""
+    c, fr = first_hit(tree, head, sx, sy, sz, ex, ey, ez, sn, sf)
+    if c != 0 and c != -6:
+        return c, fr
+    for k in range(shadow_heads.shape[0]):
+        c2, f2 = first_hit(tree, shadow_heads[k], sx, sy, sz, ex, ey, ez, sn, sf)
+        if c2 == -2 and f2 < fr:
+            return -2, f2
+    if self_head >= 0:
+        c2, f2 = first_hit(tree, self_head, sx, sy, sz, ex, ey, ez, sn, sf)
+        if c2 == -2 and f2 < fr:
+            return -2, f2
+    return c, fr
+
+
 # Gathering light -------------------------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def dirt_factor(occlusion, scale, gain):
+    """How much light ambient occlusion leaves: 1 in the open, less in corners."""
+    if occlusion <= 0.0:
+        return 1.0
+    d = min(occlusion ** gain, 1.0) * scale
+    return 1.0 - min(d, 1.0)
+
+
 @njit(cache=True, nogil=True)
 def light_value(formula, value, dist):
     """The Quake light formulas: `dist` is already scaled by `wait` and `_dist`."""
@@ -453,12 +496,15 @@ def light_value(formula, value, dist):
 
 @njit(parallel=True, cache=True)
 def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx, L,
-           tree, head, mode, gate, out, out_rays):
+           tree, head, shadow_heads, self_head, mode, gate, occlusion, out, out_rays):
     """Add (or, in MODE_MAX, raise to) every light's contribution at every sample.
 
     `order` lists the groups (faces) to do; group j's samples are pos[g_first[j]:+g_count[j]]
-    and face g_face[j] gives the normal. out has shape (slots, samples, 3).
+    and face g_face[j] gives the normal. out has shape (slots, samples, 3). `occlusion`
+    (one per sample, or empty) is the ambient occlusion that lights with L_DIRT obey.
+    A light behind a sample's face adds nothing, whatever its anglescale.
     """
+    use_dirt = occlusion.shape[0] > 0
     for oi in prange(order.shape[0]):
         j = order[oi]
         f = g_face[j]
@@ -494,15 +540,21 @@ def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx
                 ry = dy / dist
                 rz = dz / dist
                 cos_r = rx * nx + ry * ny + rz * nz
-                if formula == F_AREA:
+                if formula == F_AREA or formula == F_BOUNCE:
                     if cos_r <= 0.0:
                         continue
                     cos_e = -(rx * L[li, L_NX] + ry * L[li, L_NY] + rz * L[li, L_NZ])
                     if cos_e <= 0.0:
                         continue
-                    a = L[li, L_AREA]
-                    add = L[li, L_VALUE] * a * cos_e * cos_r / (math.pi * dist * dist + a)
+                    if formula == F_AREA:
+                        a = L[li, L_AREA]
+                        add = L[li, L_VALUE] * a * cos_e * cos_r / (math.pi * dist * dist + a)
+                    else:
+                        dd = max(dist * L[li, L_ATTEN], LF_SCALE)
+                        add = L[li, L_VALUE] * cos_e * cos_r / (dd * dd)
                 else:
+                    if cos_r < 0.0:
+                        continue
                     spotscale = 1.0
                     if L[li, L_SPOT] != 0.0:
                         fall = L[li, L_SPOTX] * rx + L[li, L_SPOTY] * ry + L[li, L_SPOTZ] * rz
@@ -513,8 +565,14 @@ def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx
                                 L[li, L_SPOTFALLOFF] - L[li, L_SPOTFALLOFF2])
                     a_s = L[li, L_ANGLESCALE]
                     angle = (1.0 - a_s) + a_s * cos_r
-                    add = light_value(formula, L[li, L_VALUE], dist * L[li, L_ATTEN]) \
-                        * angle * spotscale
+                    if L[li, L_FALLOFF] > 0.0:
+                        fo = L[li, L_FALLOFF]
+                        base = L[li, L_VALUE] * (1.0 - dist / fo) if dist < fo else 0.0
+                    else:
+                        base = light_value(formula, L[li, L_VALUE], dist * L[li, L_ATTEN])
+                    add = base * angle * spotscale
+                if use_dirt and L[li, L_DIRT] != 0.0:
+                    add *= dirt_factor(occlusion[i], L[li, L_DIRTSCALE], L[li, L_DIRTGAIN])
                 if abs(add) * cmax < gate:
                     continue
                 if mode == MODE_MAX and (out[slot, i, 0] >= add * cr
@@ -522,7 +580,8 @@ def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx
                                          and out[slot, i, 2] >= add * cb):
                     continue
                 rays += 1
-                c, _fr = first_hit(tree, head, px, py, pz, lx, ly, lz, sn, sf)
+                c, _fr = occluder(tree, head, shadow_heads, self_head[j], px, py, pz, lx, ly,
+                                  lz, sn, sf)
                 if c != 0:
                     continue
                 if mode == MODE_ADD:
@@ -538,11 +597,13 @@ def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx
 
 @njit(parallel=True, cache=True)
 def gather_sun(order, g_first, g_count, g_face, normal, pos, suns, skydist, tree, head,
-               out, out_rays):
+               shadow_heads, self_head, occlusion, dirt_scale, dirt_gain, out, out_rays):
     """Sunlight: a sample is lit when the ray from it toward the sun first meets sky.
 
-    suns rows: direction toward the sun (3), value, colour (3), anglescale, slot.
+    suns rows are S_* columns; suns with S_DIRT are darkened by `occlusion` (per sample, or
+    empty) with worldspawn's dirt scale and gain.
     """
+    use_dirt = occlusion.shape[0] > 0
     for oi in prange(order.shape[0]):
         j = order[oi]
         f = g_face[j]
@@ -553,28 +614,81 @@ def gather_sun(order, g_first, g_count, g_face, normal, pos, suns, skydist, tree
         sf = np.empty(2 * STACK_DEPTH, np.float64)
         rays = 0
         for si in range(suns.shape[0]):
-            vx = suns[si, 0]
-            vy = suns[si, 1]
-            vz = suns[si, 2]
+            vx = suns[si, S_X]
+            vy = suns[si, S_Y]
+            vz = suns[si, S_Z]
             cosv = vx * nx + vy * ny + vz * nz
             if cosv < -0.001:
                 continue
-            a_s = suns[si, 7]
-            add = suns[si, 3] * ((1.0 - a_s) + a_s * cosv)
-            slot = int(suns[si, 8])
+            a_s = suns[si, S_ANGLESCALE]
+            add0 = suns[si, S_VALUE] * ((1.0 - a_s) + a_s * max(cosv, 0.0))
+            slot = int(suns[si, S_SLOT])
+            sdirt = use_dirt and suns[si, S_DIRT] != 0.0
             for i in range(g_first[j], g_first[j] + g_count[j]):
                 px = pos[i, 0]
                 py = pos[i, 1]
                 pz = pos[i, 2]
                 rays += 1
-                c, _fr = first_hit(tree, head, px, py, pz, px + vx * skydist,
-                                   py + vy * skydist, pz + vz * skydist, sn, sf)
+                c, _fr = occluder(tree, head, shadow_heads, self_head[j], px, py, pz,
+                                  px + vx * skydist, py + vy * skydist, pz + vz * skydist,
+                                  sn, sf)
                 if c != -6:
                     continue
-                out[slot, i, 0] += add * suns[si, 4]
-                out[slot, i, 1] += add * suns[si, 5]
-                out[slot, i, 2] += add * suns[si, 6]
+                add = add0
+                if sdirt:
+                    add *= dirt_factor(occlusion[i], dirt_scale, dirt_gain)
+                out[slot, i, 0] += add * suns[si, S_R]
+                out[slot, i, 1] += add * suns[si, S_G]
+                out[slot, i, 2] += add * suns[si, S_B]
         out_rays[j] += rays
+
+
+@njit(parallel=True, cache=True)
+def dirt_occlusion(order, g_first, g_count, g_face, normal, pos, vectors, depth, tree, head,
+                   shadow_heads, self_head, out):
+    """Ambient occlusion of each sample: rays of length `depth` over a cone about the
+    face's normal (`vectors` in tangent space, z along the normal); solid met at distance d
+    counts d, open space or sky counts `depth`; 1 - mean/depth is stored (0 in the open)."""
+    nv = vectors.shape[0]
+    for oi in prange(order.shape[0]):
+        j = order[oi]
+        f = g_face[j]
+        nx = normal[f, 0]
+        ny = normal[f, 1]
+        nz = normal[f, 2]
+        # a tangent frame about the normal
+        if abs(nz) < 0.9:
+            ux, uy, uz = -ny, nx, 0.0
+        else:
+            ux, uy, uz = 0.0, -nz, ny
+        ul = math.sqrt(ux * ux + uy * uy + uz * uz)
+        ux /= ul
+        uy /= ul
+        uz /= ul
+        rx = ny * uz - nz * uy
+        ry = nz * ux - nx * uz
+        rz = nx * uy - ny * ux
+        sn = np.empty(STACK_DEPTH, np.int32)
+        sf = np.empty(2 * STACK_DEPTH, np.float64)
+        for i in range(g_first[j], g_first[j] + g_count[j]):
+            px = pos[i, 0]
+            py = pos[i, 1]
+            pz = pos[i, 2]
+            total = 0.0
+            for k in range(nv):
+                a = vectors[k, 0]
+                b = vectors[k, 1]
+                c = vectors[k, 2]
+                dx = rx * a + ux * b + nx * c
+                dy = ry * a + uy * b + ny * c
+                dz = rz * a + uz * b + nz * c
+                hit, fr = occluder(tree, head, shadow_heads, self_head[j], px, py, pz,
+                                   px + dx * depth, py + dy * depth, pz + dz * depth, sn, sf)
+                if hit == -2:
+                    total += fr * depth
+                else:
+                    total += depth
+            out[i] = 1.0 - total / (nv * depth)
 
 
 # Resampling -----------------------------------------------------------------------------------

@@ -1,0 +1,209 @@
+"""The light stage's view of a level's faces: geometry, sample grids and what each face sees.
+
+Three explicit steps, each a function from plain data to a typed record of arrays:
+
+- `face_geometry(bsp, tree)`: every face's plane (facing out), centroid, area, lightmap
+  extents and texture-to-world map, and whether it gets a lightmap (`FaceGeometry`);
+- `sample_grid(geo, tree, head, oversample)`: the luxels of the lightmapped faces, one per 16
+  texture units, each a world point one unit in front of its face (`Samples`);
+- `face_visibility(bsp, samples, tree, head)`: the leaves each face's luxels can see through
+  the PVS, so a pass considers only the lights a face may see (`Visibility`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from brushwork.formats.bspfile import Bsp
+from brushwork.formats.contents import LAVA, SLIME, TEX_SPECIAL, WATER
+from brushwork.geometry.raytrace import SEALED_LIQUID
+from brushwork.light import kernels as K
+
+NO_LIGHTMAP_TEXTURES = ("trigger", "skip")   # textures that never get a lightmap
+
+
+@dataclass
+class FaceGeometry:
+    """Per face of the level (index = face number)."""
+
+    normal: np.ndarray        # (nf, 3) facing out of the solid
+    dist: np.ndarray          # (nf,)
+    centroid: np.ndarray      # (nf, 3)
+    area: np.ndarray          # (nf,)
+    texmins: np.ndarray       # (nf, 2) int: first luxel along s and t
+    extents: np.ndarray       # (nf, 2) int: luxels along s and t, less one
+    mid: np.ndarray           # (nf, 2) texture coordinates of the centroid
+    inv: np.ndarray           # (nf, 3, 3) (s, t, plane distance) -> world
+    valid: np.ndarray         # (nf,) 0 no lightmap (special), 2 unusable mapping, 1 ok
+    lightmapped: np.ndarray   # (nf,) bool: gets a lightmap
+    model: np.ndarray         # (nf,) int: the model that holds the face
+    tex_vecs: np.ndarray      # (ntexinfo, 2, 4)
+    f_texinfo: np.ndarray
+    f_firstedge: np.ndarray
+    f_numedges: np.ndarray
+    surfedges: np.ndarray
+    edge_v: np.ndarray
+    verts: np.ndarray
+
+
+@dataclass
+class Samples:
+    """The luxels of the lightmapped faces, face by face (group j is face `faces[j]`)."""
+
+    faces: np.ndarray         # (ng,) face numbers
+    lfirst: np.ndarray        # (ng,) first luxel of each face
+    lcount: np.ndarray        # (ng,)
+    lpos: np.ndarray          # (nlux, 3) luxel points, one unit off the face
+    inside: np.ndarray        # (nlux,) 1 where the luxel's centre lies on the face
+    oversample: int
+    sfirst: np.ndarray        # the same for the samples (oversample^2 per luxel)
+    scount: np.ndarray
+    spos: np.ndarray
+    bmin: np.ndarray          # (ng, 3) padded box of each face's luxels
+    bmax: np.ndarray
+    normal: np.ndarray        # (ng, 3) each face's normal
+    dist: np.ndarray          # (ng,)
+
+    @property
+    def nlux(self) -> int:
+        return len(self.lpos)
+
+
+@dataclass
+class Visibility:
+    """Which leaves each face's luxels can see (bit per leaf), from the PVS."""
+
+    has_vis: bool
+    nvis: int
+    bits: np.ndarray          # (ng, bytes) uint8
+    sees_all: np.ndarray      # (ng,) uint8: 1 when the face considers every light
+    liquid_leaf: np.ndarray   # (nleaves,) bool
+
+
+def _c(a, dtype) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=dtype)
+
+
+def face_geometry(bsp: Bsp, tree: tuple, names: list[str]) -> FaceGeometry:
+    """Every face's geometry and whether it gets a lightmap: not a special texture, not
+    `trigger` or `skip` (as the reference leaves them), a usable texture mapping, three
+    edges or more."""
+    fa = bsp.faces
+    nf = len(fa)
+    g = FaceGeometry(
+        normal=np.zeros((nf, 3)), dist=np.zeros(nf), centroid=np.zeros((nf, 3)),
+        area=np.zeros(nf), texmins=np.zeros((nf, 2), np.int64),
+        extents=np.zeros((nf, 2), np.int64), mid=np.zeros((nf, 2)), inv=np.zeros((nf, 3, 3)),
+        valid=np.zeros(nf, np.int32), lightmapped=np.zeros(nf, bool),
+        model=np.zeros(nf, np.int64),
+        tex_vecs=_c(bsp.texinfo["vecs"], np.float64), f_texinfo=_c(fa["texinfo"], np.int64),
+        f_firstedge=_c(fa["firstedge"], np.int64), f_numedges=_c(fa["numedges"], np.int64),
+        surfedges=_c(bsp.surfedges, np.int64), edge_v=_c(bsp.edges["v"], np.int64),
+        verts=_c(bsp.vertices["point"], np.float64))
+    if nf:
+        K.face_geometry(_c(fa["planenum"], np.int64), _c(fa["side"], np.int64),
+                        g.f_firstedge, g.f_numedges, g.f_texinfo, g.surfedges, g.edge_v,
+                        g.verts, tree[2], tree[3], g.tex_vecs,
+                        _c(bsp.texinfo["flags"], np.int64), TEX_SPECIAL, g.normal, g.dist,
+                        g.centroid, g.area, g.texmins, g.extents, g.mid, g.inv, g.valid)
+    for i, m in enumerate(bsp.models):
+        g.model[int(m["firstface"]):int(m["firstface"]) + int(m["numfaces"])] = i
+    mt = bsp.texinfo["miptex"][g.f_texinfo] if nf else np.zeros(0, np.int64)
+    unlit_tex = np.array([n.lower() in NO_LIGHTMAP_TEXTURES for n in names] + [False], bool)
+    no_map = unlit_tex[np.where((mt >= 0) & (mt < len(names)), mt, len(names))]
+    g.lightmapped = (g.valid == 1) & (g.f_numedges >= 3) & ~no_map
+    return g
+
+
+def texture_names(bsp: Bsp) -> list[str]:
+    return [t.name if t is not None else "" for t in bsp.textures]
+
+
+def sample_grid(geo: FaceGeometry, tree: tuple, head: int, oversample: int) -> Samples:
+    """Luxel (and, with oversampling, sample) points of every lightmapped face."""
+    faces = np.flatnonzero(geo.lightmapped).astype(np.int64)
+    ex = geo.extents[faces]
+    lcount = ((ex[:, 0] + 1) * (ex[:, 1] + 1)).astype(np.int64)
+    lfirst = np.concatenate([[0], np.cumsum(lcount)[:-1]]).astype(np.int64) \
+        if len(faces) else np.zeros(0, np.int64)
+    nlux = int(lcount.sum())
+    lpos = np.zeros((nlux, 3))
+    fixed = np.zeros(len(faces), np.int64)
+    K.sample_points(faces, lfirst, geo.texmins, geo.extents, geo.mid, geo.inv, geo.dist,
+                    geo.normal, geo.tex_vecs, geo.f_texinfo, 1, tree, head, lpos, fixed)
+    if oversample > 1:
+        scount = lcount * oversample * oversample
+        sfirst = lfirst * oversample * oversample
+        spos = np.zeros((int(scount.sum()), 3))
+        K.sample_points(faces, sfirst, geo.texmins, geo.extents, geo.mid, geo.inv, geo.dist,
+                        geo.normal, geo.tex_vecs, geo.f_texinfo, oversample, tree, head, spos,
+                        fixed)
+    else:
+        scount, sfirst, spos = lcount, lfirst, lpos
+    inside = np.zeros(nlux, np.uint8)
+    K.inside_face(faces, lfirst, geo.texmins, geo.extents, geo.f_firstedge, geo.f_numedges,
+                  geo.f_texinfo, geo.surfedges, geo.edge_v, geo.verts, geo.tex_vecs, inside)
+    if nlux:
+        bmin = np.minimum.reduceat(lpos, lfirst, axis=0) - 8.0
+        bmax = np.maximum.reduceat(lpos, lfirst, axis=0) + 8.0
+    else:
+        bmin = bmax = np.zeros((len(faces), 3))
+    return Samples(faces=faces, lfirst=lfirst, lcount=lcount, lpos=lpos, inside=inside,
+                   oversample=oversample, sfirst=sfirst, scount=scount, spos=spos,
+                   bmin=bmin, bmax=bmax, normal=_c(geo.normal[faces], np.float64),
+                   dist=_c(geo.dist[faces], np.float64))
+
+
+def face_visibility(bsp: Bsp, sm: Samples, tree: tuple, head: int) -> Visibility:
+    """The PVS of each face (the union of its luxels' leaves' rows). Faces in liquid see
+    every light: the PVS does not look through a liquid surface, light does."""
+    liquid_leaf = np.isin(bsp.leaves["contents"], (WATER, SLIME, LAVA))
+    nvis = int(bsp.models[0]["visleafs"]) if len(bsp.models) else 0
+    ng = len(sm.faces)
+    if not (bsp.visibility and nvis > 0 and ng):
+        return Visibility(False, nvis, np.zeros((max(ng, 1), 1), np.uint8),
+                          np.ones(max(ng, 1), np.uint8), liquid_leaf)
+    sleaf = np.zeros(sm.nlux, np.int64)
+    K.sample_leaves(sm.lpos, tree, head, sleaf)
+    bits = np.zeros((ng, (len(bsp.leaves) + 8) // 8), np.uint8)
+    sees_all = np.zeros(ng, np.uint8)
+    K.face_visibility(sm.lfirst, sm.lcount, sleaf, np.frombuffer(bsp.visibility, np.uint8),
+                      _c(bsp.leaves["visofs"], np.int64), nvis, bits, sees_all)
+    liquid = liquid_leaf[sleaf].astype(np.uint8)
+    if len(liquid):
+        sees_all |= np.maximum.reduceat(liquid, sm.lfirst)
+    return Visibility(True, nvis, bits, sees_all, liquid_leaf)
+
+
+def sealed_liquids(bsp: Bsp, names: list[str]) -> np.ndarray:
+    """Liquid leaves whose faces include one of a texture without a name and none of a
+    liquid (`*`) texture: the reference's light tool knows liquids by their texture names,
+    and takes a surface whose texture it cannot name (a level compiled without its wads)
+    for a wall. Rays do not cross into or out of
+    these leaves, so such a level lights as it does there."""
+    out = np.zeros(len(bsp.leaves), bool)
+    liquid = np.isin(bsp.leaves["contents"], (WATER, SLIME, LAVA))
+    if not liquid.any():
+        return out
+    star = np.array([n.startswith("*") for n in names] + [False], bool)
+    mt = bsp.texinfo["miptex"][bsp.faces["texinfo"]] if len(bsp.faces) else np.zeros(0, int)
+    face_star = star[np.where((mt >= 0) & (mt < len(names)), mt, len(names))]
+    for leaf in np.flatnonzero(liquid):
+        first = int(bsp.leaves[leaf]["firstmarksurface"])
+        count = int(bsp.leaves[leaf]["nummarksurfaces"])
+        fs = bsp.marksurfaces[first:first + count].astype(np.int64)
+        fs = fs[fs < len(face_star)]
+        if len(fs) and not face_star[fs].any() and not all(names[m] for m in mt[fs]
+                                                            if 0 <= m < len(names)):
+            out[leaf] = True
+    return out
+
+
+def ray_contents(bsp: Bsp, sealed: np.ndarray) -> np.ndarray:
+    """Leaf contents as the ray tracer reads them: sealed liquid leaves get their own code."""
+    contents = _c(bsp.leaves["contents"], np.int32).copy()
+    contents[sealed] = SEALED_LIQUID
+    return contents
+
