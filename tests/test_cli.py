@@ -76,11 +76,11 @@ def test_ericw_profile_command_lines(level):
 
     # -bounce without its number is one bounce; ericw options brushwork lacks are named,
     # skipped with their values, and the run goes on
-    r = run("light", "-soft", "2", "-gate", "0.01", "-bounce", "out.bsp", cwd=root)
+    r = run("light", "-sunsamples", "32", "-gate", "0.01", "-bounce", "out.bsp", cwd=root)
     assert r.returncode == 0, r.stderr
     assert summary(r.stdout, "light", "bounces") == "1"
-    assert "warning: light: -soft 2: an ericw-tools option that brushwork light does not " \
-        "implement; ignored" in r.stderr
+    assert "warning: light: -sunsamples 32: an ericw-tools option that brushwork light does " \
+        "not implement; ignored" in r.stderr
     assert "-gate 0.01" in r.stderr
 
     r = run("light", "-extra4", "-lit", "-dist", "2", "out.bsp", cwd=root)

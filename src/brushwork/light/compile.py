@@ -645,7 +645,7 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     summary.add("faces lit", f"{len(sm.faces)} of {len(bsp.faces)}")
     summary.add("luxels", sm.nlux)
     if oversample > 1:
-        summary.add("samples", nsamp)
+        summary.add("samples (-extra)", nsamp)
     summary.add("lights", nlights)
     if nglow:
         summary.add("glowing lights", nglow)
