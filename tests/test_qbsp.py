@@ -12,11 +12,11 @@ import pytest
 from bspcheck import check_indices, max_plane_distance
 
 from brushwork.bsp.compile import compile_map
-from brushwork.bsp.outside import read_pts
 from brushwork.formats import bspfile
 from brushwork.formats import contents as C
 from brushwork.formats.mapbuild import box, hollow, level
 from brushwork.formats.prtfile import read_prt
+from brushwork.formats.ptsfile import read_pts
 
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = ROOT.parent / "shared" / "corpus"

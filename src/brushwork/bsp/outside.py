@@ -233,22 +233,3 @@ def prune_tree(head: Node) -> int:
         node.maxs = np.maximum(a.maxs, b.maxs)
         removed += 1
     return removed
-
-
-def write_pts(path, points: np.ndarray) -> None:
-    """A point file: one `x y z` line per point, as editors load it."""
-    from brushwork.formats.bspfile import atomic_write
-    text = "".join(f"{p[0]:.3f} {p[1]:.3f} {p[2]:.3f}\n" for p in points)
-    atomic_write(path, text.encode("ascii"))
-
-
-def read_pts(path) -> np.ndarray:
-    rows = []
-    with open(path, encoding="ascii") as fh:
-        for line in fh:
-            parts = line.split()
-            if len(parts) == 3:
-                rows.append([float(x) for x in parts])
-    return np.array(rows).reshape(-1, 3)
-
-

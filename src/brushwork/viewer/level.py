@@ -11,10 +11,11 @@ import numpy as np
 
 from brushwork.errors import BrushworkError
 from brushwork.formats.bspfile import Bsp, read_bsp
+from brushwork.formats.ptsfile import read_pts
 from brushwork.geometry.bsputil import load_palette
 from brushwork.progress import Reporter
 from brushwork.viewer.culling import Culler
-from brushwork.viewer.scene import Scene, build_scene, leak_trail, portal_geometry
+from brushwork.viewer.scene import Scene, build_scene, portal_geometry
 
 
 @dataclass
@@ -50,6 +51,6 @@ def load_level(path: str | os.PathLike, *, palette: str | os.PathLike | None = N
     leak = None
     pts = path.with_suffix(".pts")
     if pts.is_file():
-        leak = leak_trail(pts)
+        leak = read_pts(pts).astype(np.float32)
         reporter.warning(f"{pts.name}: the level leaks; the trail is drawn in red")
     return Level(path=path, bsp=bsp, scene=scene, culler=culler, portals=portals, leak=leak)

@@ -9,7 +9,6 @@ are sorted by texture so the renderer draws each texture's visible faces with on
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import numpy as np
 from brushwork.errors import BrushworkError
 from brushwork.formats.bspfile import Bsp
 from brushwork.formats.contents import TEX_SPECIAL, texture_kind
+from brushwork.formats.litfile import read_lit
 from brushwork.geometry.bsputil import LUXEL, lightmap_extents, load_palette
 from brushwork.progress import Reporter
 
@@ -260,23 +260,6 @@ def face_extents(bsp: Bsp, pos: np.ndarray, fid: np.ndarray, first: np.ndarray
 
 
 # Lightmaps -----------------------------------------------------------------------------------
-def read_lit(path: Path, mono_len: int) -> np.ndarray | None:
-    """A .lit file's RGB samples as (n, 3) uint8, or None when it does not match the level."""
-    try:
-        data = path.read_bytes()
-    except OSError:
-        return None
-    if len(data) < 8 or data[:4] != b"QLIT":
-        raise BrushworkError("not a .lit file (no QLIT header)", str(path))
-    (version,) = struct.unpack_from("<i", data, 4)
-    if version != 1:
-        raise BrushworkError(f".lit version {version} is not supported (expected 1)", str(path))
-    body = np.frombuffer(data, dtype=np.uint8, offset=8)
-    if len(body) != 3 * mono_len:
-        return None
-    return body.reshape(-1, 3)
-
-
 def pack_shelves(widths: np.ndarray, heights: np.ndarray, atlas_width: int,
                  gutter: int = 1) -> tuple[np.ndarray, np.ndarray, int]:
     """Place rectangles on shelves, tallest first: (x, y, atlas height). Shelf packing wastes
@@ -473,8 +456,9 @@ def build_scene(bsp: Bsp, *, palette: np.ndarray | None = None, level_path: Path
     if lit and level_path is not None and bsp.lighting:
         lit_path = level_path.with_suffix(".lit")
         if lit_path.is_file():
-            lit_rgb = read_lit(lit_path, len(bsp.lighting))
-            if lit_rgb is None:
+            lit_rgb = read_lit(lit_path)
+            if len(lit_rgb) != len(bsp.lighting):
+                lit_rgb = None
                 reporter.warning(f"{lit_path.name} does not match the level's light data; "
                                  "using the grey lightmaps")
     lightmaps = build_lightmaps(bsp, origin, size, lit_rgb, fullbright=fullbright)
@@ -545,23 +529,3 @@ def portal_geometry(prt_path: Path) -> tuple[np.ndarray, np.ndarray]:
     t = np.concatenate(tris).astype(np.float32) if tris else np.zeros((0, 3), np.float32)
     ln = np.concatenate(lines).astype(np.float32) if lines else np.zeros((0, 3), np.float32)
     return t, ln
-
-
-def leak_trail(pts_path: Path) -> np.ndarray:
-    """A .pts file's points (qbsp's trail from an entity out to the void) as (n, 3)."""
-    try:
-        text = pts_path.read_text(encoding="latin-1")
-    except OSError as exc:
-        raise BrushworkError(f"cannot read leak trail: {exc.strerror}", str(pts_path)) from None
-    pts = []
-    for lineno, line in enumerate(text.splitlines(), 1):
-        parts = line.split()
-        if not parts:
-            continue
-        try:
-            pts.append([float(v) for v in parts[:3]])
-        except ValueError:
-            raise BrushworkError("expected three numbers", str(pts_path), lineno) from None
-        if len(pts[-1]) != 3:
-            raise BrushworkError("expected three numbers", str(pts_path), lineno)
-    return np.array(pts, dtype=np.float32).reshape(-1, 3)
