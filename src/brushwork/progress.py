@@ -58,9 +58,6 @@ class Reporter:
         return [m for kind, m in self.messages if kind == "warning"]
 
 
-NULL = Reporter
-
-
 @dataclass
 class Summary:
     """Figures a stage reports at its end, shown as a table by the command line and window."""

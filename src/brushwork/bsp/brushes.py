@@ -233,6 +233,7 @@ class BrushSet:
     dropped: int = 0
 
 
+# Entities whose brushes join the world (model 0); the entities lump leaves them out.
 WORLD_CLASSES = ("worldspawn", "func_group", "func_detail", "func_detail_wall",
                  "func_detail_fence", "func_detail_illusionary")
 
@@ -291,10 +292,6 @@ def valve_texture_vecs(face: MapFace) -> np.ndarray:
         out[i, :3] = np.array(axis, dtype=np.float64) / scale
         out[i, 3] = face.offset[i]
     return out
-
-
-def entity_contents_kind(classname: str) -> str:
-    return "detail" if classname.startswith("func_detail") else "normal"
 
 
 def make_brush(mb: MapBrush, ent_index: int, number: int, planes: PlaneTable,

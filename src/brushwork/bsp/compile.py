@@ -14,13 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from brushwork.bsp.brushes import BrushSet, load_brushes
+from brushwork.bsp.brushes import WORLD_CLASSES, BrushSet, load_brushes
 from brushwork.bsp.external import expand_external_maps
 from brushwork.bsp.faces import make_faces
 from brushwork.bsp.hulls import HullBuilder
 from brushwork.bsp.merge import Face, merge_faces, subdivide_faces
 from brushwork.bsp.options import QbspOptions, add_options, options_from
-from brushwork.bsp.outside import flood_outside, prune_tree, write_pts
+from brushwork.bsp.outside import flood_outside, prune_tree
 from brushwork.bsp.portals import all_portals, make_portals
 from brushwork.bsp.tjunc import build_edges
 from brushwork.bsp.tree import Tree, build_tree, iter_nodes
@@ -30,6 +30,7 @@ from brushwork.formats import bspfile
 from brushwork.formats import contents as C
 from brushwork.formats.mapfile import read_map
 from brushwork.formats.prtfile import PortalFile, write_prt
+from brushwork.formats.ptsfile import write_pts
 from brushwork.formats.wad import TextureSet, find_wads
 from brushwork.geometry.winding import is_tiny, winding_plane
 from brushwork.progress import Reporter, Summary
@@ -331,16 +332,12 @@ def _clusters(tree: Tree, leaf_number: dict[int, int]) -> dict[int, int] | None:
     return out
 
 
-WORLD_ONLY = ("func_group", "func_detail", "func_detail_wall", "func_detail_fence",
-              "func_detail_illusionary")
-
-
 def _entities_text(brushset: BrushSet) -> str:
     model_of = {ei: mi for mi, ei in enumerate(brushset.model_entities) if mi > 0}
     ents = []
     for ei, ent in enumerate(brushset.entities):
         classname = ent.keys.get("classname", "")
-        if ei > 0 and classname in WORLD_ONLY:
+        if ei > 0 and classname in WORLD_CLASSES:
             continue
         keys = dict(ent.keys)
         if ei in model_of:

@@ -26,9 +26,9 @@ def _find_side(leaf: Node, pn: int):
     """The brush side of the leaf's brushes on plane `pn` (facing out of the leaf).
 
     Pieces that give the leaf its contents come first; a side the tree cut from a larger
-    one still carries the original side's texture.
+    one still carries the original side's texture. None when no piece has a side there
+    (the caller then takes the side facing most nearly the same way).
     """
-    fallback = None
     for f in leaf.fragments:
         if f.brush.contents != leaf.contents:
             continue
@@ -38,12 +38,7 @@ def _find_side(leaf: Node, pn: int):
     for f in leaf.fragments:
         for p, s in zip(f.planes, f.sides):
             if p == pn and s >= 0:
-                if f.brush.contents == leaf.contents:
-                    return f.brush.sides[s]
-                fallback = fallback or f.brush.sides[s]
-    if fallback is not None:
-        return fallback
-    # a cut side: use the brush's own side that faces most nearly the same way
+                return f.brush.sides[s]
     return None
 
 
@@ -90,9 +85,8 @@ def make_faces(portals: list[Portal], planes, reporter: Reporter,
                 todo.append((a, b, p.planenum ^ 1, True))
             else:
                 todo.append((b, a, p.planenum, True))
+        # (the owner is never the outside node: that one is empty, so always the viewer)
         for owner, viewer, pn, both in todo:
-            if owner.is_outside_node:
-                continue
             side = _find_side(owner, pn) or _nearest_side(owner, planes.normal(pn), planes)
             if side is None:
                 missing += 1

@@ -76,7 +76,6 @@ DISK2RMQ.update({
 WIDE = {"planes": PLANE, "vertices": VERTEX, "nodes": NODE, "texinfo": TEXINFO, "faces": FACE,
         "clipnodes": CLIPNODE, "leaves": LEAF, "marksurfaces": MARKSURFACE, "edges": EDGE,
         "surfedges": SURFEDGE, "models": MODEL}
-DISK2 = {name: WIDE[name] for name in DISK29}
 
 
 def empty(name: str, count: int = 0) -> np.ndarray:

@@ -106,9 +106,6 @@ class _Tokens:
         line = self.items[self.pos][1] if self.pos < len(self.items) else self.last_line
         return BrushworkError(message, self.path, line)
 
-    def at_end(self) -> bool:
-        return self.pos >= len(self.items)
-
     def next(self, what: str) -> str:
         if self.pos >= len(self.items):
             raise self.error(f"unexpected end of portal file; expected {what}")

@@ -12,7 +12,6 @@ import numpy as np
 from numba import njit
 
 WORLD_SIZE = 65536.0  # half-size of the square a base winding starts from
-EMPTY = np.zeros((0, 3), dtype=np.float64)
 
 
 @njit(cache=True, nogil=True)
@@ -195,20 +194,11 @@ def winding_area(w: np.ndarray) -> float:
     return area
 
 
-def winding_center(w: np.ndarray) -> np.ndarray:
-    return w.mean(axis=0)
-
-
 def winding_plane(w: np.ndarray) -> tuple[np.ndarray, float]:
     """The plane a winding lies on, from its first three points (Quake's convention)."""
     n = np.cross(w[0] - w[1], w[2] - w[1])
     n = n / np.linalg.norm(n)
     return n, float(n @ w[1])
-
-
-def reverse(w: np.ndarray) -> np.ndarray:
-    """The same polygon seen from the other side."""
-    return w[::-1].copy()
 
 
 @njit(cache=True, nogil=True)
