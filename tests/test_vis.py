@@ -411,3 +411,50 @@ def test_pool_from_a_worker_thread(tmp_path, monkeypatch):
     assert out["method"] == "spawn"
     assert ("threads", "2") in out["result"].summary.rows
     assert (pvs_of(path) == expected).all()
+
+
+def _box_brush(lo, hi, texture: str) -> str:
+    """A .map brush: the axis-aligned box lo..hi with one texture."""
+    tangents = {(0, 1): ((0, 1, 0), (0, 0, 1)), (0, -1): ((0, 0, 1), (0, 1, 0)),
+                (1, 1): ((0, 0, 1), (1, 0, 0)), (1, -1): ((1, 0, 0), (0, 0, 1)),
+                (2, 1): ((1, 0, 0), (0, 1, 0)), (2, -1): ((0, 1, 0), (1, 0, 0))}
+    lines = ["{"]
+    for (axis, sign), (u, v) in tangents.items():
+        p2 = list(lo if sign < 0 else hi)
+        p1 = [p2[k] + 64 * u[k] for k in range(3)]
+        p3 = [p2[k] + 64 * v[k] for k in range(3)]
+        pts = " ".join("( " + " ".join(f"{c:g}" for c in p) + " )" for p in (p1, p2, p3))
+        lines.append(f"{pts} {texture} 0 0 0 1 1")
+    lines.append("}")
+    return "\n".join(lines)
+
+
+def test_ambient_sound_beside_water_and_not_out_of_sight(tmp_path):
+    """A pool in one room of the L-shaped level: leaves that see it sound of water, the room
+    round the corner does not; -noambient and worldspawn _noambient silence every leaf."""
+    from brushwork.bsp.compile import compile_map
+    from brushwork.geometry.bsputil import point_leaf
+    from brushwork.vis.ambient import SKY, WATER
+
+    text = (DATA / "vis_lshape.map").read_text()
+    pool = "{\n\"classname\" \"func_group\"\n" + \
+        _box_brush((32, 32, 0), (224, 224, 24), "*water1") + "\n}\n"
+    src = tmp_path / "pool.map"
+    src.write_text(text + "\n" + pool)
+    bsp_path = compile_map(src).bsp_path
+    vis_bsp(bsp_path, threads=1)
+    bsp = read_bsp(bsp_path)
+    amb = bsp.leaves["ambient"]
+    beside, far = point_leaf(bsp, (128, 128, 64)), point_leaf(bsp, (896, 896, 64))
+    under = point_leaf(bsp, (128, 128, 10))
+    assert bsp.leaves["contents"][under] == -3          # the pool is water
+    assert amb[beside, WATER] == 255 and amb[under, WATER] == 255
+    assert amb[far, WATER] == 0
+    assert (amb[:, SKY] == 0).all()                     # no sky in this level
+    vis_bsp(bsp_path, threads=1, ambient_off=frozenset({"water", "sky", "slime", "lava"}))
+    assert (read_bsp(bsp_path).leaves["ambient"] == 0).all()
+    src.write_text(text.replace('"classname" "worldspawn"',
+                                '"classname" "worldspawn"\n"_noambient" "1"', 1) + pool)
+    bsp_path = compile_map(src).bsp_path
+    vis_bsp(bsp_path, threads=1)
+    assert (read_bsp(bsp_path).leaves["ambient"] == 0).all()

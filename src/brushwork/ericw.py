@@ -43,8 +43,7 @@ UNIMPLEMENTED: dict[str, dict[str, Arity]] = {
     },
     "vis": {
         **_COMMON,
-        "-noambientsky": 0, "-noambientwater": 0, "-noambientslime": 0,
-        "-noambientlava": 0, "-noambient": 0, "-noautoclean": 0, "-visdist": 1,
+        "-noautoclean": 0, "-visdist": 1,
         "-phsonly": 0,
     },
     "light": {

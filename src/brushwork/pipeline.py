@@ -24,6 +24,7 @@ class CompileOptions:
     novis: bool = False
     fast_vis: bool = False
     vis_level: int | None = None
+    ambient_off: frozenset[str] = frozenset()
     nolight: bool = False
     bounce: int | None = None
     extra: bool = False
@@ -80,7 +81,8 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
     if not opts.novis:
         t = stage("vis")
         vis_result = vis_bsp(bsp_path, fast=opts.fast_vis, threads=opts.threads,
-                             level=opts.vis_level, reporter=reporter)
+                             level=opts.vis_level, ambient_off=opts.ambient_off,
+                             reporter=reporter)
         finished("vis", vis_result, t)
     if not opts.nolight:
         t = stage("light")
@@ -115,9 +117,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def options_from_args(args: argparse.Namespace) -> CompileOptions:
     from brushwork.light.compile import worldspawn_from
+    from brushwork.vis.compile import ambient_off_from
 
     return CompileOptions(bsp=options_from(args), novis=args.novis, fast_vis=args.fast,
-                          vis_level=args.level, nolight=args.nolight, bounce=args.bounce,
+                          vis_level=args.level, ambient_off=ambient_off_from(args),
+                          nolight=args.nolight, bounce=args.bounce,
                           extra=args.extra, extra4=args.extra4, lights_file=args.lights,
                           threads=args.threads, worldspawn=worldspawn_from(args),
                           radiosity=args.radiosity, glow_mode=args.glow, soft=args.soft)

@@ -46,6 +46,7 @@ from brushwork.formats.prtfile import PortalFile, read_prt
 from brushwork.geometry.bsputil import decode_row
 from brushwork.progress import Reporter, Summary
 from brushwork.vis import kernels as K
+from brushwork.vis.ambient import KINDS, ambient_levels
 
 # A pool only pays off past this many one-way portals (its workers take a moment to start).
 POOL_MIN_PORTALS = 600
@@ -381,8 +382,10 @@ def _average(rows: np.ndarray, num_leafs: int) -> float:
 
 def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | None = None,
             reporter: Reporter | None = None, resume: bool = True,
-            level: int | None = None) -> VisResult:
-    """Compute the PVS of a compiled level from its portal file and write it into the BSP."""
+            level: int | None = None, ambient_off: frozenset[str] = frozenset()) -> VisResult:
+    """Compute the PVS of a compiled level from its portal file and write it into the BSP,
+    with the leaves' ambient sound levels (the kinds in `ambient_off` left silent; a
+    worldspawn `_noambient 1` silences all)."""
     t0 = time.perf_counter()
     reporter = reporter or Reporter()
     bsp_path = Path(bsp_path)
@@ -528,6 +531,12 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
         fast_leaf, final_leaf = fast_rows, final
     lump, offsets = compress_pvs(final_leaf, visleafs)
     _store(bsp, lump, offsets, visleafs)
+    ents = bsp.entity_list()
+    if ents and ents[0].get("_noambient", "0").strip() == "1":
+        ambient_off = frozenset(KINDS)
+    leaves = bsp.leaves.copy()
+    leaves["ambient"] = ambient_levels(bsp, ambient_off)
+    bsp.leaves = leaves
     write_bsp(bsp_path, bsp)
     if spath.exists():
         spath.unlink()
@@ -549,6 +558,9 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     if over_budget:
         summary.add("portals over the step budget", over_budget)
     summary.add("compressed size", f"{len(lump):,} bytes")
+    summary.add("leaves with water / sky sound",
+                f"{int((leaves['ambient'][:, 0] > 0).sum())} / "
+                f"{int((leaves['ambient'][:, 1] > 0).sum())}")
     summary.add("threads", threads if use_pool else 1)
     summary.add("time", f"{seconds:.2f} s")
     return VisResult(bsp_path=bsp_path, leafs=visleafs, portals=len(prt.portals), fast=fast,
@@ -581,6 +593,18 @@ def add_options(parser) -> None:
                         "portals, 0 to 4 (default: 2, or 3 on large portal graphs)")
     parser.add_argument("-nostate", "--no-resume", dest="no_resume", action="store_true",
                         help="start afresh even when a stopped run left a state file")
+    parser.add_argument("-noambient", "--noambient", action="store_true",
+                        help="no ambient sounds (water, sky, slime, lava) in the leaves")
+    for kind in KINDS:
+        parser.add_argument(f"-noambient{kind}", f"--noambient{kind}", action="store_true",
+                            help=f"no {kind} ambient sound")
+
+
+def ambient_off_from(args: argparse.Namespace) -> frozenset[str]:
+    """The ambient sounds the options silence."""
+    if getattr(args, "noambient", False):
+        return frozenset(KINDS)
+    return frozenset(k for k in KINDS if getattr(args, f"noambient{k}", False))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -595,7 +619,8 @@ def run(args: argparse.Namespace, reporter: Reporter) -> int:
     if args.threads is not None and args.threads < 1:
         raise BrushworkError("--threads must be at least 1")
     result = vis_bsp(args.bsp, fast=args.fast, threads=args.threads, reporter=reporter,
-                     resume=not args.no_resume, level=args.level)
+                     resume=not args.no_resume, level=args.level,
+                     ambient_off=ambient_off_from(args))
     show = getattr(reporter, "summary", None)
     if callable(show):
         show(result.summary)
