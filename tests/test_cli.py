@@ -117,3 +117,38 @@ def test_bad_map_leaves_no_log(tmp_path):
     r = run("bsp", "bad", cwd=tmp_path)
     assert r.returncode == 2 and r.stderr.startswith("bad.map:4:")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.map"]
+
+
+def test_each_stage_summary_is_shown_as_that_stage_ends(level):
+    """`compile` shows bsp's figures before vis starts, vis's before light starts."""
+    import argparse
+
+    from brushwork import pipeline
+    from brushwork.progress import Reporter
+
+    class Recorder(Reporter):
+        def __init__(self) -> None:
+            super().__init__()
+            self.events: list[str] = []
+            self.stage = ""
+
+        def begin(self, step, total=None):
+            super().begin(step, total)
+            self.events.append(f"{self.stage} begins {step}")
+
+        def summary(self, s):
+            self.events.append(f"summary {s.title.split()[0].rstrip(':')}")
+
+    parser = argparse.ArgumentParser()
+    pipeline.add_arguments(parser)
+    args = parser.parse_args([str(level / "maps" / "example.map"), str(level / "c.bsp"),
+                              "-wadpath", str(level / "wads"), "-fast", "-bounce", "0",
+                              "-threads", "1"])
+    rec = Recorder()
+    assert pipeline.run(args, rec) == 0
+    ev = rec.events
+    first_vis = next(i for i, e in enumerate(ev) if e.startswith("vis begins"))
+    first_light = next(i for i, e in enumerate(ev) if e.startswith("light begins"))
+    assert ev.index("summary bsp") < first_vis
+    assert ev.index("summary vis") < first_light
+    assert ev[-1] == "summary compile"

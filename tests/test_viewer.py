@@ -674,3 +674,29 @@ def test_the_window_flies_with_its_keys(xvfb_display, tmp_path):
     assert turned("Up")[0] < -10 and turned("Down")[0] > 10  # positive pitch looks down
     assert all(np.allclose(moved(k), 0) for k in ["Left", "Right", "Up", "Down"])
     assert all(not got[k]["held"] for k in keys)  # every release was seen too
+
+
+def test_the_window_reloads_a_replaced_level_where_the_camera_stands(xvfb_display, tmp_path):
+    """A compile replaces the open level's file: the window shows the new level, from where
+    the camera had been flown to."""
+    import json
+
+    path = room_file(tmp_path, light={"east": 40, "west": 40, "north": 40, "south": 40})
+    brighter = room_file(tmp_path, "new", light={"east": 250, "west": 250, "north": 250,
+                                                 "south": 250})
+    env = dict(os.environ, DISPLAY=xvfb_display)
+    env.pop("WAYLAND_DISPLAY", None)
+    r = subprocess.run([sys.executable, str(Path(__file__).with_name("window_driver.py")),
+                        str(path), "--replace-with", str(brighter)], capture_output=True,
+                       text=True, env=env, timeout=120, check=False)
+    if r.returncode == 3:
+        pytest.skip(f"no OpenGL 3.3 window on Xvfb: {r.stderr.strip()[-300:]}")
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    reload = got["reload"]
+    assert reload["reloads"] == 1
+    flown = got["w"]["after"]["pos"]
+    assert np.linalg.norm(np.subtract(flown, got["w"]["before"]["pos"])) > 30
+    assert np.allclose(reload["after"]["pos"], flown)  # the camera stayed where it was
+    assert reload["after"]["yaw"] == got["w"]["after"]["yaw"]
+    assert np.mean(reload["frame"]) > np.mean(reload["frame_before"]) + 20  # the new light

@@ -22,12 +22,15 @@ COMMANDS = {
     "light": ("brushwork.light.compile", "compute lightmaps for a .bsp (like light)"),
     "compile": ("brushwork.pipeline", "run bsp, vis and light in one go"),
     "check": ("brushwork.geometry.check", "validate a .bsp from any tool (like bsputil --check)"),
+    "watch": ("brushwork.watch", "compile a .map each time it is saved; the viewer follows"),
     "view": ("brushwork.viewer", "fly through a compiled level"),
     "gui": ("brushwork.gui", "open the compiler window"),
 }
 
 # the stages that compile, take ericw's options and write LEVEL.log
 STAGES = ("bsp", "vis", "light", "compile")
+# the commands whose lines name their stage and that take -q, -v and the other output options
+NAMED = (*STAGES, "watch")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -121,8 +124,9 @@ def main(argv: list[str] | None = None) -> int:
     sub = stage_parser(command)
     module.add_arguments(sub)
     foreign: list[str] = []
-    if command in STAGES:
+    if command in NAMED:
         add_output_options(sub)
+    if command in STAGES:
         from brushwork.ericw import translate
 
         rest = translate(command, rest, foreign.append)
@@ -134,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
                                progress=getattr(args, "progress", True),
                                color=getattr(args, "color", True),
                                stats=getattr(args, "stats", True),
-                               stage=command if command in STAGES else "")
+                               stage=command if command in NAMED else "")
     log_path = None
     if command in STAGES:
         log_path = _resolve_paths(command, args)

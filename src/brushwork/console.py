@@ -115,8 +115,10 @@ class ConsoleReporter(Reporter):
     def summary(self, summary: Summary) -> None:
         """A stage's figures: a table in a terminal, `stage: name value` lines elsewhere."""
         title = summary.title
-        if self.stage and (title == self.stage or title.startswith(self.stage + " ")):
-            title = title[len(self.stage):].strip()  # "vis example.bsp" -> "vis: example.bsp"
+        if self.stage and (title == self.stage or title.startswith((self.stage + " ",
+                                                                     self.stage + ":"))):
+            # "vis example.bsp" -> "vis: example.bsp"
+            title = title[len(self.stage):].lstrip(": ")
         lines = ([self._named(title)] if title else []) + [
             self._named(f"  {name:<28} {value}") for name, value in summary.rows]
         self.log_lines.extend(lines)

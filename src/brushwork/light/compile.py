@@ -815,7 +815,9 @@ def add_options(parser) -> None:
                         help="glowing textures file (default: lights.rad, then LEVEL.rad)")
     parser.add_argument("-lit", "--lit", action="store_true",
                         help="write LEVEL.lit (always done; taken for ericw's command lines)")
-    group = parser.add_argument_group("worldspawn keys, overriding the level's for this run")
+    group = parser
+    if isinstance(parser, argparse.ArgumentParser):  # groups do not nest
+        group = parser.add_argument_group("worldspawn keys, overriding the level's for this run")
     for name, (key, count) in LIGHT_WORLDSPAWN.items():
         group.add_argument(f"-{name}", dest=f"worldspawn_{name}", nargs=count, default=None,
                            metavar="N", help=f'"{key}"')

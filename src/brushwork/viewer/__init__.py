@@ -102,8 +102,11 @@ def run(args: argparse.Namespace, reporter: Reporter) -> int:
     from brushwork.viewer.window import open_window
 
     size = args.size or (1280, 720)
+    # the window reads the level again whenever it is replaced (a compile, `brushwork watch`)
     open_window(level, _camera(args, level.scene, size), size=size, mode=args.mode,
-                cull=not args.nocull)
+                cull=not args.nocull, watch=True,
+                loader=lambda: load_level(path, palette=args.palette,
+                                          fullbright=args.fullbright))
     return 0
 
 

@@ -10,6 +10,7 @@ moderngl state.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import moderngl
 import numpy as np
@@ -24,6 +25,7 @@ HELP = ("WASD move  E/Q up/down  Shift fast  Ctrl slow  mouse/arrows look  C cul
 SPEED = 320.0  # units per second, Quake's running speed
 TURN = 120.0  # degrees per second with the arrow keys
 MOUSE = 0.15  # degrees per pixel
+IDLE = 1 / 15  # seconds between frames while nothing moves (sky and water still flow)
 
 _TEXT_VS = """
 #version 330
@@ -138,7 +140,8 @@ class ViewerWindow:
 
     def __init__(self, level: Level, camera: Camera, *, size: tuple[int, int] = (1280, 720),
                  mode: str = "textured", cull: bool = True, headless: bool = False,
-                 max_frames: int | None = None, watch: bool = False) -> None:
+                 max_frames: int | None = None, watch: bool = False,
+                 loader: Callable[[], Level] | None = None) -> None:
         import pyglet
 
         if headless:
@@ -164,18 +167,22 @@ class ViewerWindow:
         self.last_text = 0.0
         self.last_draw = 0.0
         self.reloads = 0
+        self.dirty = True  # something changed: draw at the next tick, not at the idle pace
         self.reload_error: str | None = None
         self.on_reloaded = None  # called with the time the new level's first frame was drawn
         self._reloaded_at: float | None = None
         self._stamp = _file_stamp(level.path) if watch else None
         self._loading = None  # a thread reading the changed level
+        self._loader = loader
         # The key-state handler gets a frame of its own below the window's handlers, so a
         # handler of ours for the same event never replaces it: both see every key.
         self.keys = key.KeyStateHandler()
         self.window.push_handlers(self.keys)
         self.window.push_handlers(on_draw=self.on_draw, on_key_press=self.on_key_press,
                                   on_mouse_press=self.on_mouse_press,
-                                  on_mouse_motion=self.on_mouse_motion, on_close=self.on_close)
+                                  on_mouse_motion=self.on_mouse_motion, on_close=self.on_close,
+                                  on_resize=self.on_change, on_expose=self.on_change,
+                                  on_activate=self.on_change)
         pyglet.clock.schedule_interval(self.update, 1 / 120)
         if watch:
             pyglet.clock.schedule_interval(self.poll, 0.05)
@@ -212,6 +219,7 @@ class ViewerWindow:
 
     def on_key_press(self, symbol: int, modifiers: int):
         key, viewer = self.key, self.viewer
+        self.dirty = True
         if symbol == key.ESCAPE:
             if self.captured:
                 self.window.set_exclusive_mouse(False)
@@ -241,6 +249,11 @@ class ViewerWindow:
     def on_mouse_motion(self, x: int, y: int, dx: int, dy: int) -> None:
         if self.captured:
             self.viewer.camera.turn(-dy * MOUSE, -dx * MOUSE)
+            self.dirty = True
+
+    def on_change(self, *args) -> None:
+        """Resized, uncovered, focused: draw again soon (and let pyglet handle it too)."""
+        self.dirty = True
 
     def on_close(self) -> None:
         _ = self.ctx.error  # pyglet checks glGetError on close; clear what moderngl left
@@ -261,13 +274,22 @@ class ViewerWindow:
         up = (keys[key.E] - keys[key.Q]) * speed
         if fwd or right or up:
             self.viewer.camera.move(fwd, right, up)
+            self.dirty = True
         turn = TURN * dt
         dyaw = (keys[key.LEFT] - keys[key.RIGHT]) * turn
         dpitch = (keys[key.DOWN] - keys[key.UP]) * turn
         if dyaw or dpitch:
             self.viewer.camera.turn(dpitch, dyaw)
-        if self.max_frames is not None and self.viewer.frames >= self.max_frames:
-            self.close()
+            self.dirty = True
+        if self.max_frames is not None:
+            if self.viewer.frames >= self.max_frames:
+                self.close()
+            return
+        # Frames are drawn when something changed, else at the idle pace: a software
+        # renderer drawing 120 frames a second would take the cores a compile needs.
+        if self.dirty or time.perf_counter() - self.last_draw >= IDLE:
+            self.dirty = False
+            self.window.draw(dt)
 
     # reloading -----------------------------------------------------------------------------
     def poll(self, dt: float = 0.0) -> None:
@@ -293,7 +315,7 @@ class ViewerWindow:
         from brushwork.viewer.level import load_level
 
         pool = ThreadPoolExecutor(1)
-        self._loading = pool.submit(load_level, path)
+        self._loading = pool.submit(self._loader or (lambda: load_level(path)))
         pool.shutdown(wait=False)
 
     def swap(self, level: Level) -> None:
@@ -306,6 +328,7 @@ class ViewerWindow:
         self.reloads += 1
         self.reload_error = None
         self._reloaded_at = time.perf_counter()
+        self.dirty = True
 
     # running -------------------------------------------------------------------------------
     def close(self) -> None:
@@ -314,7 +337,8 @@ class ViewerWindow:
         self.pyglet.app.exit()
 
     def run(self) -> Viewer:
-        self.pyglet.app.run(interval=0 if self.max_frames is not None else 1 / 120)
+        # with max_frames (tests, headless runs) every tick draws; else update() decides
+        self.pyglet.app.run(interval=0 if self.max_frames is not None else None)
         return self.viewer
 
 
@@ -331,9 +355,10 @@ def _file_stamp(path) -> tuple[int, int, int] | None:
 
 def open_window(level: Level, camera: Camera, *, size: tuple[int, int] = (1280, 720),
                 mode: str = "textured", cull: bool = True, max_frames: int | None = None,
-                headless: bool = False, watch: bool = False) -> Viewer:
+                headless: bool = False, watch: bool = False,
+                loader: Callable[[], Level] | None = None) -> Viewer:
     """Run the window until it is closed (or for `max_frames` frames, which is how tests and
     `headless` runs use it); returns the viewer's final state. With `watch`, the level is
-    read again whenever its file is replaced."""
+    read again (by `loader`, if given) whenever its file is replaced."""
     return ViewerWindow(level, camera, size=size, mode=mode, cull=cull, headless=headless,
-                        max_frames=max_frames, watch=watch).run()
+                        max_frames=max_frames, watch=watch, loader=loader).run()
