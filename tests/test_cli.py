@@ -152,3 +152,27 @@ def test_each_stage_summary_is_shown_as_that_stage_ends(level):
     assert ev.index("summary bsp") < first_vis
     assert ev.index("summary vis") < first_light
     assert ev[-1] == "summary compile"
+
+
+def test_lines_off_a_terminal_are_never_wrapped(capsys):
+    """A long warning about a place in a map stays one line that starts with the place."""
+    from brushwork.console import ConsoleReporter
+    from brushwork.progress import Summary
+
+    rep = ConsoleReporter(stage="bsp", terminal=False)
+    long = "entity 3 brush 12: " + "a side with three points on one line, " * 6 + "dropped"
+    rep.warning(f"house.map:120: {long}")
+    rep.warning("worldspawn has no wad key")
+    rep.begin("tree")
+    rep.end()
+    s = Summary("bsp: house.map")
+    s.add("leaves", 12)
+    rep.summary(s)
+    err = capsys.readouterr()
+    lines = err.err.splitlines()
+    assert lines[0] == f"house.map:120: warning: bsp: {long}"
+    assert lines[1] == "warning: bsp: worldspawn has no wad key"
+    assert re.fullmatch(r"bsp: tree \d+\.\d\d s", lines[2])
+    assert err.out.splitlines()[0] == "bsp: house.map"
+    assert re.fullmatch(r"bsp:\s+leaves\s+12", err.out.splitlines()[1])
+    assert rep.log_lines[:2] == lines[:2]
