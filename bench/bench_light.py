@@ -76,7 +76,7 @@ def main() -> int:
         for bounce in (0, 1):
             run = args.workdir / f"{level}.run.bsp"
             extra = ["--threads", str(args.threads)] if args.threads else []
-            for attempt in range(2):
+            for _attempt in range(2):
                 shutil.copy(unlit, run)
                 dt = brushwork("light", str(run), "--bounce", str(bounce), "--quiet", *extra)
             times[bounce] = dt

@@ -104,7 +104,8 @@ def main() -> None:
     ap.add_argument("--levels", nargs="+", default=LEVELS)
     ap.add_argument("--runs", nargs="+", default=["direct", "bounce", "own"],
                     choices=["direct", "bounce", "own"])
-    ap.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "brushwork-compare")
+    ap.add_argument("--workdir", type=Path,
+                    default=Path(tempfile.gettempdir()) / "brushwork-compare")
     args = ap.parse_args(argv)
     if args.corpus:
         corpus(args.levels, args.runs, args.workdir, extra)

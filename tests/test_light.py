@@ -688,7 +688,7 @@ def test_sky_dome_lights_walls_the_sun_misses(tmp_path):
     bsp = read_bsp(path)
     pts, floor, _ = floor_luxels(bsp, 64.0)
     walls = []
-    for f, world, mono, _c in lightmaps(bsp):
+    for f, _world, mono, _c in lightmaps(bsp):
         if abs(face_normal(bsp, f)[2]) < 0.01:
             walls.append(mono[0])
     walls = np.concatenate(walls)

@@ -249,7 +249,8 @@ def test_lightmap_limit(example):
 
 # --- bad input ----------------------------------------------------------------------------------
 def test_bad_map_exit_2_no_output(tmp_path):
-    p = write(tmp_path, "bad.map", '{\n"classname" "worldspawn"\n{\n( 0 0 0 ) ( 1 0 0 ) foo\n}\n}\n')
+    p = write(tmp_path, "bad.map",
+              '{\n"classname" "worldspawn"\n{\n( 0 0 0 ) ( 1 0 0 ) foo\n}\n}\n')
     proc = run_cli("bsp", str(p), "-q")
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith(f"{p}:4:")
@@ -265,7 +266,8 @@ def test_missing_map_exit_2(tmp_path):
 
 def test_degenerate_brush_is_dropped_with_warning(tmp_path):
     text = two_rooms().replace("{\n\"classname\" \"info_player_start\"",
-                               "{\n\"classname\" \"func_group\"\n{\n( 0 0 0 ) ( 1 0 0 ) ( 2 0 0 ) w 0 0 0 1 1\n"
+                               "{\n\"classname\" \"func_group\"\n{\n"
+                               "( 0 0 0 ) ( 1 0 0 ) ( 2 0 0 ) w 0 0 0 1 1\n"
                                "( 0 0 0 ) ( 0 1 0 ) ( 1 1 0 ) w 0 0 0 1 1\n"
                                "( 0 0 5 ) ( 0 1 5 ) ( 1 1 5 ) w 0 0 0 1 1\n"
                                "( 9 0 0 ) ( 9 1 0 ) ( 9 1 1 ) w 0 0 0 1 1\n}\n}\n"

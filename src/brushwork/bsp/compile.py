@@ -89,9 +89,9 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
     if not wad_key.strip():
         # no wad key: every wad in the wad folders, in name order, as a mapper would expect
         wads = sorted({p for d in opts.wadpath if d.is_dir() for p in d.glob("*.wad")})
+        folders = ", ".join(str(d) for d in opts.wadpath)
         reporter.warning("worldspawn has no \"wad\" key: looking for textures in " +
-                         (", ".join(str(d) for d in opts.wadpath) or "no folder: name the folder of the "
-                          "level's wads"))
+                         (folders or "no folder: name the folder of the level's wads"))
     textures = TextureSet(wads, reporter)
     reporter.end()
 

@@ -25,11 +25,12 @@ SPLIT_EPSILON = 0.001
 
 @dataclass
 class Face:
-    planenum: int          # PlaneTable index whose normal is the face's front (the side it is seen from)
+    planenum: int          # PlaneTable index whose normal is the face's front (seen from there)
     texinfo: int
     winding: np.ndarray    # (n,3) float64, clockwise seen from the front
-    node: int              # the tree node whose plane the face lies on; faces of different nodes never merge
-    leaves: list[int]      # leaves the face is seen from (to build each leaf's marksurfaces); merging unions them (sorted, unique)
+    node: int              # tree node whose plane the face lies on; faces of two nodes never merge
+    leaves: list[int]      # leaves it is seen from (each leaf's marksurfaces); merging unions them
+                           # (sorted, unique)
     contents: int = 0      # contents on its front side; faces with different contents never merge
 
 

@@ -64,7 +64,7 @@ def make_portals(tree: Tree, reporter: Reporter, step: str = "portals") -> Node:
     mins = tree.mins - BOX_MARGIN
     maxs = tree.maxs + BOX_MARGIN
     for axis in range(3):
-        for k, (value, sign) in enumerate(((maxs[axis], 1.0), (mins[axis], -1.0))):
+        for value, sign in ((maxs[axis], 1.0), (mins[axis], -1.0)):
             normal = np.zeros(3)
             normal[axis] = sign
             # the box plane faces inwards: the head node is in front, the void behind

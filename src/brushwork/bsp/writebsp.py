@@ -71,7 +71,7 @@ def assemble(models: list[ModelData], all_faces: list[Face], edges: EdgeData,
     model_rows = []
     clipnodes: list[tuple] = []
 
-    for mi, model in enumerate(models):
+    for model in models:
         first_face = len(face_order)
         head_index = len(nodes)
         first_leaf = len(leaves)

@@ -377,14 +377,17 @@ def check_bsp(bsp: Bsp, lit: np.ndarray | None = None) -> list[Problem]:
         p.mask(Part.PLANES, Kind.PLANE, (ptype < 0) | (ptype > 5) | axial_bad,
                "planes have a type that does not match their normal",
                lambda i: f"plane {i} has type {ptype[i]} and normal {normal[i].tolist()}")
-    verts_ok = _finite(p, Part.VERTICES, bsp.vertices["point"], "vertices have coordinates", "vertex")
-    texinfo_ok = _finite(p, Part.TEXINFO, bsp.texinfo["vecs"], "texinfos have vectors", "texinfo")
+    verts_ok = _finite(p, Part.VERTICES, bsp.vertices["point"], "vertices have coordinates",
+                       "vertex")
+    texinfo_ok = _finite(p, Part.TEXINFO, bsp.texinfo["vecs"], "texinfos have vectors",
+                         "texinfo")
     _finite(p, Part.NODES, np.column_stack([bsp.nodes["mins"], bsp.nodes["maxs"]]),
             "nodes have bounds", "node")
     _finite(p, Part.LEAVES, np.column_stack([bsp.leaves["mins"], bsp.leaves["maxs"]]),
             "leaves have bounds", "leaf")
     models_ok = _finite(p, Part.MODELS, np.column_stack(
-        [bsp.models["mins"], bsp.models["maxs"], bsp.models["origin"]]), "models have bounds", "model")
+        [bsp.models["mins"], bsp.models["maxs"], bsp.models["origin"]]), "models have bounds",
+        "model")
 
     # indices ----------------------------------------------------------------------------
     ev = bsp.edges["v"].astype(np.int64)
@@ -723,7 +726,8 @@ def _visibility(p: _Problems, bsp: Bsp, visleafs: int) -> None:
     nl = len(ofs)
     world = np.zeros(nl, bool)
     world[1:visleafs + 1] = True
-    p.mask(Part.VISIBILITY, Kind.INDEX, ((ofs < -1) | (ofs >= len(vis))) & world, "leaves have a PVS offset outside the visibility lump",
+    p.mask(Part.VISIBILITY, Kind.INDEX, ((ofs < -1) | (ofs >= len(vis))) & world,
+           "leaves have a PVS offset outside the visibility lump",
            lambda i: f"leaf {i} at {ofs[i]} of {len(vis)} bytes")
     rows = np.flatnonzero(world & (ofs >= 0) & (ofs < len(vis)))
     if not len(rows):

@@ -104,7 +104,8 @@ class StageRow:
 
     def tick(self) -> None:
         if self.t0 is not None:
-            self.status.setText(f"{self.step or 'starting'} · {time.perf_counter() - self.t0:.1f} s")
+            seconds = time.perf_counter() - self.t0
+            self.status.setText(f"{self.step or 'starting'} · {seconds:.1f} s")
 
     def finish(self, seconds: float) -> None:
         self.t0 = None

@@ -20,8 +20,8 @@
 The flow runs in a pool of worker processes that share the portal rows through memory-mapped
 files. They are forked when this process runs a single thread (quick: the compiled kernels
 come along), else spawned (a fork copies no other thread, so forking from, say, a GUI's
-worker thread could inherit a lock some other thread holds); a stopped run leaves a state file beside
-the level (LEVEL.visstate) that the next run resumes from.
+worker thread could inherit a lock some other thread holds); a stopped run leaves a state file
+beside the level (LEVEL.visstate) that the next run resumes from.
 """
 
 from __future__ import annotations
