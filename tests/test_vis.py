@@ -419,7 +419,7 @@ def _box_brush(lo, hi, texture: str) -> str:
                 (1, 1): ((0, 0, 1), (1, 0, 0)), (1, -1): ((1, 0, 0), (0, 0, 1)),
                 (2, 1): ((1, 0, 0), (0, 1, 0)), (2, -1): ((0, 1, 0), (1, 0, 0))}
     lines = ["{"]
-    for (axis, sign), (u, v) in tangents.items():
+    for (_axis, sign), (u, v) in tangents.items():
         p2 = list(lo if sign < 0 else hi)
         p1 = [p2[k] + 64 * u[k] for k in range(3)]
         p3 = [p2[k] + 64 * v[k] for k in range(3)]
