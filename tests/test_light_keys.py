@@ -107,7 +107,10 @@ def test_sunlight_penumbra_softens_the_shadow_edge(tmp_path):
     _, vh, _ = floor_luxels(hard, 64.0)
     _, vs, _ = floor_luxels(soft, 64.0)
     top = vh.max()
-    between = lambda v: int(((v > 0.1 * top) & (v < 0.9 * top)).sum())
+
+    def between(v):
+        return int(((v > 0.1 * top) & (v < 0.9 * top)).sum())
+
     assert between(vs) > between(vh) + 4       # a wider band of part-shadow
     assert abs(vs.sum() - vh.sum()) < 0.2 * vh.sum()    # about the same light in all
     assert res.lights >= 64                    # the sun was split into many
