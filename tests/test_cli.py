@@ -75,16 +75,14 @@ def test_ericw_profile_command_lines(level):
     assert "light: wrote out.bsp, out.lit" in r.stderr
 
     # -bounce without its number is one bounce; ericw options brushwork lacks are named,
-    # skipped with their values, and the run goes on
-    r = run("light", "-sunsamples", "32", "-gate", "0.01", "-bounce", "out.bsp", cwd=root)
+    # skipped with their values, and the run goes on; -extra4 takes 16 samples a luxel
+    r = run("light", "-sunsamples", "32", "-gate", "0.01", "-extra4", "-lit", "-dist", "2",
+            "-bounce", "out.bsp", cwd=root)
     assert r.returncode == 0, r.stderr
     assert summary(r.stdout, "light", "bounces") == "1"
     assert "warning: light: -sunsamples 32: an ericw-tools option that brushwork light does " \
         "not implement; ignored" in r.stderr
     assert "-gate 0.01" in r.stderr
-
-    r = run("light", "-extra4", "-lit", "-dist", "2", "out.bsp", cwd=root)
-    assert r.returncode == 0, r.stderr
     assert int(summary(r.stdout, "light", "samples (-extra)")) == 16 * luxels
     bsp = read_bsp(root / "out.bsp")
     assert len(bsp.lighting) > 0 and (root / "out.lit").stat().st_size > 8

@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
                                progress=getattr(args, "progress", True),
                                color=getattr(args, "color", True),
                                stats=getattr(args, "stats", True),
-                               stage=command if command in NAMED else "")
+                               stage=command if command in (*NAMED, "view") else "")
     log_path = None
     if command in STAGES:
         log_path = _resolve_paths(command, args)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -211,6 +212,11 @@ def run(args: argparse.Namespace, reporter: Reporter) -> int:
                                             str(map_path.with_suffix(".bsp"))]))
 
     reporter.info(f"watching {map_path}: each save compiles it (Ctrl+C stops)")
+
+    def stop_on_term(signum, frame) -> None:
+        raise KeyboardInterrupt  # a kill ends the watch as Ctrl+C does: the viewer too
+
+    signal.signal(signal.SIGTERM, stop_on_term)
     try:
         watch(map_path, opts, reporter, on_compiled=compiled,
               stop=lambda: bool(viewer) and viewer[0].poll() is not None)
