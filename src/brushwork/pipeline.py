@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from brushwork.bsp.options import QbspOptions, add_options, options_from
+from brushwork.cluster import add_argument as add_cluster_argument
+from brushwork.cluster import parse_address
 from brushwork.progress import Reporter, Summary
 
 STAGES = ("bsp", "vis", "light")
@@ -35,6 +37,7 @@ class CompileOptions:
     radiosity: bool = False
     glow_mode: str = "points"
     soft: int | None = None
+    cluster: str | None = None      # a Dask scheduler address or local:N for vis and light
 
 
 @dataclass
@@ -56,6 +59,8 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
     from brushwork.vis.compile import vis_bsp
 
     opts = options or CompileOptions()
+    if opts.cluster is not None:
+        parse_address(opts.cluster)  # a bad address fails before any work
     reporter = reporter or Reporter()
     summaries: list[Summary] = []
     times: dict[str, float] = {}
@@ -78,20 +83,30 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
     bsp_result = compile_map(map_path, reporter=reporter, options=opts.bsp)
     finished("bsp", bsp_result, t)
     bsp_path = bsp_result.bsp_path
-    if not opts.novis:
-        t = stage("vis")
-        vis_result = vis_bsp(bsp_path, fast=opts.fast_vis, threads=opts.threads,
-                             level=opts.vis_level, ambient_off=opts.ambient_off,
-                             reporter=reporter)
-        finished("vis", vis_result, t)
-    if not opts.nolight:
-        t = stage("light")
-        light_result = light_bsp(bsp_path, bounce=opts.bounce, extra=opts.extra,
-                                 extra4=opts.extra4, lights_file=opts.lights_file,
-                                 threads=opts.threads, worldspawn=opts.worldspawn,
-                                 radiosity=opts.radiosity, glow_mode=opts.glow_mode,
-                                 soft=opts.soft, reporter=reporter)
-        finished("light", light_result, t)
+    # one cluster connection (or local cluster) for both stages
+    cluster = None
+    if opts.cluster is not None and not (opts.novis and opts.nolight):
+        from brushwork.cluster import Cluster
+
+        cluster = Cluster(opts.cluster)
+    try:
+        if not opts.novis:
+            t = stage("vis")
+            vis_result = vis_bsp(bsp_path, fast=opts.fast_vis, threads=opts.threads,
+                                 level=opts.vis_level, ambient_off=opts.ambient_off,
+                                 reporter=reporter, cluster=cluster)
+            finished("vis", vis_result, t)
+        if not opts.nolight:
+            t = stage("light")
+            light_result = light_bsp(bsp_path, bounce=opts.bounce, extra=opts.extra,
+                                     extra4=opts.extra4, lights_file=opts.lights_file,
+                                     threads=opts.threads, worldspawn=opts.worldspawn,
+                                     radiosity=opts.radiosity, glow_mode=opts.glow_mode,
+                                     soft=opts.soft, reporter=reporter, cluster=cluster)
+            finished("light", light_result, t)
+    finally:
+        if cluster is not None:
+            cluster.close()
     return CompileResult(bsp_path=bsp_path, leaked=bsp_result.leaked, summaries=summaries,
                          stage_times=times, results=results)
 
@@ -113,6 +128,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     light_options(g)
     parser.add_argument("-threads", "--threads", type=int, default=None, metavar="N",
                         help="cores for vis and light (default: all)")
+    add_cluster_argument(parser)
 
 
 def options_from_args(args: argparse.Namespace) -> CompileOptions:
@@ -124,7 +140,8 @@ def options_from_args(args: argparse.Namespace) -> CompileOptions:
                           nolight=args.nolight, bounce=args.bounce,
                           extra=args.extra, extra4=args.extra4, lights_file=args.lights,
                           threads=args.threads, worldspawn=worldspawn_from(args),
-                          radiosity=args.radiosity, glow_mode=args.glow, soft=args.soft)
+                          radiosity=args.radiosity, glow_mode=args.glow, soft=args.soft,
+                          cluster=args.cluster)
 
 
 def run(args: argparse.Namespace, reporter: Reporter) -> int:

@@ -37,6 +37,8 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from brushwork.cluster import add_argument as add_cluster_argument
+from brushwork.cluster import parse_address
 from brushwork.errors import BrushworkError
 from brushwork.formats.bspfile import Bsp, read_bsp, unparse_entities, write_bsp
 from brushwork.formats.contents import SOLID
@@ -44,6 +46,7 @@ from brushwork.formats.litfile import write_lit
 from brushwork.formats.radfile import GlowTexture, lights_for_level
 from brushwork.geometry.bsputil import load_palette, palette_colors, tree_arrays
 from brushwork.light import kernels as K
+from brushwork.light import tasks as T
 from brushwork.light.lights import (
     LevelLights,
     Light,
@@ -187,6 +190,7 @@ class _Lighter:
         self.reporter = reporter
         self.rays = 0
         self.rng = np.random.default_rng(1)
+        self.remote = None   # a light.tasks.RemoteLight when the passes run on a cluster
         if len(bsp.models):
             m0 = bsp.models[0]
             size = np.asarray(m0["maxs"], float) - np.asarray(m0["mins"], float)
@@ -239,13 +243,17 @@ class _Lighter:
                 csize, dims, cell_start, items, rmax)
         return _csr_lists(K.light_lists, args, ng)
 
-    def _chunks(self, step: str, work: np.ndarray):
-        """Yield shuffled chunks of group indices, with a progress bar over them."""
+    def _parts(self, work: np.ndarray, nchunks: int = CHUNKS) -> list[np.ndarray]:
         order = np.flatnonzero(work > 0)
         # heaviest first in shuffled chunks: both threads get a mix of big and small faces
         self.rng.shuffle(order)
-        nchunks = max(1, min(CHUNKS, len(order)))
-        parts = np.array_split(order, nchunks) if len(order) else []
+        nchunks = max(1, min(nchunks, len(order)))
+        return [np.ascontiguousarray(p, dtype=np.int64)
+                for p in np.array_split(order, nchunks)] if len(order) else []
+
+    def _chunks(self, step: str, work: np.ndarray):
+        """Yield shuffled chunks of group indices, with a progress bar over them."""
+        parts = self._parts(work)
         self.reporter.begin(step, total=len(parts))
         try:
             for part in parts:
@@ -254,25 +262,40 @@ class _Lighter:
         finally:
             self.reporter.end()
 
+    def run(self, step: str, kernel, work: np.ndarray, first: np.ndarray, count: np.ndarray,
+            args: list) -> None:
+        """A per-face kernel over the groups with work, in chunks, here or on the cluster;
+        `args` name each argument's role (light.tasks)."""
+        if self.remote is not None:
+            self.remote.run(self.reporter, step, kernel, self._parts(work, self.remote.chunks),
+                            first, count, args)
+            return
+        for part in self._chunks(step, work):
+            kernel(*T.local_args(part, first, count, args))
+
     def gather(self, step: str, L: np.ndarray, first: np.ndarray, count: np.ndarray,
                pos: np.ndarray, out: np.ndarray, mode: int, gate: float,
                occlusion: np.ndarray) -> None:
         start, lcount, idx = self.light_lists(L)
         rays = np.zeros(len(self.sm.faces), np.int64)
-        for part in self._chunks(step, lcount * count if len(L) else lcount):
-            K.gather(part, first, count, self.sm.faces, self.geo.normal, pos, start, lcount,
-                     idx, L, self.tree, self.head, self.shadow_heads, self.self_head, mode,
-                     gate, occlusion, out, rays)
+        self.run(step, K.gather, lcount * count if len(L) else lcount, first, count,
+                 [T.ORDER, T.FIRST, T.COUNT, T.group(self.sm.faces), T.same(self.geo.normal),
+                  T.sample(pos), T.group(start), T.group(lcount), T.same(idx), T.same(L),
+                  T.same(self.tree), T.same(self.head), T.same(self.shadow_heads),
+                  T.group(self.self_head), T.same(mode), T.same(gate), T.sample(occlusion),
+                  T.out_slots(out), T.rays(rays)])
         self.rays += int(rays.sum())
 
     def gather_sun(self, step: str, suns: np.ndarray, out: np.ndarray, occlusion: np.ndarray,
                    dirt_scale: float, dirt_gain: float) -> None:
         sm = self.sm
         rays = np.zeros(len(sm.faces), np.int64)
-        for part in self._chunks(step, sm.scount):
-            K.gather_sun(part, sm.sfirst, sm.scount, sm.faces, self.geo.normal, sm.spos, suns,
-                         self.skydist, self.tree, self.head, self.shadow_heads, self.self_head,
-                         occlusion, dirt_scale, dirt_gain, out, rays)
+        self.run(step, K.gather_sun, sm.scount, sm.sfirst, sm.scount,
+                 [T.ORDER, T.FIRST, T.COUNT, T.group(sm.faces), T.same(self.geo.normal),
+                  T.sample(sm.spos), T.same(suns), T.same(self.skydist), T.same(self.tree),
+                  T.same(self.head), T.same(self.shadow_heads), T.group(self.self_head),
+                  T.sample(occlusion), T.same(dirt_scale), T.same(dirt_gain),
+                  T.out_slots(out), T.rays(rays)])
         self.rays += int(rays.sum())
 
     def occlusion(self, vectors: np.ndarray, depth: float, nodirt: np.ndarray) -> np.ndarray:
@@ -280,10 +303,11 @@ class _Lighter:
         sm = self.sm
         out = np.zeros(len(sm.spos))
         work = np.where(nodirt, 0, sm.scount)
-        for part in self._chunks("ambient occlusion", work):
-            K.dirt_occlusion(part, sm.sfirst, sm.scount, sm.faces, self.geo.normal, sm.spos,
-                             vectors, depth, self.tree, self.head, self.shadow_heads,
-                             self.self_head, out)
+        self.run("ambient occlusion", K.dirt_occlusion, work, sm.sfirst, sm.scount,
+                 [T.ORDER, T.FIRST, T.COUNT, T.group(sm.faces), T.same(self.geo.normal),
+                  T.sample(sm.spos), T.same(vectors), T.same(depth), T.same(self.tree),
+                  T.same(self.head), T.same(self.shadow_heads), T.group(self.self_head),
+                  T.out_samples(out)])
         self.rays += int(work.sum()) * len(vectors)
         return out
 
@@ -397,7 +421,8 @@ def light_bsp(bsp_path: str | os.PathLike, *, bounce: int | None = None, extra: 
               lights_file: str | os.PathLike | None = None, threads: int | None = None,
               reporter: Reporter | None = None, extra4: bool = False,
               worldspawn: dict[str, str] | None = None, radiosity: bool = False,
-              glow_mode: str = "points", soft: int | None = None) -> LightResult:
+              glow_mode: str = "points", soft: int | None = None,
+              cluster=None) -> LightResult:
     """Light a compiled level in place: lighting lump, face styles and offsets, LEVEL.lit.
 
     `bounce` is the number of bounces (None: worldspawn `_bounce`, else none, as the
@@ -407,8 +432,12 @@ def light_bsp(bsp_path: str | os.PathLike, *, bounce: int | None = None, extra: 
     None or 0: none); `worldspawn` keys override the level's for this run (ericw's
     `-dist 2`); `lights_file` names the glowing textures (else lights.rad
     beside the level, then LEVEL.rad), which `glow_mode` "points" lights as the reference's
-    surface lights and "area" as area emitters; `threads` caps the cores used.
+    surface lights and "area" as area emitters; `threads` caps the cores used; `cluster`
+    (a Dask scheduler address, `local:N` or an open `brushwork.cluster.Cluster`) runs the
+    passes there instead.
     """
+    if isinstance(cluster, str):
+        parse_address(cluster)  # a bad address fails before any work
     reporter = reporter or Reporter()
     bsp_path = Path(bsp_path)
     t_start = time.perf_counter()
@@ -430,11 +459,18 @@ def light_bsp(bsp_path: str | os.PathLike, *, bounce: int | None = None, extra: 
     before = numba.get_num_threads()
     if threads is not None:
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    opened = False
     try:
+        if cluster is not None:
+            from brushwork.cluster import open_cluster
+
+            cluster, opened = open_cluster(cluster)
         return _light(bsp, bsp_path, glow, bounce, os_, radiosity, glow_mode, soft, reporter,
-                      t_start, worldspawn or {})
+                      t_start, worldspawn or {}, cluster)
     finally:
         numba.set_num_threads(before)
+        if opened:
+            cluster.close()
 
 
 def _style_slots(lv: LevelLights, extra: list[Light]) -> tuple[list[int], dict[int, int]]:
@@ -448,7 +484,8 @@ def _style_slots(lv: LevelLights, extra: list[Light]) -> tuple[list[int], dict[i
 
 def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int | None,
            oversample: int, radiosity: bool, glow_mode: str, soft: int | None,
-           reporter: Reporter, t_start: float, worldspawn: dict[str, str]) -> LightResult:
+           reporter: Reporter, t_start: float, worldspawn: dict[str, str],
+           cluster=None) -> LightResult:
     ents = bsp.entity_list()
     world_keys = dict(ents[0]) if ents else {}
     if ents and worldspawn:
@@ -489,6 +526,8 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     self_head = np.where(mk.shadowself[fmodel] & ~mk.shadow[fmodel],
                          bsp.models["headnode"][fmodel, 0], -1).astype(np.int64)
     lt = _Lighter(bsp, tree, geo, sm, vis, shadow_heads, self_head, reporter)
+    if cluster is not None:
+        lt.remote = T.RemoteLight(cluster)
     reporter.end()
     times["setup"] = time.perf_counter() - t0
 
@@ -653,6 +692,9 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     if bounce:
         summary.add("bounce emitters", nbounce_patches)
     summary.add("rays", f"{lt.rays:,}")
+    if lt.remote is not None:
+        summary.add("cluster workers", len(cluster.took_part))
+        summary.add("cluster tasks", lt.remote.tasks)
     for name, secs in times.items():
         summary.add(f"time {name}", f"{secs:.2f} s")
     summary.add("lighting lump", f"{len(lighting):,} bytes")
@@ -845,13 +887,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_options(parser)
     parser.add_argument("-threads", "--threads", type=int, default=None, metavar="N",
                         help="cores to use (default: all)")
+    add_cluster_argument(parser)
 
 
 def run(args: argparse.Namespace, reporter: Reporter) -> int:
     result = light_bsp(args.bsp, bounce=args.bounce, extra=args.extra, extra4=args.extra4,
                        lights_file=args.lights, threads=args.threads, reporter=reporter,
                        worldspawn=worldspawn_from(args), radiosity=args.radiosity,
-                       glow_mode=args.glow, soft=args.soft)
+                       glow_mode=args.glow, soft=args.soft, cluster=args.cluster)
     show = getattr(reporter, "summary", None)
     if callable(show):
         show(result.summary)

@@ -40,6 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from brushwork.cluster import add_argument as add_cluster_argument
+from brushwork.cluster import parse_address
 from brushwork.errors import BrushworkError
 from brushwork.formats.bspfile import Bsp, atomic_write, read_bsp, write_bsp
 from brushwork.formats.prtfile import PortalFile, read_prt
@@ -61,6 +63,11 @@ DEEP_CLIP_PORTALS = 10_000
 # row: about a second's work. Only lattices of tiny leaves (detail brushes compiled as
 # structure) come near it.
 STEP_BUDGET = 1_000_000
+# The full vis runs in waves over its order: a portal's chains are bounded by the finished
+# rows of earlier waves only, never by rows that happen to be done at the time, so every
+# thread or worker count (and a resumed run) gives the same rows.
+WAVES = 16
+WAVE_MIN = 64
 
 
 # ---------------------------------------------------------------------------------------
@@ -162,11 +169,12 @@ class _Flow:
     """A process's view of the graph and the shared rows, plus its flow workspace."""
 
     def __init__(self, g: PortalGraph, mightsee: np.ndarray, visbits: np.ndarray,
-                 status: np.ndarray, level: int) -> None:
+                 status: np.ndarray, final: np.ndarray, level: int) -> None:
         self.g = g
         self.mightsee = mightsee
         self.visbits = visbits
         self.status = status
+        self.final = final      # rows of earlier waves: what a chain may be bounded by
         self.level = level
         self.onstack = np.zeros(g.num_nodes + 1, np.uint8)
         self.vis = np.zeros(g.nwords, np.uint64)
@@ -184,7 +192,7 @@ class _Flow:
         """Fill portal p's row (and mark it done); returns its leaf count, or -1 when it
         exceeded the step budget and got its might-see row instead."""
         g = self.g
-        done = self.status.copy()  # rows marked done before this copy are complete
+        done = self.final  # only changes between waves, when no flow runs
         level = self.level
         while True:
             count = K.portal_flow(p, g.normals, g.dists, g.origins, g.radii, g.pleaf, g.wpts,
@@ -212,8 +220,8 @@ _WORKER: _Flow | None = None
 
 def _worker_init(g: PortalGraph, folder: str, shape: tuple[int, int], level: int) -> None:
     global _WORKER
-    mightsee, visbits, status = _open_shared(folder, shape, "r+")
-    _WORKER = _Flow(g, mightsee, visbits, status, level)
+    mightsee, visbits, status, final = _open_shared(folder, shape, "r+")
+    _WORKER = _Flow(g, mightsee, visbits, status, final, level)
 
 
 def _worker_base(todo: np.ndarray) -> int:
@@ -236,7 +244,8 @@ def _open_shared(folder: str, shape: tuple[int, int], mode: str):
     mightsee = np.memmap(os.path.join(folder, "mightsee"), np.uint64, mode, shape=rows)
     visbits = np.memmap(os.path.join(folder, "visbits"), np.uint64, mode, shape=rows)
     status = np.memmap(os.path.join(folder, "status"), np.uint8, mode, shape=(max(P, 1),))
-    return mightsee, visbits, status
+    final = np.memmap(os.path.join(folder, "final"), np.uint8, mode, shape=(max(P, 1),))
+    return mightsee, visbits, status, final
 
 
 def _start_method() -> str:
@@ -254,7 +263,7 @@ def warm_up() -> None:
     g = build_graph(prt)
     P = g.num_portals
     rows = (np.zeros((P, g.nwords), np.uint64), np.zeros((P, g.nwords), np.uint64),
-            np.zeros(P, np.uint8))
+            np.zeros(P, np.uint8), np.zeros(P, np.uint8))
     f = _Flow(g, *rows, DEFAULT_LEVEL)
     f.base(np.arange(P, dtype=np.int64))
     for p in range(P):
@@ -370,6 +379,12 @@ class VisResult:
     summary: Summary = field(default_factory=lambda: Summary("vis"))
 
 
+def waves(count: int) -> np.ndarray:
+    """Bounds of the waves over `count` portals in flow order (a function of the count only)."""
+    n = max(1, min(WAVES, count // WAVE_MIN))
+    return np.linspace(0, count, n + 1).round().astype(np.int64)
+
+
 def _chunks(order: np.ndarray, size: int) -> list[np.ndarray]:
     return [order[i:i + size] for i in range(0, len(order), size)]
 
@@ -382,11 +397,17 @@ def _average(rows: np.ndarray, num_leafs: int) -> float:
 
 def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | None = None,
             reporter: Reporter | None = None, resume: bool = True,
-            level: int | None = None, ambient_off: frozenset[str] = frozenset()) -> VisResult:
+            level: int | None = None, ambient_off: frozenset[str] = frozenset(),
+            cluster=None) -> VisResult:
     """Compute the PVS of a compiled level from its portal file and write it into the BSP,
     with the leaves' ambient sound levels (the kinds in `ambient_off` left silent; a
-    worldspawn `_noambient 1` silences all)."""
+    worldspawn `_noambient 1` silences all).
+
+    `cluster`: a Dask scheduler address, `local:N` or an open `brushwork.cluster.Cluster`
+    to run the chunks on instead of the local pool."""
     t0 = time.perf_counter()
+    if isinstance(cluster, str):
+        parse_address(cluster)  # a bad address fails before any work
     reporter = reporter or Reporter()
     bsp_path = Path(bsp_path)
     prt_path = bsp_path.with_suffix(".prt")
@@ -414,7 +435,7 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
 
     P, W = g.num_portals, g.nwords
     threads = max(1, threads if threads is not None else (os.cpu_count() or 1))
-    use_pool = threads > 1 and P >= POOL_MIN_PORTALS
+    use_pool = threads > 1 and P >= POOL_MIN_PORTALS and cluster is None
     if level is None:
         level = 3 if P > DEEP_CLIP_PORTALS else DEFAULT_LEVEL
     key = _state_key(prt_bytes, fast, level, visleafs)
@@ -429,18 +450,27 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     pool = None
     resumed = 0
     over_budget = 0
+    remote = None
+    opened = False
     try:
+        if cluster is not None:
+            from brushwork.cluster import open_cluster
+            from brushwork.vis.tasks import RemoteFlow
+
+            cluster, opened = open_cluster(cluster)
+            remote = RemoteFlow(cluster, g, level)
         if folder is not None:
             for name, size in (("mightsee", max(P, 1) * W * 8), ("visbits", max(P, 1) * W * 8),
-                               ("status", max(P, 1))):
+                               ("status", max(P, 1)), ("final", max(P, 1))):
                 with open(os.path.join(folder, name), "wb") as fh:
                     fh.truncate(size)
-            mightsee, visbits, status = _open_shared(folder, (P, W), "r+")
+            mightsee, visbits, status, final = _open_shared(folder, (P, W), "r+")
         else:
             mightsee = np.zeros((P, W), np.uint64)
             visbits = np.zeros((P, W), np.uint64)
             status = np.zeros(P, np.uint8)
-        local = _Flow(g, mightsee, visbits, status, level)
+            final = np.zeros(P, np.uint8)
+        local = _Flow(g, mightsee, visbits, status, final, level)
         if use_pool:
             warm_up()
             ctx = multiprocessing.get_context(_start_method())
@@ -453,7 +483,10 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
             reporter.begin("might see", P)
             order = np.arange(P, dtype=np.int64)
             size = max(1, min(256, P // (threads * 8) if use_pool else 64))
-            if pool is not None:
+            if remote is not None:
+                for n in remote.base(order, mightsee):
+                    reporter.advance(n)
+            elif pool is not None:
                 for n in pool.imap_unordered(_worker_base, _chunks(order, size)):
                     reporter.advance(n)
             else:
@@ -463,6 +496,8 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
             reporter.end()
         mightsee_np = np.array(mightsee)
         fast_rows = leaf_rows(g, mightsee_np)
+        if remote is not None and not fast:
+            remote.set_mightsee(mightsee_np)
 
         # full vis --------------------------------------------------------------------
         full_rows = None
@@ -474,28 +509,32 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
                 visbits[done] = saved[2]
                 status[done] = 1
                 resumed = len(done)
-                order = order[status[order] == 0]
             reporter.begin("full vis", P)
             if resumed:
                 reporter.advance(resumed)
             last_save = time.perf_counter()
             over_budget = 0
+            bounds = waves(len(order))
+            size = max(1, min(8, len(order) // (threads * 64)))  # even tail
             try:
-                if pool is not None and len(order):
-                    size = max(1, min(8, len(order) // (threads * 64)))  # even tail
-                    for n, over in pool.imap(_worker_flow, _chunks(order, size)):
+                for w in range(len(bounds) - 1):
+                    final[order[:bounds[w]]] = 1
+                    wave = order[bounds[w]:bounds[w + 1]]
+                    todo = wave[status[wave] == 0]
+                    if remote is not None:
+                        results = remote.flow(todo, visbits, status)
+                    elif pool is not None:
+                        results = pool.imap(_worker_flow, _chunks(todo, size))
+                    else:
+                        results = ((1, local.flow(int(p)) < 0) for p in todo)
+                    for n, over in results if len(todo) else ():
                         over_budget += over
                         reporter.advance(n)
                         if time.perf_counter() - last_save > SAVE_EVERY:
                             _save_state(spath, key, mightsee, visbits, status)
                             last_save = time.perf_counter()
-                else:
-                    for p in order:
-                        over_budget += local.flow(int(p)) < 0
-                        reporter.advance(1)
-                        if time.perf_counter() - last_save > SAVE_EVERY:
-                            _save_state(spath, key, mightsee, visbits, status)
-                            last_save = time.perf_counter()
+                    if remote is not None:
+                        remote.wave_done(wave, visbits[wave])
             except BaseException:
                 if pool is not None:
                     pool.terminate()
@@ -515,6 +554,11 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
         if pool is not None:
             pool.close()
             pool.join()
+        if remote is not None:
+            remote.close()
+            workers = len(cluster.took_part)
+            if opened:
+                cluster.close()
         if folder is not None:
             del local
             mightsee = visbits = status = None
@@ -561,7 +605,11 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     summary.add("leaves with water / sky sound",
                 f"{int((leaves['ambient'][:, 0] > 0).sum())} / "
                 f"{int((leaves['ambient'][:, 1] > 0).sum())}")
-    summary.add("threads", threads if use_pool else 1)
+    if remote is not None:
+        summary.add("cluster workers", workers)
+        summary.add("cluster tasks", remote.tasks)
+    else:
+        summary.add("threads", threads if use_pool else 1)
     summary.add("time", f"{seconds:.2f} s")
     return VisResult(bsp_path=bsp_path, leafs=visleafs, portals=len(prt.portals), fast=fast,
                      average_fast=avg_fast, average_full=avg_full, compressed_bytes=len(lump),
@@ -613,6 +661,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_options(parser)
     parser.add_argument("-threads", "--threads", type=int, default=None, metavar="N",
                         help="worker processes (default: every core)")
+    add_cluster_argument(parser)
 
 
 def run(args: argparse.Namespace, reporter: Reporter) -> int:
@@ -620,7 +669,7 @@ def run(args: argparse.Namespace, reporter: Reporter) -> int:
         raise BrushworkError("--threads must be at least 1")
     result = vis_bsp(args.bsp, fast=args.fast, threads=args.threads, reporter=reporter,
                      resume=not args.no_resume, level=args.level,
-                     ambient_off=ambient_off_from(args))
+                     ambient_off=ambient_off_from(args), cluster=args.cluster)
     show = getattr(reporter, "summary", None)
     if callable(show):
         show(result.summary)

@@ -1,0 +1,185 @@
+"""Running vis's and light's chunks of work on a Dask cluster instead of the local pool.
+
+`--cluster ADDRESS` names a running Dask scheduler (`tcp://host:8786`) or asks for a local
+cluster of N worker processes (`local:N`). The stages stay in charge of what the chunks are
+and of putting the results together: this module only ships the level's data to every
+worker once (`share`), runs a list of tasks that refer to it (`map`), hands each result back
+as it arrives (for the progress bar) and counts the workers that did something.
+
+A task is a plain function of its arguments, so a task whose worker dies is simply run
+again on another one: the result does not depend on where or how often it ran.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+import threading
+import uuid
+from collections.abc import Callable, Iterator
+from typing import Any, Self
+
+from brushwork.errors import BrushworkError
+
+# Worker-side objects built from shared data, kept between the tasks of one run.
+_CACHE: dict[str, Any] = {}
+_CACHE_LOCK = threading.Lock()
+
+
+def add_argument(parser) -> None:
+    """The `--cluster ADDRESS` option of vis, light and compile."""
+    parser.add_argument("--cluster", default=None, metavar="ADDRESS",
+                        help="run on a Dask cluster: a scheduler (tcp://HOST:8786) or "
+                        "local:N for N local worker processes (needs brushwork[cluster])")
+
+
+def parse_address(address: str) -> tuple[str, int | str]:
+    """('local', N) or ('remote', 'tcp://host:port'); anything else is a usage error."""
+    text = address.strip()
+    if text.startswith("local:"):
+        count = text[len("local:"):]
+        if not count.isdigit() or int(count) < 1:
+            raise BrushworkError(f"--cluster {address}: local:N needs a worker count of "
+                                 "at least 1")
+        return "local", int(count)
+    if "://" in text and text.split("://", 1)[1]:
+        return "remote", text
+    raise BrushworkError(f"--cluster {address}: expected a scheduler address "
+                         "(tcp://HOST:PORT) or local:N")
+
+
+class Cluster:
+    """A connection to a Dask scheduler (started here for `local:N`)."""
+
+    def __init__(self, address: str, timeout: float = 20.0) -> None:
+        kind, where = parse_address(address)
+        try:
+            import distributed
+        except ImportError as exc:
+            raise BrushworkError("--cluster needs Dask: pip install 'brushwork[cluster]'") \
+                from exc
+        self.address = address
+        self._local = None
+        try:
+            if kind == "local":
+                # one thread a worker (the kernels hold the interpreter lock) and one numba
+                # thread, so N workers use N cores
+                self._local = distributed.LocalCluster(
+                    n_workers=int(where), threads_per_worker=1, processes=True,
+                    dashboard_address=None, silence_logs=50,
+                    env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
+                self.client = distributed.Client(self._local, timeout=timeout)
+            else:
+                self.client = distributed.Client(str(where), timeout=timeout)
+        except (OSError, TimeoutError) as exc:
+            self.close()
+            raise BrushworkError(f"--cluster {address}: cannot reach the scheduler: "
+                                 f"{exc}") from exc
+        if self.workers == 0:
+            try:
+                self.client.wait_for_workers(1, timeout=timeout)
+            except (OSError, TimeoutError) as exc:
+                self.close()
+                raise BrushworkError(f"--cluster {address}: the scheduler has no "
+                                     "workers") from exc
+        self.took_part: set[str] = set()
+
+    @property
+    def workers(self) -> int:
+        return len(self.client.scheduler_info(n_workers=-1).get("workers", {}))
+
+    def token(self) -> str:
+        """A fresh name for worker-side state of one run."""
+        return uuid.uuid4().hex
+
+    def share(self, value: Any):
+        """Send `value` to every worker once; tasks take the returned handle in its place."""
+        return self.client.scatter(value, broadcast=True, hash=False)
+
+    def map(self, fn: Callable, tasks: list[tuple], shared: tuple = ()) -> Iterator[Any]:
+        """Run `fn(*shared, *task)` for every task; yield results as they complete.
+
+        A worker that dies has its tasks run again elsewhere (Dask reschedules them); a task
+        that fails for any other reason stops the run with its error."""
+        import distributed
+
+        if not tasks:
+            return
+        columns = [[value] * len(tasks) for value in (fn, *shared)]
+        columns += [list(c) for c in zip(*tasks)]
+        run = uuid.uuid4().hex
+        futures = self.client.map(_run_task, *columns, pure=False,
+                                  key=[f"brushwork-{fn.__name__}-{run}-{i}"
+                                       for i in range(len(tasks))])
+        try:
+            for future in distributed.as_completed(futures):
+                try:
+                    worker, result = future.result()
+                except distributed.client.FutureCancelledError as exc:
+                    raise BrushworkError(f"--cluster {self.address}: the cluster cancelled "
+                                         "a task") from exc
+                except Exception as exc:
+                    if type(exc).__name__ == "KilledWorker":
+                        raise BrushworkError(f"--cluster {self.address}: a task killed "
+                                             "every worker it ran on") from exc
+                    raise
+                self.took_part.add(worker)
+                yield result
+        finally:
+            left = [f for f in futures if not f.done()]
+            if left:
+                self.client.cancel(left)
+
+    def forget(self, token: str) -> None:
+        """Drop a run's worker-side state."""
+        with contextlib.suppress(OSError, TimeoutError):
+            self.client.run(_forget, token)
+
+    def close(self) -> None:
+        client = getattr(self, "client", None)
+        if client is not None:
+            client.close()
+        if self._local is not None:
+            self._local.close()
+            self._local = None
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _run_task(fn: Callable, *args) -> tuple[str, Any]:
+    """Worker side: run one task and say where it ran."""
+    try:
+        from distributed import get_worker
+        where = get_worker().address
+    except (ImportError, ValueError):
+        where = f"pid {os.getpid()}"
+    return where, fn(*args)
+
+
+def cached(token: str, build: Callable[[], Any]) -> Any:
+    """Worker side: the object of run `token`, built on first use. Older runs are dropped."""
+    with _CACHE_LOCK:
+        obj = _CACHE.get(token)
+        if obj is None:
+            for old in list(itertools.islice(_CACHE, max(0, len(_CACHE) - 1))):
+                del _CACHE[old]
+            obj = build()
+            _CACHE[token] = obj
+        return obj
+
+
+def _forget(token: str) -> None:
+    with _CACHE_LOCK:
+        _CACHE.pop(token, None)
+
+
+def open_cluster(cluster: str | Cluster | None) -> tuple[Cluster | None, bool]:
+    """(the cluster, whether the caller opened it and so must close it)."""
+    if cluster is None or isinstance(cluster, Cluster):
+        return cluster, False
+    return Cluster(cluster), True

@@ -1,0 +1,142 @@
+"""vis and light on a Dask cluster of two local worker processes: the same bytes as the
+local run, a worker killed mid-vis, a stopped cluster run resumed, bad addresses."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+
+import pytest
+
+from brushwork.cluster import Cluster, parse_address
+from brushwork.errors import BrushworkError, Cancelled
+from brushwork.light.compile import light_bsp
+from brushwork.progress import Reporter
+from brushwork.vis import compile as vis
+
+distributed = pytest.importorskip("distributed", reason="the cluster extra is not installed")
+
+LEVEL = "d3_house"
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with Cluster("local:2") as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def level(compiled_corpus, tmp_path_factory):
+    """The compiled level and its local vis and light, for every test to compare with."""
+    result = compiled_corpus(LEVEL)
+    folder = tmp_path_factory.mktemp("cluster")
+    bsp = folder / "level.bsp"
+    shutil.copy(result.bsp_path, bsp)
+    shutil.copy(result.bsp_path.with_suffix(".prt"), bsp.with_suffix(".prt"))
+    unvised = bsp.read_bytes()
+    vis.vis_bsp(bsp, threads=2, resume=False)
+    vised = bsp.read_bytes()
+    light_bsp(bsp)
+    return {"folder": folder, "unvised": unvised, "vised": vised, "lit_bsp": bsp.read_bytes(),
+            "lit": bsp.with_suffix(".lit").read_bytes(), "prt": bsp.with_suffix(".prt")}
+
+
+def _fresh(level, tmp_path, data_key="unvised"):
+    path = tmp_path / "level.bsp"
+    path.write_bytes(level[data_key])
+    shutil.copy(level["prt"], path.with_suffix(".prt"))
+    return path
+
+
+def _wait_for_two(cluster):
+    cluster.client.wait_for_workers(2, timeout=60)
+
+
+def test_vis_on_the_cluster_gives_the_local_bytes(cluster, level, tmp_path):
+    _wait_for_two(cluster)
+    path = _fresh(level, tmp_path)
+    result = vis.vis_bsp(path, cluster=cluster, resume=False)
+    assert path.read_bytes() == level["vised"]
+    rows = dict(result.summary.rows)
+    assert rows["cluster workers"] == "2"
+    assert int(rows["cluster tasks"]) > 0
+
+
+def test_light_on_the_cluster_gives_the_local_bytes(cluster, level, tmp_path):
+    _wait_for_two(cluster)
+    path = _fresh(level, tmp_path, "vised")
+    result = light_bsp(path, cluster=cluster)
+    assert path.read_bytes() == level["lit_bsp"]
+    assert path.with_suffix(".lit").read_bytes() == level["lit"]
+    assert dict(result.summary.rows)["cluster workers"] == "2"
+
+
+class _KillOneWorker(Reporter):
+    """Kills a worker process as the first full-vis task comes back."""
+
+    def __init__(self, pids: list[int]) -> None:
+        super().__init__()
+        self.pids = pids
+        self.killed = False
+
+    def advance(self, n: int = 1) -> None:
+        if self._step == "full vis" and not self.killed:
+            os.kill(self.pids[0], signal.SIGKILL)
+            self.killed = True
+        super().advance(n)
+
+
+def test_a_worker_killed_mid_vis_changes_nothing(cluster, level, tmp_path):
+    _wait_for_two(cluster)
+    pids = list(cluster.client.run(os.getpid).values())
+    reporter = _KillOneWorker(pids)
+    path = _fresh(level, tmp_path)
+    vis.vis_bsp(path, cluster=cluster, resume=False, reporter=reporter)
+    assert reporter.killed
+    assert path.read_bytes() == level["vised"]
+    # the killed worker is gone from the cluster (its nanny starts a new one)
+    assert pids[0] not in cluster.client.run(os.getpid).values()
+
+
+class _StopAfter(Reporter):
+    def __init__(self, n: int) -> None:
+        super().__init__()
+        self.n = n
+
+    def advance(self, n: int = 1) -> None:
+        if self._step == "full vis":
+            self.n -= n
+            if self.n < 0:
+                self.cancel_requested = True
+        super().advance(n)
+
+
+def test_a_stopped_cluster_run_resumes_where_it_stopped(cluster, level, tmp_path):
+    _wait_for_two(cluster)
+    path = _fresh(level, tmp_path)
+    with pytest.raises(Cancelled):
+        vis.vis_bsp(path, cluster=cluster, resume=False, reporter=_StopAfter(60))
+    assert vis.state_path(path).exists()
+    result = vis.vis_bsp(path, cluster=cluster)
+    assert result.resumed_portals >= 60
+    assert not vis.state_path(path).exists()
+    assert path.read_bytes() == level["vised"]
+
+
+def test_addresses():
+    assert parse_address("local:3") == ("local", 3)
+    assert parse_address("tcp://render1:8786") == ("remote", "tcp://render1:8786")
+    for bad in ("local:0", "local:x", "render1:8786", "tcp://"):
+        with pytest.raises(BrushworkError, match="--cluster"):
+            parse_address(bad)
+
+
+def test_bad_address_on_the_command_line(level, tmp_path, capsys):
+    from brushwork.cli import main
+
+    path = _fresh(level, tmp_path)
+    assert main(["vis", str(path), "--cluster", "render1:8786"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "error" in err[0] and "tcp://HOST:PORT" in err[0]
+    assert path.read_bytes() == level["unvised"]
