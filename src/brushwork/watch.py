@@ -3,9 +3,10 @@ when it has been left alone for a while; an open viewer shows each result where 
 stands.
 
 Each save gets a quick compile, what the viewer needs to show the change: bsp without the
-clip hulls, fast vis, light without bounces. When no save has come for `--quiet-time`
-seconds the level is compiled as `brushwork compile` would (clip hulls, full vis, the
-bounces), which is what the engine needs; a save during it stops it and starts over.
+clip hulls and with one tree build, fast vis, light without bounces. When no save has come
+for `--quiet-time` seconds the level is compiled as `brushwork compile` would (clip hulls,
+full vis, the bounces), which is what the engine needs; a save during it stops it and starts
+over.
 
 Every compile happens in a folder of its own beside the map; its files replace the level's
 only when all of them are done, the .bsp last, so a viewer (or an engine) never reads a
@@ -30,7 +31,7 @@ from brushwork.bsp.options import QbspOptions, add_options, options_from
 from brushwork.errors import BrushworkError, Cancelled
 from brushwork.progress import Reporter
 
-POLL = 0.05  # seconds between looks at the map
+POLL = 0.03  # seconds between looks at the map
 
 
 @dataclass
@@ -98,7 +99,8 @@ def compile_once(map_path: Path, opts: WatchOptions, reporter: Reporter, *, full
     for rad in (map_path.parent / "lights.rad", map_path.with_suffix(".rad")):
         if rad.is_file():  # light finds them beside the level, as it would beside the map
             shutil.copyfile(rad, folder / rad.name)
-    bsp_opts = replace(opts.bsp, output=bsp_path, noclip=opts.bsp.noclip or not full)
+    bsp_opts = replace(opts.bsp, output=bsp_path, noclip=opts.bsp.noclip or not full,
+                       onepass=opts.bsp.onepass or not full)
     _named(reporter, "bsp")
     result = compile_map(map_path, reporter=reporter, options=bsp_opts)
     if not result.leaked:
@@ -163,7 +165,8 @@ def _run(map_path, opts, reporter, saved_at, full, on_compiled) -> str:
         reporter.info(f"{kind} failed; waiting for the next save")
         return "failed"
     seconds = time.perf_counter() - t0
-    what = "clip hulls, full vis, bounces" if full else "fast vis, no clip hulls, no bounces"
+    what = "clip hulls, full vis, bounces" if full else \
+        "one tree build, no clip hulls, fast vis, no bounces"
     leak = ": the level leaks" if leaked else ""
     reporter.info(f"{kind} ({what}) {seconds:.2f} s{leak}; waiting for a save")
     if on_compiled is not None:

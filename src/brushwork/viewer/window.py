@@ -185,7 +185,7 @@ class ViewerWindow:
                                   on_activate=self.on_change)
         pyglet.clock.schedule_interval(self.update, 1 / 120)
         if watch:
-            pyglet.clock.schedule_interval(self.poll, 0.05)
+            pyglet.clock.schedule_interval(self.poll, 0.02)
 
     # events --------------------------------------------------------------------------------
     def on_draw(self) -> None:
