@@ -150,6 +150,11 @@ def main(argv: list[str] | None = None) -> int:
         reporter.warning(message)
     failed = True
     try:
+        source = getattr(args, "map", None) or getattr(args, "bsp", None)
+        if command in ("bsp", "vis", "light") and source is not None and Path(source).is_file():
+            from brushwork.kernelcache import ensure_compiled
+
+            ensure_compiled([command], reporter, getattr(args, "threads", None))
         code = int(module.run(args, reporter) or 0)
         failed = False
         return code

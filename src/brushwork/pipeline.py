@@ -55,6 +55,7 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
     """Run the stages in order. `on_stage(name)` is called as each stage starts and
     `on_stage_done(name, summary)` as it ends, so a window can show each table at once."""
     from brushwork.bsp.compile import compile_map
+    from brushwork.kernelcache import ensure_compiled
     from brushwork.light.compile import light_bsp
     from brushwork.vis.compile import vis_bsp
 
@@ -62,6 +63,9 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
     if opts.cluster is not None:
         parse_address(opts.cluster)  # a bad address fails before any work
     reporter = reporter or Reporter()
+    if Path(map_path).is_file():  # a missing file is reported at once, not after compiling
+        ensure_compiled([s for s, skip in zip(STAGES, (False, opts.novis, opts.nolight))
+                         if not skip], reporter, opts.threads)
     summaries: list[Summary] = []
     times: dict[str, float] = {}
     results: dict[str, object] = {}

@@ -215,12 +215,14 @@ def merge_into(P: np.ndarray, I: np.ndarray, s1: int, n1: int, s2: int, n2: int,
         src = s1 + (fi + 1 + k) % n1
         if (k == 0 and cb == 0) or (k == n1 - 1 and ca == 0):
             continue
-        P[out + m] = P[src]
+        for c in range(3):
+            P[out + m, c] = P[src, c]
         I[out + m] = I[src]
         m += 1
     for k in range(n2 - 2):
         src = s2 + (fj + 2 + k) % n2
-        P[out + m] = P[src]
+        for c in range(3):
+            P[out + m, c] = P[src, c]
         I[out + m] = I[src]
         m += 1
     if m < 3:
@@ -308,7 +310,9 @@ def subdivide_winding(w: np.ndarray, vecs: np.ndarray, max_luxels: int, tol: flo
     c = 0
     for i in range(len(pieces)):
         p = pieces[i]
-        out[c:c + p.shape[0]] = p
+        for k in range(p.shape[0]):
+            for j in range(3):
+                out[c + k, j] = p[k, j]
         counts[i] = p.shape[0]
         c += p.shape[0]
     return out, counts
@@ -364,6 +368,22 @@ def _collect_on_edge(verts, a: int, b: int, slot: int, start, count, order,
 
 
 @njit(cache=True, nogil=True)
+def _sort_by_key(key: np.ndarray, val: np.ndarray, n: int) -> None:
+    """Sort key[:n] ascending, val[:n] along, equal keys keeping their order (an insertion
+    sort: a few points per edge; numba's own sort would cost more to compile than to run)."""
+    for i in range(1, n):
+        k = key[i]
+        v = val[i]
+        j = i
+        while j > 0 and k < key[j - 1]:
+            key[j] = key[j - 1]
+            val[j] = val[j - 1]
+            j -= 1
+        key[j] = k
+        val[j] = v
+
+
+@njit(cache=True, nogil=True)
 def mend_tjunctions(verts: np.ndarray, vgroup: np.ndarray, ids: np.ndarray,
                     fstart: np.ndarray, flen: np.ndarray, fgroup: np.ndarray,
                     cell: float, line_eps: float, end_eps: float):
@@ -402,9 +422,7 @@ def mend_tjunctions(verts: np.ndarray, vgroup: np.ndarray, ids: np.ndarray,
             a = loop[e]
             b = loop[(e + 1) % n]
             if no + 1 >= out.shape[0]:
-                bigger = np.empty(out.shape[0] * 2, dtype=np.int64)
-                bigger[:no] = out[:no]
-                out = bigger
+                out = _grow_int(out, out.shape[0] * 2)
             out[no] = a
             no += 1
             if n < 2 or a == b:
@@ -467,13 +485,11 @@ def mend_tjunctions(verts: np.ndarray, vgroup: np.ndarray, ids: np.ndarray,
                                                           cand_v, cand_t, nc)
             if nc == 0:
                 continue
-            idx = np.argsort(cand_t[:nc])
+            _sort_by_key(cand_t, cand_v, nc)
             if no + nc + 1 >= out.shape[0]:
-                bigger = np.empty(out.shape[0] * 2 + nc, dtype=np.int64)
-                bigger[:no] = out[:no]
-                out = bigger
+                out = _grow_int(out, out.shape[0] * 2 + nc)
             for k in range(nc):
-                out[no] = cand_v[idx[k]]
+                out[no] = cand_v[k]
                 no += 1
             inserted += nc
         olen[f] = no - ostart[f]
@@ -533,10 +549,16 @@ def pair_edges(use_a: np.ndarray, use_b: np.ndarray, order: np.ndarray, same: np
             tb += 1
         surf_tmp[u] = ne + 1
         ne += 1
-    rank_order = np.argsort(maker[:ne])
+    # makers are distinct uses: rank the edges by their maker with one pass over the uses
+    made = np.full(n, -1, dtype=np.int64)
+    for e in range(ne):
+        made[maker[e]] = e
     rank = np.empty(ne, dtype=np.int64)
-    for r in range(ne):
-        rank[rank_order[r]] = r + 1
+    r = 0
+    for u in range(n):
+        if made[u] >= 0:
+            r += 1
+            rank[made[u]] = r
     edges = np.zeros((ne + 1, 2), dtype=np.int64)
     for e in range(ne):
         u = maker[e]
@@ -578,7 +600,9 @@ def _grow_pts(arr: np.ndarray, need: int) -> np.ndarray:
     if need <= arr.shape[0]:
         return arr
     out = np.empty((max(need, arr.shape[0] * 2), 3))
-    out[:arr.shape[0]] = arr
+    for i in range(arr.shape[0]):
+        for c in range(3):
+            out[i, c] = arr[i, c]
     return out
 
 
@@ -587,17 +611,19 @@ def _grow_int(arr: np.ndarray, need: int) -> np.ndarray:
     if need <= arr.shape[0]:
         return arr
     out = np.empty(max(need, arr.shape[0] * 2), dtype=arr.dtype)
-    out[:arr.shape[0]] = arr
+    for i in range(arr.shape[0]):
+        out[i] = arr[i]
     return out
 
 
 @njit(cache=True, nogil=True)
 def merge_all(pts: np.ndarray, pids: np.ndarray, starts: np.ndarray, counts: np.ndarray,
-              group: np.ndarray, normals: np.ndarray, eps: float):
+              group: np.ndarray, order: np.ndarray, normals: np.ndarray, eps: float):
     """Merge faces of the same group that share an edge (walked in opposite directions)
     while the union stays convex, until nothing more merges.
 
-    Faces of a group are tried in input order; a merged face is tried again at once.
+    Faces of a group are tried in input order (`order`: the faces by group, a stable sort);
+    a merged face is tried again at once.
     Returns (points, starts, counts) of all faces made, whether each is still whole
     (`alive`), and `parent`: the face each one was merged into (itself when none).
     Face ids 0..F-1 are the input faces; merged faces follow.
@@ -619,7 +645,8 @@ def merge_all(pts: np.ndarray, pids: np.ndarray, starts: np.ndarray, counts: np.
         flen[f] = counts[f]
         alive[f] = True
         for k in range(counts[f]):
-            P[npts] = pts[starts[f] + k]
+            for c in range(3):
+                P[npts, c] = pts[starts[f] + k, c]
             I[npts] = pids[starts[f] + k]
             npts += 1
     nfaces = nf0
@@ -642,7 +669,6 @@ def merge_all(pts: np.ndarray, pids: np.ndarray, starts: np.ndarray, counts: np.
             ent_next[nent] = thead[s]
             thead[s] = nent
             nent += 1
-    order = np.argsort(group, kind="mergesort")
     stack = np.empty(cap_f, dtype=np.int64)
     gi = 0
     while gi < nf0:

@@ -72,8 +72,9 @@ def merge_faces(faces: list[Face], planes) -> list[Face]:
                          for f in faces), dtype=np.int64, count=nf)
     pnums = np.fromiter((f.planenum for f in faces), dtype=np.int64, count=nf)
     normals = _plane_normals(planes, pnums)
-    mpts, mstart, mlen, _alive, parent = merge_all(pts, pids, starts, counts, group, normals,
-                                                  CONTINUOUS_EPSILON)
+    order = np.argsort(group, kind="stable")
+    mpts, mstart, mlen, _alive, parent = merge_all(pts, pids, starts, counts, group, order,
+                                                  normals, CONTINUOUS_EPSILON)
     if len(parent) == nf:
         return list(faces)
     # the face each input face ended up in

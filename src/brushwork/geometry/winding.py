@@ -24,26 +24,30 @@ def base_winding(normal: np.ndarray, dist: float) -> np.ndarray:
         if a > best:
             best = a
             ax = i
-    up = np.zeros(3)
-    if ax == 2:
-        up[0] = 1.0
-    else:
-        up[2] = 1.0
-    d = up[0] * normal[0] + up[1] * normal[1] + up[2] * normal[2]
-    up = up - d * normal
-    up = up / np.sqrt((up * up).sum())
-    org = normal * dist
-    right = np.empty(3)
-    right[0] = up[1] * normal[2] - up[2] * normal[1]
-    right[1] = up[2] * normal[0] - up[0] * normal[2]
-    right[2] = up[0] * normal[1] - up[1] * normal[0]
-    up = up * WORLD_SIZE
-    right = right * WORLD_SIZE
+    # scalar arithmetic, not array expressions: the same sums, a fraction of the compile
+    ux = 1.0 if ax == 2 else 0.0
+    uy = 0.0
+    uz = 0.0 if ax == 2 else 1.0
+    d = ux * normal[0] + uy * normal[1] + uz * normal[2]
+    ux = ux - d * normal[0]
+    uy = uy - d * normal[1]
+    uz = uz - d * normal[2]
+    length = np.sqrt(ux * ux + uy * uy + uz * uz)
+    ux = ux / length
+    uy = uy / length
+    uz = uz / length
+    rx = (uy * normal[2] - uz * normal[1]) * WORLD_SIZE
+    ry = (uz * normal[0] - ux * normal[2]) * WORLD_SIZE
+    rz = (ux * normal[1] - uy * normal[0]) * WORLD_SIZE
+    up = (ux * WORLD_SIZE, uy * WORLD_SIZE, uz * WORLD_SIZE)
+    right = (rx, ry, rz)
     w = np.empty((4, 3))
-    w[0] = org - right + up
-    w[1] = org + right + up
-    w[2] = org + right - up
-    w[3] = org - right - up
+    for k in range(3):
+        org = normal[k] * dist
+        w[0, k] = org - right[k] + up[k]
+        w[1, k] = org + right[k] + up[k]
+        w[2, k] = org + right[k] - up[k]
+        w[3, k] = org - right[k] - up[k]
     return w
 
 
@@ -86,16 +90,19 @@ def split_winding(w: np.ndarray, normal: np.ndarray, dist: float, eps: float):
     bi = 0
     for i in range(n):
         if sides[i] == 2:
-            front[fi] = w[i]
+            for k in range(3):
+                front[fi, k] = w[i, k]
+                back[bi, k] = w[i, k]
             fi += 1
-            back[bi] = w[i]
             bi += 1
             continue
         if sides[i] == 0:
-            front[fi] = w[i]
+            for k in range(3):
+                front[fi, k] = w[i, k]
             fi += 1
         else:
-            back[bi] = w[i]
+            for k in range(3):
+                back[bi, k] = w[i, k]
             bi += 1
         if sides[i + 1] == 2 or sides[i + 1] == sides[i]:
             continue
@@ -162,9 +169,13 @@ def brush_windings(normals: np.ndarray, dists: np.ndarray, eps: float):
             continue
         if total + w.shape[0] > out.shape[0]:
             bigger = np.empty((out.shape[0] * 2 + w.shape[0], 3))
-            bigger[:total] = out[:total]
+            for k in range(total):
+                for c in range(3):
+                    bigger[k, c] = out[k, c]
             out = bigger
-        out[total:total + w.shape[0]] = w
+        for k in range(w.shape[0]):
+            for c in range(3):
+                out[total + k, c] = w[k, c]
         counts[i] = w.shape[0]
         total += w.shape[0]
     return out[:total].copy(), counts

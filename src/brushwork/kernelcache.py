@@ -1,0 +1,278 @@
+"""Compiling the numba kernels ahead of a cold run, on every core, with a word to the user.
+
+numba compiles a kernel at its first call and keeps the machine code in its disk cache; with
+an empty cache the first compile of a level spends most of its time in LLVM, one kernel
+after another, on one core, in silence. `ensure_compiled` looks up the kernels a run will
+call (the table in `data/kernel_signatures.tsv`: stage, kernel, compile cost, argument
+types), and when some are not in the cache yet it says so and compiles them up front, the
+costliest first, in this process and in worker processes at once. Each worker's results
+reach this process through the disk cache, as any later run's would.
+
+The table is written by `python -m brushwork.kernelcache record` (it runs the example level
+through every stage and notes each kernel's argument types); a kernel missing from it
+still works, it is only compiled at its first call as before.
+"""
+
+from __future__ import annotations
+
+import importlib
+import multiprocessing
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+TABLE = Path(__file__).with_name("data") / "kernel_signatures.tsv"
+
+
+@dataclass(frozen=True)
+class Entry:
+    stages: frozenset[str]
+    kernel: str       # "package.module:function"
+    cost: float       # CPU seconds its compile took when the table was written
+    signature: str    # repr of the numba argument types
+
+
+def load_table(path: Path = TABLE) -> list[Entry]:
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        if not line or line.startswith("#"):
+            continue
+        stages, kernel, cost, sig = line.split("\t")
+        out.append(Entry(frozenset(stages.split(",")), kernel, float(cost), sig))
+    return out
+
+
+def _stale_errors() -> tuple[type[BaseException], ...]:
+    from numba.core.errors import NumbaError
+
+    return (ImportError, AttributeError, NameError, SyntaxError, TypeError, ValueError,
+            NumbaError)
+
+
+STALE = _stale_errors()
+
+
+def _types_namespace() -> dict:
+    from numba.core import types
+
+    ns = {k: getattr(types, k) for k in dir(types) if not k.startswith("_")}
+    ns["bool"] = types.boolean
+    ns["omitted"] = lambda default: types.Omitted(default)
+    return ns
+
+
+def _dispatcher(kernel: str):
+    module, name = kernel.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def _signature(sig: str, ns: dict) -> tuple:
+    return tuple(eval(sig, ns))
+
+
+def _is_cached(disp, sig: tuple) -> bool:
+    """Whether numba's disk cache holds this kernel for these argument types."""
+    cache = disp._cache
+    key = cache._index_key(sig, disp.targetctx.codegen())
+    return key in cache._cache_file._load_index()
+
+
+def missing(stages) -> list[Entry]:
+    """The table's kernels for these stages that the disk cache lacks (costliest first)."""
+    stages = set(stages)
+    ns = None
+    out = []
+    for e in load_table():
+        if not (e.stages & stages):
+            continue
+        ns = ns or _types_namespace()
+        try:
+            disp = _dispatcher(e.kernel)
+            cached = _is_cached(disp, _signature(e.signature, ns))
+        except STALE:
+            cached = True  # a stale row (kernel renamed, types changed): compiled on call
+        if not cached:
+            out.append(e)
+    out.sort(key=lambda e: -e.cost)
+    return out
+
+
+def _compile(e: Entry, ns: dict) -> str | None:
+    """Compile one row; a row that no longer fits the kernel is left to its first call."""
+    try:
+        _dispatcher(e.kernel).compile(_signature(e.signature, ns))
+    except STALE as exc:
+        return f"{e.kernel}: {exc}"
+    return None
+
+
+def _worker(entries: list[Entry], next_index, lock) -> None:
+    ns = _types_namespace()
+    while True:
+        with lock:
+            i = next_index.value
+            next_index.value += 1
+        if i >= len(entries):
+            return
+        _compile(entries[i], ns)
+
+
+def _start_method() -> str:
+    if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
+        return "fork"
+    return "spawn"
+
+
+def ensure_compiled(stages, reporter=None, threads: int | None = None) -> int:
+    """Compile up front the kernels these stages will call that the cache lacks.
+
+    Kernels are taken costliest first from one shared list by this process and by worker
+    processes (one per other core, or `threads` - 1). Returns how many were missing.
+    """
+    todo = missing(stages)
+    if not todo:
+        return 0
+    procs_wanted = threads if threads is not None else (os.cpu_count() or 1)
+    workers = max(0, min(procs_wanted - 1, len(todo) - 1))
+    step = "compiling kernels"
+    msg = (f"{step} (first run only): {len(todo)} kernels in {workers + 1} "
+           f"process{'es' if workers else ''}...")
+    if reporter is None:
+        print(msg, file=sys.stderr)
+    else:
+        reporter.info(msg)
+        reporter.begin(step, total=len(todo))
+    ctx = multiprocessing.get_context(_start_method())
+    next_index = ctx.Value("i", 0, lock=False)
+    lock = ctx.Lock()
+    procs = [ctx.Process(target=_worker, args=(todo, next_index, lock), daemon=True)
+             for _ in range(workers)]
+    for p in procs:
+        p.start()
+    ns = _types_namespace()
+    shown = 0
+    try:
+        while True:
+            with lock:
+                i = next_index.value
+                next_index.value += 1
+            if reporter is not None and min(i, len(todo)) > shown:
+                reporter.advance(min(i, len(todo)) - shown)
+                shown = min(i, len(todo))
+            if i >= len(todo):
+                break
+            _compile(todo[i], ns)
+    finally:
+        with lock:
+            next_index.value = len(todo)  # on cancel: workers stop after their kernel
+        for p in procs:
+            p.join()
+        if reporter is not None:
+            reporter.advance(len(todo) - shown)
+            reporter.end()
+    return len(todo)
+
+
+# ---------------------------------------------------------------------------------------
+# writing the table
+
+STAGE_COMMANDS = {"bsp": ("bsp", ".map"), "vis": ("vis", ".bsp"), "light": ("light", ".bsp")}
+
+
+def _used_signatures() -> dict[str, list[str]]:
+    """Every brushwork kernel compiled or loaded in this process, with its argument types."""
+    from numba.core.registry import CPUDispatcher
+
+    out: dict[str, list[str]] = {}
+    for modname, mod in list(sys.modules.items()):
+        if not modname.startswith("brushwork"):
+            continue
+        for name, value in vars(mod).items():
+            if isinstance(value, CPUDispatcher) and value.py_func.__module__ == modname:
+                for sig in value.signatures:
+                    out.setdefault(f"{modname}:{name}", []).append(repr(tuple(sig)))
+    return out
+
+
+def _run_stage_and_list(stage: str, path: str) -> None:
+    """Run one stage in this process (hull workers kept in-process) and print its kernels."""
+    from brushwork.bsp import hulls
+    from brushwork.cli import main
+
+    hulls.multiprocessing = _NoFork()
+    main([stage, path, *(["--threads", "1"] if stage != "bsp" else [])])
+    for kernel, sigs in _used_signatures().items():
+        for sig in sigs:
+            print(f"KERNEL\t{kernel}\t{sig}")
+
+
+class _NoFork:
+    """Stands in for the multiprocessing module where a stage would fork workers."""
+
+    def get_context(self, method=None):
+        raise ValueError("in-process for recording")
+
+
+def _compile_costs(rows: list[tuple[str, str]]) -> None:
+    """Compile each (kernel, signature) in turn (empty cache) and print its CPU time."""
+    ns = _types_namespace()
+    for kernel, sig in rows:
+        t0 = time.process_time()
+        _dispatcher(kernel).compile(_signature(sig, ns))
+        print(f"COST\t{kernel}\t{sig}\t{time.process_time() - t0:.2f}")
+
+
+def record(level: Path, out: Path = TABLE) -> None:
+    """Write the table: the kernels each stage calls on `level`, and their compile costs."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(Path(__file__).parents[1]) + os.pathsep + env.get("PYTHONPATH", "")
+    stages: dict[tuple[str, str], set[str]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for f in level.parent.glob(level.stem + ".*"):
+            shutil.copy(f, tmp)
+        base = Path(tmp) / level.stem
+        for stage, (command, ext) in STAGE_COMMANDS.items():
+            res = subprocess.run([sys.executable, "-m", "brushwork.kernelcache", "_list",
+                                  command, str(base.with_suffix(ext))], env=env,
+                                 capture_output=True, text=True)
+            if res.returncode != 0:
+                raise SystemExit(res.stderr)
+            for line in res.stdout.splitlines():
+                if line.startswith("KERNEL\t"):
+                    _, kernel, sig = line.split("\t")
+                    stages.setdefault((kernel, sig), set()).add(stage)
+        env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba-cache")
+        res = subprocess.run([sys.executable, "-m", "brushwork.kernelcache", "_costs"],
+                             input="\n".join(f"{k}\t{s}" for k, s in stages), env=env,
+                             capture_output=True, text=True)
+        if res.returncode != 0:
+            raise SystemExit(res.stderr)
+    costs = {}
+    for line in res.stdout.splitlines():
+        if line.startswith("COST\t"):
+            _, kernel, sig, cost = line.split("\t")
+            costs[(kernel, sig)] = float(cost)
+    lines = [("# stages\tkernel\tcompile CPU seconds\targument types "
+              "(written by: python -m brushwork.kernelcache record)")]
+    for (kernel, sig), st in sorted(stages.items()):
+        order = [s for s in STAGE_COMMANDS if s in st]
+        lines.append(f"{','.join(order)}\t{kernel}\t{costs.get((kernel, sig), 0.0):.2f}\t{sig}")
+    out.write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    if sys.argv[1] == "_list":
+        _run_stage_and_list(sys.argv[2], sys.argv[3])
+    elif sys.argv[1] == "_costs":
+        _compile_costs([tuple(line.split("\t")) for line in sys.stdin.read().splitlines()])
+    elif sys.argv[1] == "record":
+        record(Path(sys.argv[2] if len(sys.argv) > 2 else "examples/example.map"))
