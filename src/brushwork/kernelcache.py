@@ -241,9 +241,14 @@ def record(level: Path, out: Path = TABLE) -> None:
             shutil.copy(f, tmp)
         base = Path(tmp) / level.stem
         for stage, (command, ext) in STAGE_COMMANDS.items():
+            # twice: the second run loads every kernel from the cache, so only the kernels
+            # called from Python are listed (a fresh compile lists nested helpers too)
+            subprocess.run([sys.executable, "-m", "brushwork", command,
+                            str(base.with_suffix(ext))], env=env, capture_output=True,
+                           check=False)
             res = subprocess.run([sys.executable, "-m", "brushwork.kernelcache", "_list",
                                   command, str(base.with_suffix(ext))], env=env,
-                                 capture_output=True, text=True)
+                                 capture_output=True, text=True, check=False)
             if res.returncode != 0:
                 raise SystemExit(res.stderr)
             for line in res.stdout.splitlines():
@@ -253,7 +258,7 @@ def record(level: Path, out: Path = TABLE) -> None:
         env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba-cache")
         res = subprocess.run([sys.executable, "-m", "brushwork.kernelcache", "_costs"],
                              input="\n".join(f"{k}\t{s}" for k, s in stages), env=env,
-                             capture_output=True, text=True)
+                             capture_output=True, text=True, check=False)
         if res.returncode != 0:
             raise SystemExit(res.stderr)
     costs = {}

@@ -1,0 +1,51 @@
+"""The first run compiles its kernels up front: the table of kernels matches what a run calls."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from brushwork import kernelcache
+from brushwork.pipeline import STAGES, compile_level
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_every_row_names_a_kernel_and_its_types():
+    rows = kernelcache.load_table()
+    assert {s for r in rows for s in r.stages} == set(STAGES)
+    ns = kernelcache._types_namespace()
+    for row in rows:
+        disp = kernelcache._dispatcher(row.kernel)
+        sig = kernelcache._signature(row.signature, ns)
+        assert len(sig) == disp.py_func.__code__.co_argcount, row.kernel
+
+
+def test_after_a_compile_no_listed_kernel_is_missing(tmp_path):
+    """The listed argument types are the ones a real run compiles (else the up-front compile
+    would do work the run cannot use)."""
+    shutil.copy(ROOT / "examples" / "example.map", tmp_path)
+    shutil.copy(ROOT / "examples" / "example.wad", tmp_path)
+    shutil.copy(ROOT / "examples" / "example.rad", tmp_path)
+    compile_level(tmp_path / "example.map")
+    assert [r.kernel for r in kernelcache.missing(STAGES)] == []
+
+
+@pytest.mark.slow
+def test_a_cold_run_says_it_compiles(tmp_path):
+    """With an empty kernel cache the bsp stage says why it waits, and only the first time."""
+    shutil.copy(ROOT / "tests" / "data" / "check_room.map", tmp_path)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"),
+               PYTHONPATH=str(ROOT / "src"))
+    res = subprocess.run([sys.executable, "-m", "brushwork", "bsp", "check_room.map"],
+                         cwd=tmp_path, env=env, capture_output=True, text=True, check=False)
+    assert res.returncode == 0, res.stderr
+    assert "compiling kernels (first run only)" in res.stdout + res.stderr
+    again = subprocess.run([sys.executable, "-m", "brushwork", "bsp", "check_room.map"],
+                           cwd=tmp_path, env=env, capture_output=True, text=True, check=False)
+    assert "compiling kernels" not in again.stdout + again.stderr
