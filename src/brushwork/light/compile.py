@@ -51,6 +51,7 @@ from brushwork.light.lights import (
     LevelLights,
     Light,
     light_table,
+    nudge_out_of_walls,
     parse_lights,
     sun_table,
     surface_lights,
@@ -109,13 +110,14 @@ class ModelKeys:
     shadowself: np.ndarray        # (nmodels,) bool: shadows itself
     nodirt: np.ndarray            # (nmodels,) bool: `_dirt -1`
     nobounce: np.ndarray          # (nmodels,) bool: `_bounce -1`
+    autominlight: np.ndarray      # (nmodels,) 0 buried luxels only, 1 all, -1 none
 
 
 def model_keys(bsp: Bsp, ents: list[dict[str, str]]) -> ModelKeys:
     from brushwork.light.lights import color, number
     n = len(bsp.models)
     mk = ModelKeys(np.full(n, -1.0), np.ones((n, 3)), np.zeros(n, bool), np.zeros(n, bool),
-                   np.zeros(n, bool), np.zeros(n, bool))
+                   np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, np.int64))
     for ent in ents:
         m = ent.get("model", "")
         if not m.startswith("*") or not m[1:].isdigit() or not 0 < int(m[1:]) < n:
@@ -130,6 +132,7 @@ def model_keys(bsp: Bsp, ents: list[dict[str, str]]) -> ModelKeys:
         mk.shadowself[i] = mk.shadow[i] or number(ent, ("_shadowself", "_selfshadow"), 0) == 1
         mk.nodirt[i] = number(ent, "_dirt", 0) == -1
         mk.nobounce[i] = number(ent, "_bounce", 0) == -1
+        mk.autominlight[i] = int(number(ent, "_autominlight", 0))
     return mk
 
 
@@ -542,7 +545,7 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
                                                              color=tuple(g.color))))
     surf_lights, emits = surface_lights(bsp, templates, names,
                                          lambda p: vis.liquid_leaf[lt.leaf_of(p)])
-    all_lights = lv.lights + surf_lights
+    all_lights = nudge_out_of_walls(bsp, lv.lights + surf_lights)
     styles, slot_of = _style_slots(lv, surf_lights)
     nslots = len(styles)
     nsamp = len(sm.spos)
@@ -610,6 +613,11 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
         occ_lux = occ
     # What bounces: direct light of style 0 before any minimum is applied.
     emitted = lux[0].copy()
+    # (not bounced) Brush-model luxels buried in the world (a closed door's edge) take the light at the
+    # middle of the model's bounds, as the reference's `_autominlight` does by default
+    # (`_autominlight 1`: every luxel of the model, -1: none).
+    _auto_minlight(lt, bsp, mk, lux, lt.table(positive, slot_of, GATE),
+                   sun_table(lv.suns, slot_of), world.rangescale)
 
     # bounced light
     nbounce_patches = 0
@@ -703,6 +711,32 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
                        lights=nlights, glow_patches=nglow,
                        bounce_patches=nbounce_patches, bounces=bounce, pass_times=times,
                        warnings=list(reporter.warnings), summary=summary)
+
+
+def _auto_minlight(lt: _Lighter, bsp: Bsp, mk: ModelKeys, lux: np.ndarray, L: np.ndarray,
+                   S: np.ndarray, rangescale: float) -> None:
+    sm, geo = lt.sm, lt.geo
+    fmodel = geo.model[sm.faces]
+    want = (fmodel > 0) & (mk.autominlight[fmodel] >= 0)
+    if not want.any() or sm.nlux == 0:
+        return
+    leaf = lt.leaf_of(sm.lpos)
+    buried = np.isin(bsp.leaves["contents"][leaf], (SOLID, -6))
+    group = np.repeat(np.arange(len(sm.faces)), sm.lcount)
+    take = want[group] & (buried | (mk.autominlight[fmodel][group] > 0))
+    models = np.unique(fmodel[group[take]])
+    if len(models) == 0:
+        return
+    centres = (bsp.models["mins"][models].astype(float)
+               + bsp.models["maxs"][models].astype(float)) / 2
+    got = np.zeros((lux.shape[0], len(models), 3))
+    K.light_at_points(np.ascontiguousarray(centres), L, S, lt.skydist, lt.tree, lt.head,
+                      lt.shadow_heads, got)
+    got *= rangescale      # the reference scales the grid's light once more on the way in
+    where = np.searchsorted(models, fmodel[group])
+    for slot in range(lux.shape[0]):
+        idx = np.flatnonzero(take)
+        lux[slot, idx] = np.maximum(lux[slot, idx], got[slot, where[idx]])
 
 
 def _radiosity(lt: _Lighter, bsp: Bsp, emitted: np.ndarray, lux: np.ndarray, bounce: int,

@@ -857,3 +857,69 @@ def make_patches(faces, l_first, extents, lpos, inside, light, face_area, centro
                 out_face[npatch] = f
                 npatch += 1
     return npatch
+
+
+@njit(parallel=True, cache=True)
+def light_at_points(points, L, suns, skydist, tree, head, shadow_heads, out):
+    """Light arriving at free points from every direction (no surface, so no angle term):
+    what a brush model's luxels buried in the world get (`_autominlight`). out (slots,
+    points, 3) is added to."""
+    no_self = -1
+    for pi in prange(points.shape[0]):
+        px = points[pi, 0]
+        py = points[pi, 1]
+        pz = points[pi, 2]
+        sn = np.empty(STACK_DEPTH, np.int32)
+        sf = np.empty(2 * STACK_DEPTH, np.float64)
+        for li in range(L.shape[0]):
+            formula = int(L[li, L_FORMULA])
+            if formula == F_AREA or formula == F_BOUNCE or formula == F_LOCALMIN:
+                continue
+            dx = L[li, L_X] - px
+            dy = L[li, L_Y] - py
+            dz = L[li, L_Z] - pz
+            dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if dist > L[li, L_FADEDIST]:
+                continue
+            dist = max(dist, 0.1)
+            spotscale = 1.0
+            if L[li, L_SPOT] != 0.0:
+                fall = (L[li, L_SPOTX] * dx + L[li, L_SPOTY] * dy + L[li, L_SPOTZ] * dz) / dist
+                if fall > L[li, L_SPOTFALLOFF]:
+                    continue
+                if fall > L[li, L_SPOTFALLOFF2]:
+                    spotscale = 1.0 - (fall - L[li, L_SPOTFALLOFF2]) / (
+                        L[li, L_SPOTFALLOFF] - L[li, L_SPOTFALLOFF2])
+            if L[li, L_FALLOFF] > 0.0:
+                fo = L[li, L_FALLOFF]
+                add = L[li, L_VALUE] * (1.0 - dist / fo) if dist < fo else 0.0
+            else:
+                add = light_value(formula, L[li, L_VALUE], dist * L[li, L_ATTEN])
+            # as the reference's light grid: the brightest of six axis-facing sides
+            m = max(abs(dx), abs(dy), abs(dz)) / dist
+            a_s = L[li, L_ANGLESCALE]
+            add *= spotscale * ((1.0 - a_s) + a_s * m)
+            if add <= 0.0:
+                continue
+            c, _fr = occluder(tree, head, shadow_heads, no_self, px, py, pz, L[li, L_X],
+                              L[li, L_Y], L[li, L_Z], sn, sf)
+            if c != 0:
+                continue
+            slot = int(L[li, L_SLOT])
+            out[slot, pi, 0] += add * L[li, L_R]
+            out[slot, pi, 1] += add * L[li, L_G]
+            out[slot, pi, 2] += add * L[li, L_B]
+        for si in range(suns.shape[0]):
+            vx = suns[si, S_X]
+            vy = suns[si, S_Y]
+            vz = suns[si, S_Z]
+            c, _fr = occluder(tree, head, shadow_heads, no_self, px, py, pz, px + vx * skydist,
+                              py + vy * skydist, pz + vz * skydist, sn, sf)
+            if c != -6:
+                continue
+            slot = int(suns[si, S_SLOT])
+            a_s = suns[si, S_ANGLESCALE]
+            v = suns[si, S_VALUE] * ((1.0 - a_s) + a_s * max(abs(vx), abs(vy), abs(vz)))
+            out[slot, pi, 0] += v * suns[si, S_R]
+            out[slot, pi, 1] += v * suns[si, S_G]
+            out[slot, pi, 2] += v * suns[si, S_B]

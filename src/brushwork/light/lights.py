@@ -450,8 +450,24 @@ def surface_lights(bsp: Bsp, templates: list[SurfaceTemplate], names: list[str],
     for t in templates:
         by_tex.setdefault(t.texture, []).append(t)
     out: list[Light] = []
+    # the faces the leaves list (with the leaf they face), as the reference walks them, and
+    # world faces no leaf lists
+    order: list[tuple[int, bool]] = []
+    seen = np.zeros(len(bsp.faces), bool)
+    liquid_leaf = np.isin(bsp.leaves["contents"], (-3, -4, -5))
+    for leaf in range(len(bsp.leaves)):
+        first = int(bsp.leaves[leaf]["firstmarksurface"])
+        count = int(bsp.leaves[leaf]["nummarksurfaces"])
+        for f in bsp.marksurfaces[first:first + count]:
+            f = int(f)
+            if f < len(bsp.faces) and not seen[f]:
+                seen[f] = True
+                order.append((f, bool(liquid_leaf[leaf])))
     m0 = bsp.models[0]
     for f in range(int(m0["firstface"]), int(m0["firstface"]) + int(m0["numfaces"])):
+        if not seen[f]:
+            order.append((f, False))
+    for f, in_liquid in order:
         mt = int(bsp.texinfo["miptex"][bsp.faces[f]["texinfo"]])
         name = names[mt].lower() if 0 <= mt < len(names) else ""
         if name not in by_tex:
@@ -462,7 +478,8 @@ def surface_lights(bsp: Bsp, templates: list[SurfaceTemplate], names: list[str],
         poly = bsp.face_vertices(f)
         if len(poly) < 3:
             continue
-        if name.startswith("*") and liquid_at(_centroid(poly)[None, :] + normal)[0]:
+        if name.startswith("*") and (in_liquid
+                                     or liquid_at(_centroid(poly)[None, :] + normal)[0]):
             continue
         emits[f] = True
         pieces: list[np.ndarray] = []
@@ -475,6 +492,44 @@ def surface_lights(bsp: Bsp, templates: list[SurfaceTemplate], names: list[str],
                     _set_spot(lt, normal, t.spot_angle, 0.0)
                 out.append(lt)
     return out, emits
+
+
+def _in_solid(bsp: Bsp, node: int, p: np.ndarray) -> bool:
+    """Whether the point is in world solid or sky, counting a point within 0.1 of a plane
+    as on both of its sides."""
+    while node >= 0:
+        nd = bsp.nodes[node]
+        pl = bsp.planes[nd["planenum"]]
+        d = float(np.dot(pl["normal"], p) - pl["dist"])
+        if -0.1 <= d <= 0.1:
+            return (_in_solid(bsp, int(nd["children"][0]), p)
+                    or _in_solid(bsp, int(nd["children"][1]), p))
+        node = int(nd["children"][0] if d > 0 else nd["children"][1])
+    return int(bsp.leaves["contents"][-(node + 1)]) in (-2, -6)
+
+
+def nudge_out_of_walls(bsp: Bsp, lights: list[Light]) -> list[Light]:
+    """A light in (or on) a wall moves 2 units along the first axis that frees it, as the
+    reference does, so a light set on a floor lights that floor."""
+    if not len(bsp.models) or not len(bsp.nodes):
+        return lights
+    head = int(bsp.models[0]["headnode"][0])
+    out = []
+    for lt in lights:
+        if lt.value != 0 and _in_solid(bsp, head, lt.origin):
+            for axis in range(3):
+                moved = None
+                for sign in (-1.0, 1.0):
+                    p = lt.origin.copy()
+                    p[axis] += 2.0 * sign
+                    if not _in_solid(bsp, head, p):
+                        moved = p
+                        break
+                if moved is not None:
+                    lt = replace(lt, origin=moved)
+                    break
+        out.append(lt)
+    return out
 
 
 # Tables for the kernels -----------------------------------------------------------------------
