@@ -29,15 +29,15 @@ DIGESTS = {
         "bsp": "7cf95906545d6b5735e8e2d92fcf75b761c06848c0dab05615bdd9ce83277f2c",
         "prt": "97a5c752721caf8713b06fe610d559c29b11c6940050eb7639e91805ac404b43",
         "vis": "4c38db1ed7266dbfd0d911ecd8e6bdaa76c6d3dcbc6b71acc5c4bc12d075f2eb",
-        "light": "d9f5dd113668c3b2cfcd8872ba9c1d666b8340a14d9f9c1c139123b7a9ec53af",
-        "lit": "f53f9276be1ad104657de26abf1fd528350a1eef15a4c370c4b97927684cfcfd",
+        "light": "fc0bdc6c816ce1b622e2b19e32ccde4b5cc98158e61b66424c74147e1ad7ad24",
+        "lit": "a25693e7f4be9840d616b20c76c0e01a36f58601d2500934a40b671dc4c949b2",
     },
     "d5_start": {
         "bsp": "ef061b925b4906333742694ecee3e8555017fa4bf20871c07f32432f8e929da0",
         "prt": "ca8e35330d5ace9c3ae50ad63c2141fc8f1b7684dfb91e158fada5322f75c1c1",
         "vis": "98e8f36e44610e4e926ff926d09a5658f99815acc7054191647a3a0affa7e930",
-        "light": "7cfb12f198ec61c8b59fb1bd688728b27c612e1d42f01bd3b21b2c217d370301",
-        "lit": "920f79d1b95f7549551261275f9720a15375ac16ba93ba75a1f36f9627c3aab9",
+        "light": "29f40baaf0bcf8df620c17aeec4a0fca7de3862e4041ae760bb9294fccb61f8c",
+        "lit": "da0aa057f1e90cc316f3b316e986d14ef35721d635aa2040d71be054d8aed24d",
     },
 }
 
