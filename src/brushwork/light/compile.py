@@ -613,9 +613,9 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
         occ_lux = occ
     # What bounces: direct light of style 0 before any minimum is applied.
     emitted = lux[0].copy()
-    # (not bounced) Brush-model luxels buried in the world (a closed door's edge) take the light at the
+    # Brush-model luxels buried in the world (a closed door's edge) take the light at the
     # middle of the model's bounds, as the reference's `_autominlight` does by default
-    # (`_autominlight 1`: every luxel of the model, -1: none).
+    # (`_autominlight 1`: every luxel of the model, -1: none); it does not bounce.
     _auto_minlight(lt, bsp, mk, lux, lt.table(positive, slot_of, GATE),
                    sun_table(lv.suns, slot_of), world.rangescale)
 
