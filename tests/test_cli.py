@@ -174,3 +174,22 @@ def test_lines_off_a_terminal_are_never_wrapped(capsys):
     assert err.out.splitlines()[0] == "bsp: house.map"
     assert re.fullmatch(r"bsp:\s+leaves\s+12", err.out.splitlines()[1])
     assert rep.log_lines[:2] == lines[:2]
+
+
+def test_an_option_a_stage_implements_is_never_taken_for_ericws():
+    """When a stage comes to implement an ericw option, the stage's own declaration wins."""
+    from brushwork.ericw import translate
+
+    warned: list[str] = []
+    assert translate("bsp", ["-leaktest", "-nofill", "x.map"], warned.append) == ["x.map"]
+    assert len(warned) == 2
+    warned.clear()
+    assert translate("bsp", ["-leaktest", "x.map"], warned.append,
+                     known={"-leaktest"}) == ["-leaktest", "x.map"]
+    assert warned == []
+    # values go with the option they belong to; an optional number only when it is one
+    assert translate("light", ["-sunsamples", "x.bsp"], warned.append) == ["x.bsp"]
+    assert translate("light", ["-debugface", "1", "2", "3", "x.bsp"], warned.append) == ["x.bsp"]
+    assert translate("light", ["-bounce", "x.bsp"], warned.append) == ["-bounce", "1", "x.bsp"]
+    assert translate("light", ["-bounce", "3", "x.bsp"], warned.append) == ["-bounce", "3",
+                                                                           "x.bsp"]

@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     if command in STAGES:
         from brushwork.ericw import translate
 
-        rest = translate(command, rest, foreign.append)
+        rest = translate(command, rest, foreign.append, known=sub._option_string_actions)
     args = sub.parse_args(rest)
     from brushwork.console import ConsoleReporter
 

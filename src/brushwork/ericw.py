@@ -8,7 +8,7 @@ options whose number may be left out (`light -bounce X.bsp` means one bounce).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 
 # How many values an option takes: 0, 1, 3; "?" an optional number; "*" any numbers.
 Arity = int | str
@@ -37,6 +37,7 @@ UNIMPLEMENTED: dict[str, dict[str, Arity]] = {
         "-noextendedsurfflags": 0, "-omitdetail": 0, "-omitdetailwall": 0,
         "-omitdetailillusionary": 0, "-omitdetailfence": 0, "-convert": 1,
         "-includeskip": 0, "-threads": 1, "-aliasdef": 1, "-texturedefs": 1, "-epsilon": 1,
+        "-leaktest": 0,
         "-microvolume": 1, "-outsidedebug": 0, "-debugchop": 0, "-debugleak": 0,
         "-debugbspbrushes": 0, "-debugleafvolumes": 0, "-debugexpand": "*", "-keepprt": 0,
         "-maxedges": 1, "-worldextent": 1, "-forceprt1": 0, "-objexport": 0,
@@ -103,10 +104,12 @@ def is_number(text: str) -> bool:
     return True
 
 
-def translate(stage: str, argv: list[str], warn: Callable[[str], None]) -> list[str]:
+def translate(stage: str, argv: list[str], warn: Callable[[str], None],
+              known: Collection[str] = ()) -> list[str]:
     """The stage's arguments with unimplemented ericw options taken out (each named through
-    `warn`) and left-out optional numbers filled in, ready for argparse."""
-    skip = UNIMPLEMENTED.get(stage, {})
+    `warn`) and left-out optional numbers filled in, ready for argparse. An option in
+    `known` (the stage parser's own) is never taken out, even when listed above."""
+    skip = {k: v for k, v in UNIMPLEMENTED.get(stage, {}).items() if k not in known}
     optional = OPTIONAL_NUMBER.get(stage, {})
     out: list[str] = []
     i = 0
