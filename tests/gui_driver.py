@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import sys
 import tempfile
+import time
 
 
 def main() -> int:
@@ -41,7 +42,17 @@ def main() -> int:
                    title=win.windowTitle(), pixels_std=float(bits.std()))
         app.quit()
 
-    QTimer.singleShot(1500, look)
+    start = time.monotonic()
+
+    def wait() -> None:
+        """Look once the window is mapped and has painted (or after 30 s, to report it)."""
+        handle = win.windowHandle()
+        if (handle is not None and handle.isExposed()) or time.monotonic() - start > 30:
+            QTimer.singleShot(500, look)  # a moment to paint
+        else:
+            QTimer.singleShot(100, wait)
+
+    QTimer.singleShot(100, wait)
     app.exec()
     print(json.dumps(out))
     return 0

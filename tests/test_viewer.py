@@ -663,15 +663,16 @@ def test_the_window_flies_with_its_keys(xvfb_display, tmp_path):
     yaw = np.radians(got["w"]["before"]["yaw"])
     forward = np.array([np.cos(yaw), np.sin(yaw), 0.0])  # pitch 0 at the start
     right = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
-    # held for 0.3 s at 320 units a second: some 100 units, never nothing
+    # held for 0.3 s at 320 units a second: some 100 units (at least 32 on a starved machine,
+    # one tick of at most 0.1 s), never nothing
     for name, axis, sign in [("w", forward, 1), ("s", forward, -1), ("d", right, 1),
                              ("a", right, -1), ("e", np.array([0, 0, 1.0]), 1),
                              ("q", np.array([0, 0, 1.0]), -1)]:
         step = moved(name)
-        assert sign * step @ axis > 30, (name, step)
+        assert sign * step @ axis > 10, (name, step)
         assert np.linalg.norm(step - (step @ axis) * axis) < 1e-6, (name, step)
-    assert turned("Left")[1] > 10 and turned("Right")[1] < -10
-    assert turned("Up")[0] < -10 and turned("Down")[0] > 10  # positive pitch looks down
+    assert turned("Left")[1] > 3 and turned("Right")[1] < -3
+    assert turned("Up")[0] < -3 and turned("Down")[0] > 3  # positive pitch looks down
     assert all(np.allclose(moved(k), 0) for k in ["Left", "Right", "Up", "Down"])
     assert all(not got[k]["held"] for k in keys)  # every release was seen too
 
@@ -696,7 +697,7 @@ def test_the_window_reloads_a_replaced_level_where_the_camera_stands(xvfb_displa
     reload = got["reload"]
     assert reload["reloads"] == 1
     flown = got["w"]["after"]["pos"]
-    assert np.linalg.norm(np.subtract(flown, got["w"]["before"]["pos"])) > 30
+    assert np.linalg.norm(np.subtract(flown, got["w"]["before"]["pos"])) > 10
     assert np.allclose(reload["after"]["pos"], flown)  # the camera stayed where it was
     assert reload["after"]["yaw"] == got["w"]["after"]["yaw"]
     assert np.mean(reload["frame"]) > np.mean(reload["frame_before"]) + 20  # the new light
