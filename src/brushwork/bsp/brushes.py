@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from brushwork.formats import contents as C
+from brushwork.formats.keyvalues import key_vector
 from brushwork.formats.mapfile import MapBrush, MapEntity, MapFace, MapFile
 from brushwork.formats.miptex import MipTexture
 from brushwork.geometry.winding import brush_windings, split_sides
@@ -385,13 +386,9 @@ def load_brushes(mapfile: MapFile, texture_set, reporter: Reporter) -> BrushSet:
         origin = None
         if not in_world:
             origin = origin_brush_center(ent)
-            if origin is None and "origin" in ent.keys:
-                try:
-                    origin = np.array([float(x) for x in ent.keys["origin"].split()][:3])
-                    if origin.shape != (3,):
-                        origin = None
-                except ValueError:
-                    origin = None
+            if origin is None:
+                value = key_vector(ent.keys, "origin", path=mapfile.path)
+                origin = None if value is None else np.array(value)
         brushes: list[Brush] = []
         for bi, mb in enumerate(ent.brushes):
             reporter.advance()

@@ -15,26 +15,31 @@ from pathlib import Path
 import numpy as np
 
 from brushwork.errors import BrushworkError
+from brushwork.formats.keyvalues import (
+    NUMBER_LIMIT,
+    RANGE_TEXT,
+    EntityKeys,
+    key_number,
+    key_numbers,
+    key_vector,
+)
 from brushwork.formats.mapfile import MapBrush, MapEntity, MapFile, read_map
 from brushwork.progress import Reporter
 
 
-def _floats(value: str, count: int, default: list[float]) -> list[float]:
-    try:
-        parts = [float(x) for x in value.split()]
-    except ValueError:
-        return default
-    if len(parts) == 1 and count == 3:
-        return parts * 3
-    return parts if len(parts) == count else default
+def _key_error(ent: MapEntity, key: str, message: str, path: str) -> BrushworkError:
+    if isinstance(ent.keys, EntityKeys):
+        return ent.keys.error(key, message)
+    return BrushworkError(message, path, ent.line, ent.column)
 
 
 def _rotation(keys: dict[str, str]) -> np.ndarray:
-    if "_external_map_angles" in keys:
-        pitch, yaw, roll = _floats(keys["_external_map_angles"], 3, [0.0, 0.0, 0.0])
+    angles = key_vector(keys, "_external_map_angles")
+    if angles is not None:
+        pitch, yaw, roll = angles
     else:
         pitch, roll = 0.0, 0.0
-        yaw = _floats(keys.get("_external_map_angle", "0"), 1, [0.0])[0]
+        yaw = key_number(keys, "_external_map_angle", 0.0)
     p, y, r = (math.radians(a) for a in (pitch, yaw, roll))
     rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
     ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
@@ -74,13 +79,23 @@ def expand_external_maps(mapfile: MapFile, reporter: Reporter, depth: int = 0) -
             raise BrushworkError(f"misc_external_map: cannot find '{name}'", mapfile.path,
                                  ent.line, ent.column)
         included = expand_external_maps(read_map(path), reporter, depth + 1)
-        scale = _floats(ent.keys.get("_external_map_scale", "1"), 3, [1.0, 1.0, 1.0])
+        scale = key_numbers(ent.keys, "_external_map_scale", 3, path=mapfile.path,
+                            broadcast=True) or (1.0, 1.0, 1.0)
+        if 0.0 in scale:
+            raise _key_error(ent, "_external_map_scale", "the key '_external_map_scale' "
+                             "must not be 0 (it flattens the brushes)", mapfile.path)
         matrix = _rotation(ent.keys) @ np.diag(scale)
-        origin = np.array(_floats(ent.keys.get("origin", "0 0 0"), 3, [0.0, 0.0, 0.0]))
+        origin = np.array(key_vector(ent.keys, "origin", path=mapfile.path) or (0.0, 0.0, 0.0))
         mirrored = np.linalg.det(matrix) < 0
         brushes = [_transform(b, matrix, origin, mirrored)
                    for b in included.worldspawn.brushes]
-        keys = {k: v for k, v in ent.keys.items() if not k.startswith("_external_map")}
+        if any(abs(c) > NUMBER_LIMIT for b in brushes for f in b.faces for p in f.points
+               for c in p):
+            raise BrushworkError(f"misc_external_map: placed brushes of '{name}' reach past "
+                                 f"the range a level can hold ({RANGE_TEXT})", mapfile.path,
+                                 ent.line, ent.column)
+        keys = EntityKeys({k: v for k, v in ent.keys.items() if not k.startswith("_external_map")},
+                          path=mapfile.path, positions=getattr(ent.keys, "positions", None))
         keys["classname"] = ent.keys.get("_external_map_classname", "func_group")
         keys.pop("origin", None) if keys["classname"] == "func_group" else None
         out.append(MapEntity(keys=keys, brushes=brushes, line=ent.line, column=ent.column))

@@ -18,6 +18,7 @@ import numpy as np
 from brushwork.bsp.brushes import origin_brush_center
 from brushwork.bsp.tree import Node, Tree, iter_nodes
 from brushwork.formats import contents as C
+from brushwork.formats.keyvalues import key_number, key_vector
 from brushwork.formats.mapfile import MapEntity
 from brushwork.progress import Reporter
 
@@ -43,27 +44,14 @@ class FloodResult:
 
 
 def entity_origin(ent: MapEntity) -> np.ndarray | None:
-    value = ent.keys.get("origin")
-    if value is None:
-        return None
-    try:
-        parts = [float(x) for x in value.split()]
-    except ValueError:
-        return None
-    if len(parts) != 3 or not all(np.isfinite(parts)):
-        return None
-    return np.array(parts)
+    """The entity's origin, None when it has none; a malformed one is an error at it."""
+    origin = key_vector(ent.keys, "origin")
+    return None if origin is None else np.array(origin)
 
 
 def _no_fill(ent: MapEntity) -> bool:
     """Entities a mapper may leave in the void on purpose (`_nofill`, light grid hints)."""
-    for key in ("_nofill", "_lightgrid_hint"):
-        try:
-            if int(float(ent.keys.get(key, "0"))):
-                return True
-        except ValueError:
-            pass
-    return False
+    return any(int(key_number(ent.keys, key, 0.0)) for key in ("_nofill", "_lightgrid_hint"))
 
 
 def occupant_leaf(node: Node, point: np.ndarray, planes, prefer_sealing: bool = True) -> Node:

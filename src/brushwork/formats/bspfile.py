@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from brushwork.errors import BrushworkError, read_input
+from brushwork.formats.keyvalues import EntityKeys
 from brushwork.formats.miptex import MipTexture
 
 BSP29 = 29
@@ -116,21 +117,22 @@ class Bsp:
         idx = np.where(se >= 0, self.edges["v"][np.abs(se), 0], self.edges["v"][np.abs(se), 1])
         return self.vertices["point"][idx].astype(np.float64)
 
-    def entity_list(self) -> list[dict[str, str]]:
-        """The entities lump parsed into key/value dictionaries."""
-        return parse_entities(self.entities)
+    def entity_list(self, path: str | os.PathLike | None = None) -> list[EntityKeys]:
+        """The entities lump parsed into key/value dictionaries; `path`, the file, is what
+        an error about a value names."""
+        return parse_entities(self.entities, None if path is None else os.fspath(path))
 
 
-def parse_entities(text: str) -> list[dict[str, str]]:
+def parse_entities(text: str, path: str | None = None) -> list[EntityKeys]:
     """Parse the entities lump: `{ "key" "value" ... }` blocks."""
-    ents: list[dict[str, str]] = []
-    current: dict[str, str] | None = None
+    ents: list[EntityKeys] = []
+    current: EntityKeys | None = None
     i, n = 0, len(text)
     pending_key: str | None = None
     while i < n:
         c = text[i]
         if c == "{":
-            current = {}
+            current = EntityKeys(path=path, entity=len(ents))
             pending_key = None
             i += 1
         elif c == "}":

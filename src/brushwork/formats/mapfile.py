@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import bisect
 import gc
+import math
 import os
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 from brushwork.errors import BrushworkError, read_input
+from brushwork.formats.keyvalues import NUMBER_LIMIT, RANGE_TEXT, EntityKeys
 
 Vec3 = tuple[float, float, float]
 
@@ -182,7 +184,8 @@ class _Parser:
 
     def entity(self, open_pos: int) -> MapEntity:
         line, column = self.where(open_pos)
-        keys: dict[str, str] = {}
+        keys = EntityKeys(path=self.path)
+        positions = keys.positions
         brushes: list[MapBrush] = []
         while True:
             kind, tok, pos = next(self.it, _EOF)
@@ -191,7 +194,10 @@ class _Parser:
                 if vkind != "s":
                     raise self.error(f"expected a quoted value after the key {tok}, found "
                                      f"{self.describe(vkind, value)}", vpos)
-                keys[tok[1:-1]] = value[1:-1]  # type: ignore[index]
+                key = tok[1:-1]  # type: ignore[index]
+                keys[key] = value[1:-1]  # type: ignore[index]
+                vline, vcolumn = self.where(vpos)
+                positions[key] = (vline, vcolumn + 1)  # the value's first character
             elif kind == "w" and tok == "{":
                 brushes.append(self.brush(pos))
             elif kind == "w" and tok == "}":
@@ -233,10 +239,16 @@ class _Parser:
                         faces.append(self.slow_face(pos))
                         continue
                 c = tuple(map(float, g[0:9]))
+                rotation, scale = float(g[21]), (float(g[22]), float(g[23]))
+                numbers = c + offset + scale + (rotation, *(uaxis or ()), *(vaxis or ()),
+                                                *(q2[2:] if q2 else ()))
+                if (max(numbers) > NUMBER_LIMIT or min(numbers) < -NUMBER_LIMIT
+                        or (q2 and not (abs(q2[0]) < 2 ** 31 and abs(q2[1]) < 2 ** 31))):
+                    faces.append(self.slow_face(pos))  # it names the number out of range
+                    continue
                 faces.append(MapFace(
                     (c[0:3], c[3:6], c[6:9]),  # type: ignore[arg-type]
-                    texture, offset, float(g[21]), (float(g[22]), float(g[23])),
-                    uaxis, vaxis, q2, fl, fc))
+                    texture, offset, rotation, scale, uaxis, vaxis, q2, fl, fc))
             elif kind == "w" and tok == "}":
                 return MapBrush(faces, line, column)
             elif kind == "w" and tok == "(":
@@ -270,18 +282,26 @@ class _Parser:
             last_end = pos + len(tok)  # type: ignore[arg-type]
             return kind, tok, pos  # type: ignore[return-value]
 
-        def number(what: str) -> float:
-            kind, tok, pos = take(f"a number for {what}")
+        def number(what: str, taken: tuple[str, str, int] | None = None) -> float:
+            kind, tok, pos = taken or take(f"a number for {what}")
             if kind != "w" or not _NUMBER.match(tok):
                 raise self.error(f"expected a number for {what}, found {self.show(kind, tok)}",
                                  pos)
-            return float(tok)
+            value = float(tok)
+            if not -NUMBER_LIMIT <= value <= NUMBER_LIMIT:
+                raise self.error(f"{what} is {self.show(kind, tok)}, outside the range a level "
+                                 f"can hold ({RANGE_TEXT})", pos)
+            return value
 
         def whole(what: str) -> int:
             kind, tok, pos = take(f"a whole number for {what}")
-            if kind != "w" or not _NUMBER.match(tok) or float(tok) != int(float(tok)):
+            if (kind != "w" or not _NUMBER.match(tok) or not math.isfinite(float(tok))
+                    or float(tok) != int(float(tok))):
                 raise self.error(f"expected a whole number for {what}, found "
                                  f"{self.show(kind, tok)}", pos)
+            if not abs(float(tok)) < 2 ** 31:
+                raise self.error(f"{what} is {self.show(kind, tok)}, more than 32 bits hold",
+                                 pos)
             return int(float(tok)) if not re.fullmatch(r"[-+]?\d+", tok) else int(tok)
 
         def symbol(sym: str, what: str) -> None:
@@ -325,7 +345,7 @@ class _Parser:
             if kind != "w" or not _NUMBER.match(tok):
                 raise self.error("expected a number for the x offset (or '[' for a Valve 220 "
                                  f"axis), found {self.show(kind, tok)}", pos)
-            offset = (float(tok), number("the y offset"))
+            offset = (number("the x offset", (kind, tok, pos)), number("the y offset"))
         rotation = number("the rotation")
         scale = (number("the x scale"), number("the y scale"))
         q2 = None
@@ -348,6 +368,8 @@ def parse_map(text: str, path: str = "<string>") -> MapFile:
     """Parse .map text; every problem raises BrushworkError with its line and column."""
     # The parse makes tens of thousands of small objects and no cycles: the cycle collector
     # would only slow it down, so it pauses while the parse runs.
+    if "\r" in text:  # CR LF and old Mac CR-only line ends read as LF (columns stay the same)
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
     collecting = gc.isenabled()
     gc.disable()
     try:

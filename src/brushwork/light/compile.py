@@ -48,6 +48,7 @@ from brushwork.geometry.bsputil import load_palette, palette_colors, tree_arrays
 from brushwork.light import kernels as K
 from brushwork.light import tasks as T
 from brushwork.light.lights import (
+    MAX_BOUNCES,
     LevelLights,
     Light,
     light_table,
@@ -114,7 +115,7 @@ class ModelKeys:
 
 
 def model_keys(bsp: Bsp, ents: list[dict[str, str]]) -> ModelKeys:
-    from brushwork.light.lights import color, number
+    from brushwork.light.lights import first_color, number
     n = len(bsp.models)
     mk = ModelKeys(np.full(n, -1.0), np.ones((n, 3)), np.zeros(n, bool), np.zeros(n, bool),
                    np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, np.int64))
@@ -125,7 +126,7 @@ def model_keys(bsp: Bsp, ents: list[dict[str, str]]) -> ModelKeys:
         i = int(m[1:])
         if number(ent, "_minlight", -1.0) >= 0:
             mk.minlight[i] = number(ent, "_minlight", 0.0)
-        c = color(ent.get("_minlight_color", ent.get("_mincolor")))
+        c = first_color(ent, "_minlight_color", "_mincolor")
         if c is not None:
             mk.minlight_color[i] = c
         mk.shadow[i] = number(ent, "_shadow", 0) == 1
@@ -450,8 +451,8 @@ def light_bsp(bsp_path: str | os.PathLike, *, bounce: int | None = None, extra: 
     glow = lights_for_level(bsp_path, lights_file)
     if threads is not None and threads < 1:
         raise BrushworkError(f"--threads must be at least 1, not {threads}")
-    if bounce is not None and bounce < 0:
-        raise BrushworkError(f"--bounce must be 0 or more, not {bounce}")
+    if bounce is not None and not 0 <= bounce <= MAX_BOUNCES:
+        raise BrushworkError(f"--bounce must be 0 to {MAX_BOUNCES}, not {bounce}")
     if glow_mode not in ("points", "area"):
         raise BrushworkError(f"--glow must be points or area, not {glow_mode}")
     os_ = 4 if extra4 else 2 if extra else 1
@@ -489,7 +490,7 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
            oversample: int, radiosity: bool, glow_mode: str, soft: int | None,
            reporter: Reporter, t_start: float, worldspawn: dict[str, str],
            cluster=None) -> LightResult:
-    ents = bsp.entity_list()
+    ents = bsp.entity_list(bsp_path)
     world_keys = dict(ents[0]) if ents else {}
     if ents and worldspawn:
         ents[0].update(worldspawn)

@@ -16,12 +16,15 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from brushwork.errors import BrushworkError
 from brushwork.formats.bspfile import Bsp
+from brushwork.formats.keyvalues import EntityKeys, key_number, key_numbers
 from brushwork.light import kernels as K
 from brushwork.progress import Reporter
 
 SUN_SAMPLES = 64        # suns for a penumbra and (about) for a sky dome, as the reference's
 DEFAULT_LIGHT = 300.0
+MAX_BOUNCES = 16        # each bounce costs about what the direct light did; past a few it is spent
 SURFACE_SUBDIVIDE = 128.0   # surface lights: one light per piece of a grid this many units
 
 
@@ -101,44 +104,49 @@ class LevelLights:
 
 
 # Entity keys -----------------------------------------------------------------------------------
-def floats(text: str | None, count: int | None = None) -> list[float] | None:
-    if text is None:
+def floats(ent: dict[str, str], key: str, count: int | None = None) -> list[float] | None:
+    """`key`'s numbers (at least `count`), None when unset; malformed ones stop the run
+    with an error at the value (formats/keyvalues)."""
+    vals = key_numbers(ent, key)
+    if vals is None:
         return None
-    try:
-        vals = [float(x) for x in text.split()]
-    except ValueError:
-        return None
-    if not vals or (count is not None and len(vals) < count):
-        return None
-    return vals
+    if count is not None and len(vals) < count:
+        message = f"the key '{key}' needs at least {count} numbers, found '{ent[key]}'"
+        raise ent.error(key, message) if isinstance(ent, EntityKeys) else BrushworkError(message)
+    return list(vals)
+
+
+def _present(ent: dict[str, str], keys: str | tuple[str, ...]) -> str | None:
+    """The first of `keys` the entity sets (an empty value is unset)."""
+    for key in (keys,) if isinstance(keys, str) else keys:
+        if ent.get(key, "").strip():
+            return key
+    return None
 
 
 def number(ent: dict[str, str], keys: str | tuple[str, ...], default: float) -> float:
-    """The first key of `keys` the entity has with a number, else `default`."""
-    for key in (keys,) if isinstance(keys, str) else keys:
-        vals = floats(ent.get(key))
-        if vals and math.isfinite(vals[0]):
-            return vals[0]
-    return default
+    """The first key of `keys` the entity sets, as a number, else `default`."""
+    key = _present(ent, keys)
+    return default if key is None else key_number(ent, key, default)
 
 
-def color(text: str | None) -> tuple[float, float, float] | None:
-    """A colour key: 0-255, or 0-1 when every component is at most 1; returned as 0-1."""
-    vals = floats(text, 3)
-    if vals is None:
-        return None
+def color_of(vals) -> tuple[float, float, float]:
+    """A colour from numbers 0-255, or 0-1 when every component is at most 1; as 0-1."""
     r, g, b = vals[:3]
     if not (0 <= r <= 1 and 0 <= g <= 1 and 0 <= b <= 1):
         r, g, b = r / 255.0, g / 255.0, b / 255.0
     return (max(r, 0.0), max(g, 0.0), max(b, 0.0))
 
 
-def _first_color(ent: dict[str, str], *keys: str) -> tuple[float, float, float] | None:
-    for key in keys:
-        c = color(ent.get(key))
-        if c is not None:
-            return c
-    return None
+def color(ent: dict[str, str], key: str) -> tuple[float, float, float] | None:
+    """A colour key, as 0-1; None when unset."""
+    vals = floats(ent, key, 3)
+    return None if vals is None else color_of(vals)
+
+
+def first_color(ent: dict[str, str], *keys: str) -> tuple[float, float, float] | None:
+    key = _present(ent, keys)
+    return None if key is None else color(ent, key)
 
 
 def vec_from_mangle(yaw: float, pitch: float) -> np.ndarray:
@@ -209,12 +217,20 @@ def dome_suns(value: float, col, anglescale: float, style: int, dirt: bool,
 
 
 # The parser ----------------------------------------------------------------------------------
+def _too_many_bounces(world: dict[str, str], bounce: int) -> BrushworkError:
+    message = f"the key '_bounce' asks for {bounce} bounces; at most {MAX_BOUNCES}"
+    return world.error("_bounce", message) if isinstance(world, EntityKeys) \
+        else BrushworkError(message)
+
+
 def parse_world(world: dict[str, str]) -> World:
     dirt = number(world, ("_dirt", "_dirty"), -1) == 1
     bounce = int(number(world, "_bounce", -1))
+    if bounce > MAX_BOUNCES:
+        raise _too_many_bounces(world, bounce)
     return World(
         minlight=number(world, ("light", "_minlight"), 0.0),
-        minlight_color=_first_color(world, "_minlight_color", "_mincolor") or (1.0, 1.0, 1.0),
+        minlight_color=first_color(world, "_minlight_color", "_mincolor") or (1.0, 1.0, 1.0),
         minlight_dirt=_dirt_flag(number(world, "_minlight_dirt", 0), dirt),
         rangescale=number(world, "_range", 0.5),
         scaledist=number(world, "_dist", 1.0) or 1.0,
@@ -263,17 +279,17 @@ def parse_lights(ents: list[dict[str, str]], reporter: Reporter) -> LevelLights:
             continue
         if number(ent, "_nostaticlight", 0) == 1:
             continue
-        origin = floats(ent.get("origin"), 3)
+        origin = floats(ent, "origin", 3)
         where = ent.get("origin", "?")
         if origin is None:
             reporter.warning(f"{ent.get('classname')} without an origin ignored")
             continue
-        lv = floats(ent.get("light", ent.get("_light")))
-        col = color(ent.get("_color"))
+        lv = floats(ent, _present(ent, ("light", "_light")) or "light")
+        col = color(ent, "_color")
         value = DEFAULT_LIGHT
         if lv:
             if len(lv) >= 4:       # Half-Life form: "r g b intensity"
-                col = col or color(" ".join(str(x) for x in lv[:3]))
+                col = col or color_of(lv)
                 value = lv[3]
             else:
                 value = lv[0]
@@ -289,11 +305,11 @@ def parse_lights(ents: list[dict[str, str]], reporter: Reporter) -> LevelLights:
         dirt_used |= dirt_key == 1
         spot = None
         if "target" in ent and ent["target"] in by_name:
-            tgt = floats(by_name[ent["target"]].get("origin"), 3)
+            tgt = floats(by_name[ent["target"]], "origin", 3)
             if tgt is not None:
                 spot = np.array(tgt[:3]) - np.array(origin[:3])
         elif "mangle" in ent:
-            m = floats(ent["mangle"], 2)
+            m = floats(ent, "mangle", 2)
             if m is not None:
                 spot = vec_from_mangle(m[0], m[1])
         if spot is not None and not np.linalg.norm(spot) > 0:
@@ -353,20 +369,21 @@ def parse_lights(ents: list[dict[str, str]], reporter: Reporter) -> LevelLights:
     dirt_used |= sun_dirt or dome_dirt
     sunlight = number(worldent, ("_sunlight", "_sun_light"), 0.0)
     if sunlight != 0:
-        mangle = floats(worldent.get("_sunlight_mangle", worldent.get(
-            "_sun_mangle", worldent.get("_sun_angle"))), 2) or [0.0, -90.0]
-        scolor = _first_color(worldent, "_sunlight_color", "_sun_color") or (1.0, 1.0, 1.0)
+        mangle = floats(worldent, _present(worldent, ("_sunlight_mangle", "_sun_mangle",
+                                                      "_sun_angle")) or "_sunlight_mangle",
+                        2) or [0.0, -90.0]
+        scolor = first_color(worldent, "_sunlight_color", "_sun_color") or (1.0, 1.0, 1.0)
         suns += penumbra_suns(vec_from_mangle(mangle[0], mangle[1]), sunlight, scolor,
                               anglescale, 0, sun_dirt,
                               number(worldent, "_sunlight_penumbra", 0.0), rng)
     upper = number(worldent, "_sunlight2", 0.0)
     if upper > 0:
-        dcolor = _first_color(worldent, "_sunlight_color2", "_sunlight2_color") \
+        dcolor = first_color(worldent, "_sunlight_color2", "_sunlight2_color") \
             or (1.0, 1.0, 1.0)
         suns += dome_suns(upper, dcolor, anglescale, 0, dome_dirt)
     lower = number(worldent, "_sunlight3", 0.0)
     if lower > 0:
-        lcolor = _first_color(worldent, "_sunlight_color3", "_sunlight3_color") \
+        lcolor = first_color(worldent, "_sunlight_color3", "_sunlight3_color") \
             or (1.0, 1.0, 1.0)
         suns += dome_suns(lower, lcolor, anglescale, 0, dome_dirt, lower=True)
     dirt_used |= any(lt.dirt for lt in lights)

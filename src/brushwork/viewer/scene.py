@@ -17,6 +17,7 @@ import numpy as np
 from brushwork.errors import BrushworkError
 from brushwork.formats.bspfile import Bsp
 from brushwork.formats.contents import TEX_SPECIAL, texture_kind
+from brushwork.formats.keyvalues import key_number, key_vector
 from brushwork.formats.litfile import read_lit
 from brushwork.geometry.bsputil import LUXEL, lightmap_extents, load_palette
 from brushwork.progress import Reporter
@@ -358,25 +359,18 @@ def build_lightmaps(bsp: Bsp, origin: np.ndarray, size: np.ndarray,
 
 # Scene ---------------------------------------------------------------------------------------
 def _entity_origin(ent: dict[str, str]) -> np.ndarray:
-    try:
-        vals = [float(v) for v in ent.get("origin", "0 0 0").split()]
-    except ValueError:
-        vals = [0.0, 0.0, 0.0]
-    return np.array((vals + [0.0, 0.0, 0.0])[:3])
+    return np.array(key_vector(ent, "origin") or (0.0, 0.0, 0.0))
 
 
-def start_camera(bsp: Bsp) -> tuple[np.ndarray, float]:
+def start_camera(bsp: Bsp, path: Path | None = None) -> tuple[np.ndarray, float]:
     """Where a player would stand: info_player_start's origin at eye height, facing its angle.
     A level without one starts at the centre of the world's bounds."""
-    ents = bsp.entity_list()
+    ents = bsp.entity_list(path)
     for cls in ("info_player_start", "info_player_deathmatch", "info_player_coop",
                 "info_player_start2"):
         for ent in ents:
             if ent.get("classname") == cls and "origin" in ent:
-                try:
-                    yaw = float(ent.get("angle", "0"))
-                except ValueError:
-                    yaw = 0.0
+                yaw = key_number(ent, "angle", 0.0)
                 return _entity_origin(ent) + (0.0, 0.0, 22.0), yaw
     if len(bsp.models):
         m = bsp.models[0]
@@ -384,11 +378,11 @@ def start_camera(bsp: Bsp) -> tuple[np.ndarray, float]:
     return np.zeros(3), 0.0
 
 
-def _model_offsets(bsp: Bsp) -> tuple[dict[int, np.ndarray], set[int]]:
+def _model_offsets(bsp: Bsp, path: Path | None) -> tuple[dict[int, np.ndarray], set[int]]:
     """Which brush models entities place (and where) and which are never drawn (triggers)."""
     placed: dict[int, np.ndarray] = {}
     hidden: set[int] = set()
-    for ent in bsp.entity_list():
+    for ent in bsp.entity_list(path):
         model = ent.get("model", "")
         if not model.startswith("*"):
             continue
@@ -435,7 +429,7 @@ def build_scene(bsp: Bsp, *, palette: np.ndarray | None = None, level_path: Path
     group[bsp.faces["numedges"] < 3] = -1
 
     face_model = np.full(F, -1, dtype=np.int64)
-    placed, hidden_models = _model_offsets(bsp)
+    placed, hidden_models = _model_offsets(bsp, level_path)
     offsets = np.zeros((F, 3))
     model_faces: list[np.ndarray] = []
     for mi, m in enumerate(bsp.models):
@@ -501,7 +495,7 @@ def build_scene(bsp: Bsp, *, palette: np.ndarray | None = None, level_path: Path
         starts = np.minimum(first, len(positions) - 1)
         fmins[:] = np.minimum.reduceat(positions, starts, axis=0)
         fmaxs[:] = np.maximum.reduceat(positions, starts, axis=0)
-    cam, yaw = start_camera(bsp)
+    cam, yaw = start_camera(bsp, level_path)
     return Scene(positions=positions.astype(np.float32), tex_uv=tex_uv.astype(np.float32),
                  light_uv=light_uv.astype(np.float32), triangles=triangles,
                  tri_face=tri_face.astype(np.int32),
