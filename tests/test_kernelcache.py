@@ -26,14 +26,21 @@ def test_every_row_names_a_kernel_and_its_types():
         assert len(sig) == disp.py_func.__code__.co_argcount, row.kernel
 
 
-def test_after_a_compile_no_listed_kernel_is_missing(tmp_path):
-    """The listed argument types are the ones a real run compiles (else the up-front compile
-    would do work the run cannot use)."""
-    shutil.copy(ROOT / "examples" / "example.map", tmp_path)
-    shutil.copy(ROOT / "examples" / "example.wad", tmp_path)
-    shutil.copy(ROOT / "examples" / "example.rad", tmp_path)
+def test_the_table_lists_the_types_a_compile_uses(tmp_path):
+    """Every listed kernel is listed with the argument types a real run calls it with (else
+    the up-front compile would do work the run cannot use). After changing a kernel's
+    arguments: `python -m brushwork.kernelcache record`."""
+    for name in ("example.map", "example.wad", "example.rad"):
+        shutil.copy(ROOT / "examples" / name, tmp_path)
     compile_level(tmp_path / "example.map")
-    assert [r.kernel for r in kernelcache.missing(STAGES)] == []
+    listed: dict[str, set[str]] = {}
+    for row in kernelcache.load_table():
+        listed.setdefault(row.kernel, set()).add(row.signature)
+    unlisted = [(kernel, repr(tuple(sig))) for kernel, sigs in listed.items()
+                for sig in kernelcache._dispatcher(kernel).signatures
+                if repr(tuple(sig)) not in sigs]
+    assert unlisted == []
+    assert kernelcache.missing(STAGES) == []
 
 
 @pytest.mark.slow

@@ -93,7 +93,9 @@ def missing(stages) -> list[Entry]:
         ns = ns or _types_namespace()
         try:
             disp = _dispatcher(e.kernel)
-            cached = _is_cached(disp, _signature(e.signature, ns))
+            sig = _signature(e.signature, ns)
+            # a row whose kernel has since changed its arguments would compile for nothing
+            cached = len(sig) != disp.py_func.__code__.co_argcount or _is_cached(disp, sig)
         except STALE:
             cached = True  # a stale row (kernel renamed, types changed): compiled on call
         if not cached:
@@ -175,6 +177,8 @@ def ensure_compiled(stages, reporter=None, threads: int | None = None) -> int:
         if reporter is not None:
             reporter.advance(len(todo) - shown)
             reporter.end()
+            # a one-off wait, not a step of the stage: keep it out of the stage's times
+            reporter.step_times.pop(step, None)
     return len(todo)
 
 

@@ -1,0 +1,189 @@
+"""Compare brushwork's stages with the C++ tools (or any second command) on one level.
+
+    python bench/bench_compare.py LEVEL.map [--ref-bin DIR] [--runs 3] [--stages bsp vis light]
+    python bench/bench_compare.py LEVEL.map --ours "brushwork" --ref "/opt/ericw/bin/"
+
+Each stage is run as a whole command in a fresh process, as a user runs it (start-up,
+imports, kernel loading and file parsing count), alternating ours and the reference, in a
+scratch copy of the level. Printed per stage: the median wall time, the median CPU time
+(user + sys of the command and its children: the fair figure on a busy machine), the peak
+resident memory, and the ratio ours / reference. `light` is timed twice: direct light only
+(`--bounce 0`, the reference's default) and with one bounce (`-bounce 1` for the reference).
+
+Without --ref-bin only our figures are printed. The reference's tools are looked up in DIR
+as `qbsp`, `vis` and `light` (ericw-tools' names). vis and light of both sides run on our
+own .bsp/.prt so that both do the same work; `--ref-input` makes them run on the
+reference's qbsp output instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import shlex
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CORPUS = ROOT.parent / "shared" / "corpus"
+
+
+@dataclass
+class Run:
+    wall: float
+    cpu: float
+    rss_mb: float
+    code: int
+
+
+def peak_wrapper(cmd: list[str]) -> list[str]:
+    """`cmd` run under a small Python parent that prints the child's own peak memory."""
+    code = ("import resource,subprocess,sys;"
+            "r=subprocess.run(sys.argv[1:]).returncode;"
+            "sys.stderr.write('PEAK %d\\n' % resource.getrusage(resource.RUSAGE_CHILDREN)"
+            ".ru_maxrss);sys.exit(r)")
+    return [sys.executable, "-c", code, *cmd]
+
+
+def measure(cmd: list[str], cwd: Path, env: dict) -> Run:
+    t0 = time.perf_counter()
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    proc = subprocess.run(peak_wrapper(cmd), cwd=cwd, env=env, stdout=subprocess.DEVNULL,
+                          stderr=subprocess.PIPE, text=True, check=False)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    peak = 0.0
+    for line in proc.stderr.splitlines():
+        if line.startswith("PEAK "):
+            peak = int(line.split()[1]) / 1024.0
+    if proc.returncode != 0:
+        tail = [ln for ln in proc.stderr.splitlines() if not ln.startswith("PEAK ")][-1:]
+        print(f"  {shlex.join(cmd)}: exit {proc.returncode}: {tail}", file=sys.stderr)
+    return Run(wall, cpu, peak, proc.returncode)
+
+
+def stage_commands(ours: list[str], ref_bin: Path | None, level: str, wadpath: list[Path],
+                   threads: int) -> dict[str, tuple[list[str], list[str] | None]]:
+    """stage -> (our command, the reference's command or None)."""
+    wad_ours = [a for w in wadpath for a in ("--wadpath", str(w))]
+    wad_ref = [a for w in wadpath for a in ("-wadpath", str(w))]
+    ref = (lambda tool: str(ref_bin / tool)) if ref_bin else None
+    t = str(threads)
+    table = {
+        "bsp": (ours + ["bsp", f"{level}.map", *wad_ours],
+                [ref("qbsp"), *wad_ref, f"{level}.map"] if ref else None),
+        "vis": (ours + ["vis", "--threads", t, f"{level}.bsp"],
+                [ref("vis"), "-threads", t, f"{level}.bsp"] if ref else None),
+        "light": (ours + ["light", "--bounce", "0", "--threads", t, f"{level}.bsp"],
+                  [ref("light"), "-threads", t, f"{level}.bsp"] if ref else None),
+        "light bounce 1": (ours + ["light", "--bounce", "1", "--threads", t, f"{level}.bsp"],
+                           [ref("light"), "-bounce", "1", "-threads", t, f"{level}.bsp"]
+                           if ref else None),
+    }
+    return table
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("level", type=Path, help="a .map (a corpus name like d6_e1m1 works too)")
+    ap.add_argument("--ref-bin", type=Path, help="folder with the reference qbsp, vis, light")
+    ap.add_argument("--ours", default=f"{shlex.quote(sys.executable)} -m brushwork",
+                    help="our command (default: this Python's -m brushwork)")
+    ap.add_argument("--runs", type=int, default=3, help="alternating runs per stage (median)")
+    ap.add_argument("--stages", nargs="+", default=["bsp", "vis", "light", "light bounce 1"],
+                    help="stages to time: bsp, vis, light, 'light bounce 1'")
+    ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--wadpath", type=Path, action="append", default=[])
+    ap.add_argument("--ref-input", action="store_true",
+                    help="vis and light of the reference run on its own qbsp output")
+    args = ap.parse_args()
+
+    level = args.level
+    if not level.exists() and (CORPUS / f"{level}.map").exists():
+        level = CORPUS / f"{level}.map"
+    if not level.exists():
+        print(f"{level}: error: no such file", file=sys.stderr)
+        return 2
+    wadpath = args.wadpath or ([CORPUS / "wads"] if (CORPUS / "wads").is_dir() else [])
+    env = dict(os.environ)
+    src = ROOT / "src"
+    env["PYTHONPATH"] = str(src) + os.pathsep + env.get("PYTHONPATH", "")
+    ours = shlex.split(args.ours)
+    ref_bin = args.ref_bin.resolve() if args.ref_bin else None
+    name = level.stem
+
+    with tempfile.TemporaryDirectory(prefix="bench_compare_") as tmp:
+        ours_dir = Path(tmp) / "ours"
+        ref_dir = Path(tmp) / "ref"
+        for d in (ours_dir, ref_dir):
+            d.mkdir()
+            shutil.copy(level, d / level.name)
+        cmds = stage_commands(ours, ref_bin, name, wadpath, args.threads)
+        # the stages after bsp need a .bsp: make both sides' inputs once, untimed
+        need_bsp = any(s != "bsp" for s in args.stages)
+        if need_bsp:
+            measure(cmds["bsp"][0], ours_dir, env)
+            if ref_bin and args.ref_input:
+                measure(cmds["bsp"][1], ref_dir, env)
+            else:
+                for ext in (".bsp", ".prt"):
+                    if (ours_dir / f"{name}{ext}").exists():
+                        shutil.copy(ours_dir / f"{name}{ext}", ref_dir / f"{name}{ext}")
+        pristine = {}
+        for d in (ours_dir, ref_dir):
+            for ext in (".bsp", ".prt"):
+                p = d / f"{name}{ext}"
+                if p.exists():
+                    pristine[p] = p.read_bytes()
+        # warm-up run of ours (numba's kernel cache) before any timing
+        measure(cmds[args.stages[0]][0], ours_dir, env)
+
+        rows = []
+        for stage in args.stages:
+            ours_cmd, ref_cmd = cmds[stage]
+            runs: dict[str, list[Run]] = {"ours": [], "ref": []}
+            for _ in range(args.runs):
+                for side, cmd, d in (("ours", ours_cmd, ours_dir), ("ref", ref_cmd, ref_dir)):
+                    if cmd is None:
+                        continue
+                    if stage != "bsp":  # every run lights / vises the same input
+                        for p, data in pristine.items():
+                            if p.parent == d:
+                                p.write_bytes(data)
+                    runs[side].append(measure(cmd, d, env))
+            rows.append((stage, runs))
+
+    def med(rs: list[Run], attr: str) -> float:
+        return statistics.median(getattr(r, attr) for r in rs)
+
+    print(f"level {name}, {args.runs} run(s) each, median; CPU = user + sys of the command "
+          f"and its children; threads {args.threads}")
+    head = f"{'stage':<16}{'ours wall':>10}{'ours CPU':>10}{'ours MB':>9}"
+    if ref_bin:
+        head += f"{'ref wall':>10}{'ref CPU':>10}{'ref MB':>9}{'wall x':>8}{'CPU x':>8}"
+    print(head)
+    for stage, runs in rows:
+        o = runs["ours"]
+        line = f"{stage:<16}{med(o, 'wall'):>9.2f}s{med(o, 'cpu'):>9.2f}s{med(o, 'rss_mb'):>9.0f}"
+        if ref_bin and runs["ref"]:
+            r = runs["ref"]
+            line += (f"{med(r, 'wall'):>9.2f}s{med(r, 'cpu'):>9.2f}s{med(r, 'rss_mb'):>9.0f}"
+                     f"{med(o, 'wall') / max(med(r, 'wall'), 1e-9):>7.2f}x"
+                     f"{med(o, 'cpu') / max(med(r, 'cpu'), 1e-9):>7.2f}x")
+        failed = [r for r in o + runs["ref"] if r.code != 0]
+        if failed:
+            line += f"   ({len(failed)} run(s) failed)"
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
