@@ -544,7 +544,7 @@ def _face_geometry(p: _Problems, bsp: Bsp, lit, verts_ok, texinfo_ok) -> None:
                lambda i: f"face {i}, {worst[i]:.3g} units off plane {plane[i]}")
         # area vector about the first corner: Quake winds faces clockwise seen from the front
         rel = pos - pos[first][fid]
-        area = np.add.reduceat(np.cross(rel, rel[nxt]), first, axis=0) * 0.5
+        area = np.add.reduceat(_cross(rel, rel[nxt]), first, axis=0) * 0.5
         facing = np.einsum("ij,ij->i", area, n_face)
         size = np.linalg.norm(area, axis=1)
         backwards = face_ok & (facing > 1e-3 * np.maximum(size, 1.0)) & (worst <= ON_PLANE)
@@ -555,9 +555,9 @@ def _face_geometry(p: _Problems, bsp: Bsp, lit, verts_ok, texinfo_ok) -> None:
         # than CONCAVE units (the corner's distance from the line through its neighbours)
         prv = np.empty_like(nxt)
         prv[nxt] = np.arange(len(nxt))
-        a, b, c = pos[prv], pos, pos[nxt]
-        turn = np.einsum("ij,ij->i", np.cross(b - a, c - b), n_face[fid])
-        chord = np.linalg.norm(c - a, axis=1)
+        edge = rel[nxt] - rel                       # corner i to corner i + 1
+        turn = np.einsum("ij,ij->i", _cross(edge[prv], edge), n_face[fid])
+        chord = np.sqrt(np.einsum("ij,ij->i", *(edge[prv] + edge,) * 2))
         bend = turn / np.maximum(chord, 1e-9)   # > 0: bends against a clockwise face
         inward = np.maximum.reduceat(bend, first)
         p.mask(Part.FACES, Kind.CONCAVE, face_ok & ~backwards & (inward > CONCAVE)
@@ -587,6 +587,15 @@ def _face_geometry(p: _Problems, bsp: Bsp, lit, verts_ok, texinfo_ok) -> None:
         p.add(Part.LIT, Kind.LIGHTMAP,
               f"the .lit holds {len(lit)} colour samples but the lighting lump {nlight} "
               "(a .lit from another compile?)")
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of (n, 3) arrays (np.cross is slower on long arrays)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 def _node_trees(p: _Problems, bsp: Bsp, visleafs: int) -> None:
