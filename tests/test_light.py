@@ -114,6 +114,11 @@ def grid_level(grid: np.ndarray, cell: float = 64.0, origin=(0.0, 0.0, 0.0),
                     p[a1] += cell * u
                     p[a2] += cell * v
                     corners.append(p)
+                # Quake faces are clockwise seen from the front (the empty cell)
+                facing = np.zeros(3)
+                facing[axis] = -sign
+                if np.cross(np.eye(3)[a1], np.eye(3)[a2]) @ facing > 0:
+                    corners.reverse()
                 first = len(surfedges)
                 for k in range(4):
                     a, b = vert(corners[k]), vert(corners[(k + 1) % 4])

@@ -80,7 +80,8 @@ def make_room(light: dict[str, int] | None = None, *, ceiling: str = "wall",
     for name, (axis, sign) in WALLS.items():
         normal = np.zeros(3)
         normal[axis] = sign
-        planes.append((normal, -R, axis))  # inside: normal . p - (-R) > 0
+        # inside: normal . p - (-R) > 0; types 0-2 are for +x, +y, +z normals only
+        planes.append((normal, -R, axis if sign > 0 else axis + 3))
         u, v = [(1, 2), (0, 2), (0, 1)][axis]
         # Square corners counter-clockwise about the normal, then reversed: Quake faces are
         # clockwise seen from the front.

@@ -49,12 +49,21 @@ def cell_level(tmp_path: Path, cells: list[tuple[int, int]], name: str = "cells"
                 portals.append((index[c], index[o], _face(c, o)))
     n = len(cells)
     bsp = Bsp()
+    bsp.entities = '{\n"classname" "worldspawn"\n}\n'
     bsp.models = empty("models", 1)
     bsp.models["visleafs"] = n
     bsp.leaves = empty("leaves", n + 1)
     bsp.leaves["contents"] = -1
     bsp.leaves["contents"][0] = -2
-    bsp.leaves["visofs"] = 12345
+    bsp.leaves["visofs"] = -1
+    # a chain of nodes, each with one leaf on its front (vis reads only the leaves, but a
+    # level must hold a tree to be sound)
+    bsp.planes = empty("planes", 1)
+    bsp.planes[0] = ((1, 0, 0), 0, 0)
+    bsp.nodes = empty("nodes", max(n - 1, 1))
+    for i in range(len(bsp.nodes)):
+        last = i == len(bsp.nodes) - 1
+        bsp.nodes["children"][i] = (-(i + 2), -(i + 3) if last else i + 1)
     path = tmp_path / f"{name}.bsp"
     write_bsp(path, bsp)
     write_prt(path.with_suffix(".prt"), PortalFile(n, portals))

@@ -25,6 +25,7 @@ import numpy as np
 from brushwork.errors import BrushworkError, read_input
 from brushwork.formats import bspfile
 from brushwork.formats.bspfile import HEADER, LUMP_NAMES, Bsp
+from brushwork.formats.contents import TEX_SPECIAL
 from brushwork.formats.litfile import decode_lit
 from brushwork.formats.miptex import HEADER as MIPTEX_HEADER
 from brushwork.formats.prtfile import PortalFile
@@ -37,8 +38,7 @@ CONCAVE = 0.5              # units a corner may bend inwards (collinear T-juncti
 NESTED = 1.0               # units a child's box may stick out of its parent's
 MAX_TEXTURE = 4096         # texels along a side of a miptex; 65536 is garbage
 LIGHTMAP_UNITS = 2000      # the widest lightmap (in texels) engines accept on a lit face
-TEX_SPECIAL = 1            # texinfo flag: sky and liquids, no lightmap
-CONTENTS_MIN, CONTENTS_MAX = -14, -1   # empty .. current_down
+CONTENTS_MIN, CONTENTS_MAX = -14, -1   # empty .. current_down, what engines know
 LUXEL = 16.0
 
 
@@ -345,6 +345,8 @@ def _finite(problems: _Problems, part: Part, values: np.ndarray, what: str,
             one: str) -> np.ndarray:
     """Mask of records whose numbers are all finite and within MAX_COORD; adds a problem for
     the rest."""
+    if len(values) == 0:
+        return np.zeros(0, bool)
     v = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
     with np.errstate(invalid="ignore"):
         bad = ~(np.isfinite(v) & (np.abs(v) <= MAX_COORD)).all(axis=1)
@@ -420,7 +422,7 @@ def check_bsp(bsp: Bsp, lit: np.ndarray | None = None) -> list[Problem]:
     p.mask(Part.FACES, Kind.INDEX, bad_edges,
            "faces have edges outside the surfedges lump (or fewer than 3)",
            lambda i: f"face {i} takes {fcount[i]} from surfedge {ffirst[i]} of {nse}")
-    p.mask(Part.FACES, Kind.LIGHTMAP, flight < -1, "faces have a negative lightmap offset",
+    p.mask(Part.LIGHTING, Kind.LIGHTMAP, flight < -1, "faces have a negative lightmap offset",
            lambda i: f"face {i} at {flight[i]}")
 
     mark = bsp.marksurfaces.astype(np.int64)
@@ -471,8 +473,10 @@ def check_bsp(bsp: Bsp, lit: np.ndarray | None = None) -> list[Problem]:
     p.mask(Part.MODELS, Kind.INDEX, (mhead[:, 0] < 0) | (mhead[:, 0] >= nn),
            "models have a head node that does not exist",
            lambda i: f"model {i} starts at node {mhead[i, 0]} of {nn}")
-    p.mask(Part.MODELS, Kind.INDEX, ((mhead[:, 1:3] >= nc) | (mhead[:, 1:3] < CONTENTS_MIN))
-           .any(axis=1), "models have a clip hull that does not exist",
+    clip_heads = mhead[:, 1:3]
+    no_clip = (clip_heads == 0) & (nc == 0)    # what -noclip writes
+    p.mask(Part.MODELS, Kind.INDEX, ((clip_heads >= nc) | (clip_heads < CONTENTS_MIN))
+           .any(axis=1) & ~no_clip.all(axis=1), "models have a clip hull that does not exist",
            lambda i: f"model {i} has clip heads {mhead[i, 1:3].tolist()} of {nc}")
     p.mask(Part.MODELS, Kind.INDEX, (mff < 0) | (mfc < 0) | (mff + mfc > nf),
            "models have faces outside the faces lump",
@@ -762,7 +766,7 @@ def check_prt(prt: PortalFile, bsp: Bsp | None) -> list[Problem]:
         visleafs = int(bsp.models[0]["visleafs"])
         if prt.num_leafs != visleafs:
             p.add(Part.PORTALS, Kind.COUNT,
-                  f"the portal file has {prt.num_leafs} leaves but the level {visleafs} (it "
+                  f"the portal file has {prt.num_leafs} leaves but the level has {visleafs} (it "
                   "belongs to another compile of the map)")
     nodes = prt.num_nodes
     for i, (a, b, w) in enumerate(prt.portals):

@@ -40,11 +40,12 @@ import numpy as np
 from brushwork.cluster import add_argument as add_cluster_argument
 from brushwork.cluster import parse_address
 from brushwork.errors import BrushworkError
-from brushwork.formats.bspfile import Bsp, read_bsp, unparse_entities, write_bsp
+from brushwork.formats.bspfile import Bsp, unparse_entities, write_bsp
 from brushwork.formats.contents import SOLID
 from brushwork.formats.litfile import write_lit
 from brushwork.formats.radfile import GlowTexture, lights_for_level
 from brushwork.geometry.bsputil import load_palette, palette_colors, tree_arrays
+from brushwork.geometry.check import Part, load_checked
 from brushwork.light import kernels as K
 from brushwork.light import tasks as T
 from brushwork.light.lights import (
@@ -445,9 +446,9 @@ def light_bsp(bsp_path: str | os.PathLike, *, bounce: int | None = None, extra: 
     reporter = reporter or Reporter()
     bsp_path = Path(bsp_path)
     t_start = time.perf_counter()
-    bsp = read_bsp(bsp_path)
-    if len(bsp.models) == 0:
-        raise BrushworkError("level has no models (not a compiled level?)", str(bsp_path))
+    # validated before anything uses it (the kernels trust every index); the lighting is
+    # what this stage replaces, so only its problems are let through
+    bsp = load_checked(bsp_path, ignore=(Part.LIGHTING, Part.LIT))
     glow = lights_for_level(bsp_path, lights_file)
     if threads is not None and threads < 1:
         raise BrushworkError(f"--threads must be at least 1, not {threads}")

@@ -10,9 +10,10 @@ from pathlib import Path
 import numpy as np
 
 from brushwork.errors import BrushworkError
-from brushwork.formats.bspfile import Bsp, read_bsp
+from brushwork.formats.bspfile import Bsp
 from brushwork.formats.ptsfile import read_pts
 from brushwork.geometry.bsputil import load_palette
+from brushwork.geometry.check import load_checked
 from brushwork.progress import Reporter
 from brushwork.viewer.culling import Culler
 from brushwork.viewer.scene import Scene, build_scene, portal_geometry
@@ -34,10 +35,8 @@ def load_level(path: str | os.PathLike, *, palette: str | os.PathLike | None = N
     reporter = reporter or Reporter()
     path = Path(path)
     reporter.begin("read", None)
-    bsp = read_bsp(path)
+    bsp = load_checked(path, lit=True)   # the scene's arrays trust every index
     reporter.end()
-    if len(bsp.models) == 0:
-        raise BrushworkError("the level has no models (not even the world)", str(path))
     scene = build_scene(bsp, palette=load_palette(palette), level_path=path,
                         fullbright=fullbright, reporter=reporter)
     culler = Culler(bsp, scene)

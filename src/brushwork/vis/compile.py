@@ -43,9 +43,10 @@ import numpy as np
 from brushwork.cluster import add_argument as add_cluster_argument
 from brushwork.cluster import parse_address
 from brushwork.errors import BrushworkError
-from brushwork.formats.bspfile import Bsp, atomic_write, read_bsp, write_bsp
+from brushwork.formats.bspfile import Bsp, atomic_write, write_bsp
 from brushwork.formats.prtfile import PortalFile, read_prt
 from brushwork.geometry.bsputil import decode_row
+from brushwork.geometry.check import Part, check_prt, load_checked
 from brushwork.progress import Reporter, Summary
 from brushwork.vis import kernels as K
 from brushwork.vis.ambient import KINDS, ambient_levels
@@ -412,22 +413,17 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     bsp_path = Path(bsp_path)
     prt_path = bsp_path.with_suffix(".prt")
     reporter.begin("read")
-    bsp = read_bsp(bsp_path)
-    if len(bsp.models) == 0:
-        raise BrushworkError("the level has no world model", str(bsp_path))
+    # both files are validated before anything uses them: the kernels trust every index
+    bsp = load_checked(bsp_path, ignore=(Part.VISIBILITY,))
     if not prt_path.exists():
         raise BrushworkError(f"no portal file {prt_path.name} beside the level (the bsp stage "
                              "writes it; a leaked level has none)", str(prt_path))
     prt_bytes = prt_path.read_bytes()
     prt = read_prt(prt_path)
+    problems = check_prt(prt, bsp)
+    if problems:
+        raise BrushworkError(str(problems[0]), str(prt_path))
     visleafs = int(bsp.models[0]["visleafs"])
-    if prt.num_leafs != visleafs:
-        raise BrushworkError(f"portal file has {prt.num_leafs} leaves but the level has "
-                             f"{visleafs}: it belongs to another compile of the map",
-                             str(prt_path))
-    if len(bsp.leaves) < visleafs + 1:
-        raise BrushworkError(f"the level has {len(bsp.leaves)} leaves, fewer than its "
-                             f"{visleafs} vis leaves + 1", str(bsp_path))
     g = build_graph(prt)
     reporter.end()
     if g.skipped:
