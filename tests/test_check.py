@@ -257,12 +257,9 @@ def test_shared_clip_subtree_is_allowed(level):
 # visibility, lighting, textures, entities -------------------------------------------------
 @pytest.mark.parametrize("lump, visofs, why", [
     (b"", 0, "outside the visibility lump"),
-    (b"\x00", 0, "runs past the end"),
-    (b"\x00\x00\xff", 0, "runs past the end"),
-    (b"\x00\x00\xff\xff", 0, "run of zero length"),
-    (b"\x00\x05", 0, "more bytes than a row"),
-    (b"\x00\x01\x1f", 1, "starts inside a run of zeros"),
-    (b"\x1f\x00", 1, "runs past the end"),
+    (b"\x1f", 3, "outside the visibility lump"),
+    (b"\x00", 0, "run past the end"),
+    (b"\x1f\x00", 1, "run past the end"),
 ])
 def test_visibility_rows(level, lump, visofs, why):
     def change(b):

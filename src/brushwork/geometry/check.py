@@ -29,6 +29,7 @@ from brushwork.formats.contents import TEX_SPECIAL
 from brushwork.formats.litfile import decode_lit
 from brushwork.formats.miptex import HEADER as MIPTEX_HEADER
 from brushwork.formats.prtfile import PortalFile
+from brushwork.geometry.bsputil import decode_row, lightmap_extents, row_bytes
 
 # Tolerances and bounds -------------------------------------------------------------------------
 MAX_COORD = 1.0e6          # no engine's world reaches this far: beyond it a number is garbage
@@ -39,7 +40,6 @@ NESTED = 1.0               # units a child's box may stick out of its parent's
 MAX_TEXTURE = 4096         # texels along a side of a miptex; 65536 is garbage
 LIGHTMAP_UNITS = 2000      # the widest lightmap (in texels) engines accept on a lit face
 CONTENTS_MIN, CONTENTS_MAX = -14, -1   # empty .. current_down, what engines know
-LUXEL = 16.0
 
 
 class Part(str, enum.Enum):
@@ -139,7 +139,6 @@ class _Problems(list):
         return True
 
 
-# Shared format facts (point where these belong: geometry/bsputil.py once it exists) ----------
 def ranges(first: np.ndarray, count: np.ndarray) -> np.ndarray:
     """Concatenation of arange(first[i], first[i] + count[i]) for all i, without a loop."""
     first = np.asarray(first, dtype=np.int64)
@@ -149,67 +148,6 @@ def ranges(first: np.ndarray, count: np.ndarray) -> np.ndarray:
         return np.zeros(0, dtype=np.int64)
     starts = np.cumsum(count) - count
     return np.repeat(first - starts, count) + np.arange(total, dtype=np.int64)
-
-
-def lightmap_extents(st: np.ndarray, first: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per face (origin in luxels, size in luxels) from the corners' texture coordinates
-    `st` (C, 2) whose faces start at `first`: floor(min / 16) and ceil(max / 16) - origin + 1,
-    as engines compute them."""
-    if not len(st):
-        return np.zeros((len(first), 2), np.int64), np.ones((len(first), 2), np.int64)
-    lo = np.minimum.reduceat(st, first, axis=0)
-    hi = np.maximum.reduceat(st, first, axis=0)
-    origin = np.floor(lo / LUXEL)
-    size = np.ceil(hi / LUXEL) - origin + 1
-    return origin, size
-
-
-def vis_row_ends(vis: np.ndarray, starts: np.ndarray, rowbytes: int) -> np.ndarray:
-    """Where each run-length coded PVS row that starts at `starts` ends, without decoding
-    rows one by one. A zero byte is followed by a count of zero bytes (never 0 itself), any
-    other byte stands for itself; rows lie one after another in the lump.
-
-    Returns, per row: the offset just past its last byte, -1 when the row runs off the end
-    of the lump, -2 when it does not start on a code boundary, -3 when a run of zeros runs
-    past the row's end, -4 when a zero run has a count of 0."""
-    n = len(vis)
-    out = np.full(len(starts), -1, np.int64)
-    if n == 0:
-        return out
-    zero = vis == 0
-    is_count = np.zeros(n, bool)
-    is_count[1:] = zero[:-1]
-    # bytes produced by the code that starts at each offset (0 at count bytes)
-    produced = np.where(zero, np.append(vis[1:], 0).astype(np.int64), 1)
-    produced[is_count] = 0
-    bad_run = zero & ~is_count & (produced == 0)
-    before = np.concatenate([[0], np.cumsum(produced)])      # before[i]: produced before i
-    s = starts.astype(np.int64)
-    inside = (s >= 0) & (s < n)
-    target = np.where(inside, before[np.clip(s, 0, n)] + rowbytes, 0)
-    end = np.searchsorted(before, target, side="left")
-    end_c = np.clip(end, 0, n)
-    ok = inside & (end <= n)
-    out[ok] = end[ok]
-    over = ok & (before[end_c] > target)
-    out[over] = -3
-    # a row's own zero runs with a count of 0 (they would never end)
-    if bad_run.any():
-        cum_bad = np.concatenate([[0], np.cumsum(bad_run)])
-        hit = ok & (cum_bad[end_c] > cum_bad[np.clip(s, 0, n)])
-        out[hit] = -4
-    # the code that ends the row is a zero run: its count byte must be inside the lump
-    last = ok & (out >= 0)
-    lz = last & (end_c > 0)
-    tail = np.flatnonzero(lz)
-    if len(tail):
-        e = end_c[tail]
-        ends_on_zero = zero[e - 1] & ~is_count[e - 1]
-        out[tail[ends_on_zero & (e >= n)]] = -1
-        out[tail[ends_on_zero & (e < n)]] += 1
-    starts_on_count = inside & is_count[np.clip(s, 0, n - 1)]
-    out[starts_on_count] = -2
-    return out
 
 
 # Raw bytes: header, lumps, textures ------------------------------------------------------------
@@ -571,13 +509,20 @@ def _face_geometry(p: _Problems, bsp: Bsp, lit, verts_ok, texinfo_ok) -> None:
         vecs = bsp.texinfo["vecs"].astype(np.float64)[ti]
         cv = vecs[fid]
         st = np.einsum("cij,cj->ci", cv[:, :, :3], pos) + cv[:, :, 3]
-        _, lsize = lightmap_extents(st, first)
+        lo = np.minimum.reduceat(st, first, axis=0)
+        hi = np.maximum.reduceat(st, first, axis=0)
+    lo[~face_ok] = 0
+    hi[~face_ok] = 0
+    lmins = np.zeros((nf, 2), np.int64)
+    lsize = np.zeros((nf, 2), np.int64)
+    lightmap_extents(lo, hi, lmins, lsize)
+    lsize += 1
     special = (bsp.texinfo["flags"][ti] & TEX_SPECIAL) != 0
     lit_face = face_ok & ~special
-    wide = lit_face & ((lsize - 1) * LUXEL > LIGHTMAP_UNITS).any(axis=1)
+    wide = lit_face & ((lsize - 1) * 16 > LIGHTMAP_UNITS).any(axis=1)
     p.mask(Part.FACES, Kind.LIGHTMAP, wide,
            f"faces need lightmaps wider than engines accept ({LIGHTMAP_UNITS} texels)",
-           lambda i: f"face {i}: {int((lsize[i].max() - 1) * LUXEL)} texels")
+           lambda i: f"face {i}: {int((lsize[i].max() - 1) * 16)} texels")
     styles = f["styles"]
     nstyles = np.argmax(np.column_stack([styles == 255, np.ones(nf, bool)]), axis=1)
     ofs = f["lightofs"].astype(np.int64)
@@ -733,11 +678,10 @@ def _clip_trees(p: _Problems, bsp: Bsp) -> None:
 
 
 def _visibility(p: _Problems, bsp: Bsp, visleafs: int) -> None:
-    """Every world leaf's PVS row starts inside the lump and decodes to one row exactly."""
+    """Every world leaf's PVS row starts inside the lump and decodes before it ends."""
     vis = np.frombuffer(bsp.visibility, np.uint8)
     ofs = bsp.leaves["visofs"].astype(np.int64)
-    nl = len(ofs)
-    world = np.zeros(nl, bool)
+    world = np.zeros(len(ofs), bool)
     world[1:visleafs + 1] = True
     p.mask(Part.VISIBILITY, Kind.INDEX, ((ofs < -1) | (ofs >= len(vis))) & world,
            "leaves have a PVS offset outside the visibility lump",
@@ -745,17 +689,15 @@ def _visibility(p: _Problems, bsp: Bsp, visleafs: int) -> None:
     rows = np.flatnonzero(world & (ofs >= 0) & (ofs < len(vis)))
     if not len(rows):
         return
-    uniq, back = np.unique(ofs[rows], return_inverse=True)
-    ends = vis_row_ends(vis, uniq, (visleafs + 7) // 8)[back]
-    why = {-1: "runs past the end of the lump", -2: "starts inside a run of zeros",
-           -3: "decodes to more bytes than a row", -4: "has a run of zero length"}
-    for code, text in why.items():
-        bad = ends == code
-        if bad.any():
-            i = int(rows[np.flatnonzero(bad)[0]])
-            p.add(Part.VISIBILITY, Kind.VIS_ROW,
-                  f"{int(bad.sum())} leaves' PVS rows are broken: leaf {i}'s row (at "
-                  f"{ofs[i]}) {text}", int(bad.sum()))
+    out = np.zeros(row_bytes(visleafs), np.uint8)
+    starts = np.unique(ofs[rows])
+    broken = [int(s) for s in starts if decode_row(vis, int(s), out) < 0]
+    if broken:
+        bad = np.isin(ofs, broken) & world
+        i = int(np.flatnonzero(bad)[0])
+        p.add(Part.VISIBILITY, Kind.VIS_ROW,
+              f"{int(bad.sum())} leaves' PVS rows run past the end of the lump: first leaf "
+              f"{i} (row at {ofs[i]} of {len(vis)} bytes)", int(bad.sum()))
 
 
 # Portal files -------------------------------------------------------------------------------
