@@ -2,7 +2,8 @@
 
 Each stage module offers `add_arguments(parser)` and `run(args, reporter) -> int`; this file
 only wires them up, takes ericw-tools' command lines (see ericw.py), writes LEVEL.log, and
-turns a BrushworkError into one line on stderr and exit status 2.
+turns a BrushworkError into one line on stderr and its exit status (2, 1 for a leak under
+--leaktest).
 """
 
 from __future__ import annotations
@@ -161,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     except BrushworkError as exc:
         reporter.error(str(exc))
         print(str(exc), file=sys.stderr)
-        return 2
+        return exc.status
     except Cancelled:
         reporter.error("cancelled")
         print("cancelled", file=sys.stderr)

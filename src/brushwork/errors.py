@@ -4,7 +4,10 @@ from __future__ import annotations
 
 
 class BrushworkError(Exception):
-    """A problem with the user's input. The command line prints it and exits with status 2."""
+    """A problem with the user's input. The command line prints it and exits with `status`
+    (2: bad input)."""
+
+    status = 2
 
     def __init__(self, message: str, path: str | None = None, line: int | None = None,
                  column: int | None = None) -> None:
@@ -24,6 +27,12 @@ class BrushworkError(Exception):
                     where += f":{self.column}"
             where += ": "
         return f"{where}error: {self.message}"
+
+
+class LeakError(BrushworkError):
+    """A leak where the user asked a leak to be a failure (`--leaktest`): exit status 1."""
+
+    status = 1
 
 
 class Cancelled(Exception):

@@ -94,7 +94,11 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
 
         cluster = Cluster(opts.cluster)
     try:
-        if not opts.novis:
+        if bsp_result.leaked and not opts.novis:
+            # no portal file on a leak: vis would only see the void
+            reporter.warning("vis skipped: the level leaks (seal the leak that "
+                             f"{bsp_path.with_suffix('.pts').name} traces, then compile again)")
+        elif not opts.novis:
             t = stage("vis")
             vis_result = vis_bsp(bsp_path, fast=opts.fast_vis, threads=opts.threads,
                                  level=opts.vis_level, ambient_off=opts.ambient_off,

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +25,7 @@ from brushwork.bsp.portals import all_portals, make_portals
 from brushwork.bsp.tjunc import build_edges
 from brushwork.bsp.tree import Tree, build_tree, iter_nodes
 from brushwork.bsp.writebsp import ModelData, assemble
-from brushwork.errors import BrushworkError
+from brushwork.errors import BrushworkError, LeakError
 from brushwork.formats import bspfile
 from brushwork.formats import contents as C
 from brushwork.formats.mapfile import read_map
@@ -60,9 +60,8 @@ def compile_map(map_path: str | os.PathLike, *, wadpath=(), reporter: Reporter |
     reporter = reporter or Reporter()
     opts = options or QbspOptions(wadpath=list(wadpath), output=output, noclip=noclip,
                                   bsp2=bsp2, onepass=onepass)
-    opts = QbspOptions(wadpath=[Path(p) for p in opts.wadpath],
-                       output=Path(opts.output) if opts.output else None, noclip=opts.noclip,
-                       bsp2=opts.bsp2, onepass=opts.onepass)
+    opts = replace(opts, wadpath=[Path(p) for p in opts.wadpath],
+                   output=Path(opts.output) if opts.output else None)
     return _compile(Path(map_path), opts, reporter)
 
 
@@ -125,12 +124,20 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
         outside = make_portals(world_tree, reporter, "portals 2")
         next_index = _number(world_tree)
         flood = flood_outside(world_tree, outside, mapfile.entities, reporter)
+    leak = None
     if flood.leaked:
-        occ = flood.leak_entity
-        where = f"at ({occ.origin[0]:g} {occ.origin[1]:g} {occ.origin[2]:g})"
-        reporter.warning(f"the level leaks: {occ.classname} (entity {occ.entity}) {where} "
-                         f"reaches the void; point file {pts_path.name} traces the leak")
+        # as qbsp: the point file, and no portal file (vis cannot run on a leaking level);
+        # an old one belongs to another compile, so it goes too
         write_pts(pts_path, flood.leak_points)
+        if prt_path.exists():
+            prt_path.unlink()
+        leak = leak_message(flood.leak_entity, pts_path)
+        line = mapfile.entities[flood.leak_entity.entity].line or None
+        if opts.leaktest:
+            raise LeakError(f"{leak} (--leaktest: no .bsp written)", str(map_path), line)
+        where = f"{map_path}:{line}: " if line else ""
+        reporter.warning(f"{where}{leak}; no {prt_path.name} written, so vis cannot run "
+                         "until the leak is sealed")
     elif pts_path.exists():
         pts_path.unlink()  # an old trail would mislead the editor
     prune_tree(world_tree.head)
@@ -206,7 +213,8 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
     data = bspfile.encode_bsp(bsp)
     prt = _portal_file(world_tree, world_portals, leaf_number, int(bsp.models[0]["visleafs"]))
     bspfile.atomic_write(bsp_path, data)
-    write_prt(prt_path, prt)
+    if not flood.leaked:
+        write_prt(prt_path, prt)
     reporter.end()
 
     counts = {
@@ -229,19 +237,28 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
         "tjunctions fixed": edges.tjunctions_fixed,
     }
     summary = Summary(f"bsp: {map_path.name}")
+    # the leak first: it is what a mapper must fix before anything else
+    summary.add("leak", f"YES: {leak}" if leak else "no")
     for k, v in counts.items():
         summary.add(k, v)
-    summary.add("leak", f"yes: {flood.leak_entity.classname}" if flood.leaked else "no")
     summary.add("BSP version", bsp.version_name)
     for step, t in reporter.step_times.items():
         summary.add(f"time {step}", f"{t:.2f} s")
     summary.add("time total", f"{time.perf_counter() - t_start:.2f} s")
     if textures.missing:
         summary.add("missing textures", len(textures.missing))
-    return QbspResult(bsp_path=bsp_path, prt_path=prt_path,
+    return QbspResult(bsp_path=bsp_path, prt_path=None if flood.leaked else prt_path,
                       pts_path=pts_path if flood.leaked else None, leaked=flood.leaked,
                       leak_entity=flood.leak_entity.classname if flood.leaked else None,
                       bsp=bsp, summary=summary, counts=counts, trees=trees)
+
+
+def leak_message(occupant, pts_path: Path) -> str:
+    """What a mapper needs to find a leak: which entity, where, and the point file."""
+    x, y, z = (f"{c:g}" for c in occupant.origin)
+    return (f"the level leaks: {occupant.classname} (entity {occupant.entity}) at ({x} {y} {z}) "
+            f"reaches the void; the point file {pts_path.name} traces the way out "
+            "(load it in the editor)")
 
 
 def _number(tree: Tree, start: int = 0) -> int:

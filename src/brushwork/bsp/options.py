@@ -18,6 +18,7 @@ class QbspOptions:
     noclip: bool = False
     bsp2: bool = False               # write BSP2 even when BSP29 would do
     onepass: bool = False            # build the tree once (faster, more leaves)
+    leaktest: bool = False           # a leak is a failure: exit 1, no .bsp written
 
 
 def add_options(parser) -> None:
@@ -31,6 +32,8 @@ def add_options(parser) -> None:
                         help="write BSP2 even when the level fits BSP29")
     parser.add_argument("-onepass", "--onepass", action="store_true",
                         help="build the tree once, not twice: faster, but more leaves")
+    parser.add_argument("-leaktest", "--leaktest", action="store_true",
+                        help="make a leak a failure: write the point file, no .bsp, exit 1")
 
 
 def options_from(args: argparse.Namespace) -> QbspOptions:
