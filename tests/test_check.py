@@ -62,7 +62,9 @@ def test_compiled_level_is_sound(room):
 def reference_files():
     if not REFERENCE.is_dir():
         return []
-    return sorted(REFERENCE.glob("*.bsp")) + sorted(REFERENCE.glob("ericw/*.bsp"))
+    compiled = CORPUS / "ericw-testmaps" / "compiled"
+    return (sorted(REFERENCE.glob("*.bsp")) + sorted(REFERENCE.glob("ericw/*.bsp"))
+            + sorted(compiled.glob("*.bsp")))
 
 
 @pytest.mark.skipif(not REFERENCE.is_dir(), reason="../shared/corpus/reference_bsp not present")

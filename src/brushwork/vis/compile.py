@@ -424,7 +424,10 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     if problems:
         raise BrushworkError(str(problems[0]), str(prt_path))
     visleafs = int(bsp.models[0]["visleafs"])
-    g = build_graph(prt)
+    try:
+        g = build_graph(prt)
+    except BrushworkError as exc:   # a portal vis cannot take: say which file holds it
+        raise BrushworkError(exc.message, exc.path or str(prt_path)) from None
     reporter.end()
     if g.skipped:
         reporter.warning(f"{g.skipped} degenerate portals left out")
