@@ -199,6 +199,17 @@ def test_face_wound_backwards(level):
     assert kinds(problems) == {(Part.FACES, Kind.WINDING)}
 
 
+def test_faces_on_their_nodes(level):
+    def none(b):
+        b.nodes["numfaces"][int(np.flatnonzero(b.nodes["numfaces"])[0])] -= 1
+    assert (Part.FACES, Kind.NODE_FACES) in kinds(broken(level, none))
+
+    def other_plane(b):
+        i = int(np.flatnonzero(b.nodes["numfaces"])[0])
+        b.nodes["planenum"][i] = (b.nodes["planenum"][i] + 1) % len(b.planes)
+    assert (Part.FACES, Kind.NODE_FACES) in kinds(broken(level, other_plane))
+
+
 # trees ------------------------------------------------------------------------------------
 def test_node_cycle(level):
     def change(b):

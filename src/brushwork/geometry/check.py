@@ -86,6 +86,7 @@ class Kind(str, enum.Enum):
     MIPTEX = "miptex"
     ENTITIES = "entities"
     CONTENTS = "contents"
+    NODE_FACES = "node faces"
     COUNT = "count"
 
 
@@ -295,6 +296,11 @@ def _finite(problems: _Problems, part: Part, values: np.ndarray, what: str,
 
 def check_bsp(bsp: Bsp, lit: np.ndarray | None = None) -> list[Problem]:
     """Every problem of a decoded level (and of its .lit samples, when given)."""
+    with np.errstate(all="ignore"):
+        return _check_bsp(bsp, lit)
+
+
+def _check_bsp(bsp: Bsp, lit: np.ndarray | None) -> list[Problem]:
     p = _Problems()
     np_, nv, ne = len(bsp.planes), len(bsp.vertices), len(bsp.edges)
     nse, nf, nti = len(bsp.surfedges), len(bsp.faces), len(bsp.texinfo)
@@ -430,11 +436,17 @@ def check_bsp(bsp: Bsp, lit: np.ndarray | None = None) -> list[Problem]:
     if faces_ok and nf:
         _face_geometry(p, bsp, lit, verts_ok, texinfo_ok)
 
+    node_faces_ok = not (nff + nfc > nf).any() and not bad_plane.any()
+    if node_faces_ok and nn and nf:
+        _node_faces(p, bsp)
+
     # node trees -----------------------------------------------------------------------------
     heads_ok = len(md) and ((mhead[:, 0] >= 0) & (mhead[:, 0] < nn)).all()
     if nodes_ok and heads_ok:
         _node_trees(p, bsp, visleafs)
-    if clip_ok and len(md):
+    clip_heads_ok = len(md) and (((clip_heads >= CONTENTS_MIN) & (clip_heads < max(nc, 1)))
+                                 .all())
+    if clip_ok and clip_heads_ok:
         _clip_trees(p, bsp)
     if visleafs >= 0 and len(md):
         _visibility(p, bsp, visleafs)
@@ -536,6 +548,26 @@ def _face_geometry(p: _Problems, bsp: Bsp, lit, verts_ok, texinfo_ok) -> None:
         p.add(Part.LIT, Kind.LIGHTMAP,
               f"the .lit holds {len(lit)} colour samples but the lighting lump {nlight} "
               "(a .lit from another compile?)")
+
+
+def _node_faces(p: _Problems, bsp: Bsp) -> None:
+    """Engines draw a face from the node it lies on: each face on one node, on its plane."""
+    nf = len(bsp.faces)
+    first = bsp.nodes["firstface"].astype(np.int64)
+    count = bsp.nodes["numfaces"].astype(np.int64)
+    faces = ranges(first, count)
+    on = np.bincount(faces, minlength=nf)
+    p.mask(Part.FACES, Kind.NODE_FACES, on == 0, "faces lie on no node (engines never draw "
+           "them)", lambda i: f"face {i}")
+    p.mask(Part.FACES, Kind.NODE_FACES, on > 1, "faces lie on two nodes",
+           lambda i: f"face {i}, on {on[i]}")
+    node = np.repeat(np.arange(len(count)), count)
+    wrong = bsp.faces["planenum"][faces] != bsp.nodes["planenum"][node]
+    if wrong.any():
+        k = int(np.flatnonzero(wrong)[0])
+        p.add(Part.FACES, Kind.NODE_FACES, f"{int(wrong.sum())} faces are not on their node's "
+              f"plane: face {faces[k]} (plane {bsp.faces['planenum'][faces[k]]}) on node "
+              f"{node[k]} (plane {bsp.nodes['planenum'][node[k]]})", int(wrong.sum()))
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -731,7 +763,13 @@ def check_prt(prt: PortalFile, bsp: Bsp | None) -> list[Problem]:
 # Files --------------------------------------------------------------------------------------
 def check_data(data: bytes, name: str = "<bytes>", lit: bytes | None = None) -> Report:
     """Check a BSP file's bytes (and its .lit's). A file that is not a BSP at all raises
-    BrushworkError; anything else wrong comes back in the report."""
+    BrushworkError; anything else wrong comes back in the report. Garbage numbers are
+    expected here, so numpy's warnings about them are silenced (a stage prints one line)."""
+    with np.errstate(all="ignore"):
+        return _check_data(data, name, lit)
+
+
+def _check_data(data: bytes, name: str, lit: bytes | None) -> Report:
     report = Report(path=name)
     problems = _Problems()
     try:
@@ -762,7 +800,7 @@ def check_data(data: bytes, name: str = "<bytes>", lit: bytes | None = None) -> 
             samples = decode_lit(lit, name)
         except BrushworkError as exc:
             problems.add(Part.LIT, Kind.LIGHTMAP, exc.message)
-    problems.extend(check_bsp(bsp, samples))
+    problems.extend(_check_bsp(bsp, samples))
     report.bsp = bsp
     report.problems = list(problems)
     report.counts = {lump: _count(bsp, lump) for lump in LUMP_NAMES}
