@@ -287,7 +287,8 @@ class _Lighter:
                  [T.ORDER, T.FIRST, T.COUNT, T.group(self.sm.faces), T.same(self.geo.normal),
                   T.sample(pos), T.group(start), T.group(lcount), T.same(idx), T.same(L),
                   T.same(self.tree), T.same(self.head), T.same(self.shadow_heads),
-                  T.group(self.self_head), T.same(mode), T.same(gate), T.sample(occlusion),
+                  T.group(self.self_head), T.group(self.twosided), T.same(mode),
+                  T.same(gate), T.sample(occlusion),
                   T.out_slots(out), T.rays(rays)])
         self.rays += int(rays.sum())
 
@@ -299,7 +300,8 @@ class _Lighter:
                  [T.ORDER, T.FIRST, T.COUNT, T.group(sm.faces), T.same(self.geo.normal),
                   T.sample(sm.spos), T.same(suns), T.same(self.skydist), T.same(self.tree),
                   T.same(self.head), T.same(self.shadow_heads), T.group(self.self_head),
-                  T.sample(occlusion), T.same(dirt_scale), T.same(dirt_gain),
+                  T.group(self.twosided), T.sample(occlusion), T.same(dirt_scale),
+                  T.same(dirt_gain),
                   T.out_slots(out), T.rays(rays)])
         self.rays += int(rays.sum())
 
@@ -531,6 +533,14 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     self_head = np.where(mk.shadowself[fmodel] & ~mk.shadow[fmodel],
                          bsp.models["headnode"][fmodel, 0], -1).astype(np.int64)
     lt = _Lighter(bsp, tree, geo, sm, vis, shadow_heads, self_head, reporter)
+    # lit liquids (lightmapped `*` faces): light from either side, no dirt, as the reference
+    star = np.array([n.startswith("*") for n in names] + [False], bool)
+    fmt = bsp.texinfo["miptex"][geo.f_texinfo[sm.faces]]
+    liquid_face = star[np.where((fmt >= 0) & (fmt < len(names)), fmt, len(names))]
+    lt.twosided = liquid_face.astype(np.uint8)
+    sm.normal[liquid_face] = 0.0      # no light is behind a two-sided face for the culling
+    sm.dist[liquid_face] = -1.0
+    nodirt = mk.nodirt[fmodel] | liquid_face
     if cluster is not None:
         lt.remote = T.RemoteLight(cluster)
     reporter.end()
@@ -563,10 +573,7 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
             reporter.warning(f"{stuck} lights are inside solid and light nothing")
 
     t0 = time.perf_counter()
-    star = np.array([n.startswith("*") for n in names] + [False], bool)
-    fmt = bsp.texinfo["miptex"][geo.f_texinfo[sm.faces]]
-    liquid_face = star[np.where((fmt >= 0) & (fmt < len(names)), fmt, len(names))]
-    nodirt = mk.nodirt[fmodel] | liquid_face      # lit liquids take no dirt
+
     occ = np.zeros(0)
     if lv.dirt_used and nsamp:
         occ = lt.occlusion(dirt_vectors(world.dirt_angle), world.dirt_depth, nodirt)
@@ -618,8 +625,8 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     # Brush-model luxels buried in the world (a closed door's edge) take the light at the
     # middle of the model's bounds, as the reference's `_autominlight` does by default
     # (`_autominlight 1`: every luxel of the model, -1: none); it does not bounce.
-    _auto_minlight(lt, bsp, mk, lux, lt.table(positive, slot_of, GATE),
-                   sun_table(lv.suns, slot_of), world.rangescale)
+    auto_done = _auto_minlight(lt, bsp, mk, lux, lt.table(positive, slot_of, GATE),
+                               sun_table(lv.suns, slot_of), world.rangescale)
 
     # bounced light
     nbounce_patches = 0
@@ -673,6 +680,13 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
         lt.gather("negative lights", lt.table(negative, slot_of, GATE), sm.lfirst, sm.lcount,
                   sm.lpos, lux, K.MODE_ADD, GATE, occ_lux)
 
+    # luxels whose sample point stayed in a wall take their neighbours' light (brush-model
+    # luxels that took the light at their model's middle above are done)
+    if sm.nlux:
+        leaf = lt.leaf_of(sm.lpos)
+        buried = np.isin(bsp.leaves["contents"][leaf], (SOLID, -6)).astype(np.uint8)
+        buried[auto_done] = 0
+        K.flood_fill(sm.faces, sm.lfirst, geo.extents, buried, lux)
     soft_n = soft if soft is not None else 0
     if soft_n > 0 and sm.nlux:
         for slot in range(nslots):
@@ -716,19 +730,21 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
 
 
 def _auto_minlight(lt: _Lighter, bsp: Bsp, mk: ModelKeys, lux: np.ndarray, L: np.ndarray,
-                   S: np.ndarray, rangescale: float) -> None:
+                   S: np.ndarray, rangescale: float) -> np.ndarray:
+    """Returns the luxels it filled."""
     sm, geo = lt.sm, lt.geo
     fmodel = geo.model[sm.faces]
     want = (fmodel > 0) & (mk.autominlight[fmodel] >= 0)
+    none = np.zeros(sm.nlux, bool)
     if not want.any() or sm.nlux == 0:
-        return
+        return none
     leaf = lt.leaf_of(sm.lpos)
     buried = np.isin(bsp.leaves["contents"][leaf], (SOLID, -6))
     group = np.repeat(np.arange(len(sm.faces)), sm.lcount)
     take = want[group] & (buried | (mk.autominlight[fmodel][group] > 0))
     models = np.unique(fmodel[group[take]])
     if len(models) == 0:
-        return
+        return none
     centres = (bsp.models["mins"][models].astype(float)
                + bsp.models["maxs"][models].astype(float)) / 2
     got = np.zeros((lux.shape[0], len(models), 3))
@@ -739,6 +755,7 @@ def _auto_minlight(lt: _Lighter, bsp: Bsp, mk: ModelKeys, lux: np.ndarray, L: np
     for slot in range(lux.shape[0]):
         idx = np.flatnonzero(take)
         lux[slot, idx] = np.maximum(lux[slot, idx], got[slot, where[idx]])
+    return take
 
 
 def _radiosity(lt: _Lighter, bsp: Bsp, emitted: np.ndarray, lux: np.ndarray, bounce: int,

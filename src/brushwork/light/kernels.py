@@ -496,13 +496,15 @@ def light_value(formula, value, dist):
 
 @njit(parallel=True, cache=True)
 def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx, L,
-           tree, head, shadow_heads, self_head, mode, gate, occlusion, out, out_rays):
+           tree, head, shadow_heads, self_head, twosided, mode, gate, occlusion, out,
+           out_rays):
     """Add (or, in MODE_MAX, raise to) every light's contribution at every sample.
 
     `order` lists the groups (faces) to do; group j's samples are pos[g_first[j]:+g_count[j]]
     and face g_face[j] gives the normal. out has shape (slots, samples, 3). `occlusion`
     (one per sample, or empty) is the ambient occlusion that lights with L_DIRT obey.
-    A light behind a sample's face adds nothing, whatever its anglescale.
+    A light behind a sample's face adds nothing, whatever its anglescale, except on faces
+    with `twosided[j]` (liquid surfaces), lit from either side.
     """
     use_dirt = occlusion.shape[0] > 0
     for oi in prange(order.shape[0]):
@@ -540,6 +542,8 @@ def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx
                 ry = dy / dist
                 rz = dz / dist
                 cos_r = rx * nx + ry * ny + rz * nz
+                if twosided[j]:
+                    cos_r = abs(cos_r)
                 if formula == F_AREA or formula == F_BOUNCE:
                     if cos_r <= 0.0:
                         continue
@@ -597,7 +601,8 @@ def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx
 
 @njit(parallel=True, cache=True)
 def gather_sun(order, g_first, g_count, g_face, normal, pos, suns, skydist, tree, head,
-               shadow_heads, self_head, occlusion, dirt_scale, dirt_gain, out, out_rays):
+               shadow_heads, self_head, twosided, occlusion, dirt_scale, dirt_gain, out,
+               out_rays):
     """Sunlight: a sample is lit when the ray from it toward the sun first meets sky.
 
     suns rows are S_* columns; suns with S_DIRT are darkened by `occlusion` (per sample, or
@@ -618,6 +623,8 @@ def gather_sun(order, g_first, g_count, g_face, normal, pos, suns, skydist, tree
             vy = suns[si, S_Y]
             vz = suns[si, S_Z]
             cosv = vx * nx + vy * ny + vz * nz
+            if twosided[j]:
+                cosv = abs(cosv)
             if cosv < -0.001:
                 continue
             a_s = suns[si, S_ANGLESCALE]
@@ -923,3 +930,49 @@ def light_at_points(points, L, suns, skydist, tree, head, shadow_heads, out):
             out[slot, pi, 0] += v * suns[si, S_R]
             out[slot, pi, 1] += v * suns[si, S_G]
             out[slot, pi, 2] += v * suns[si, S_B]
+
+
+@njit(cache=True, nogil=True)
+def flood_fill(faces, l_first, extents, buried, lux):
+    """Luxels whose sample point stayed inside a wall take the mean of their unburied
+    neighbours (8 around), row by row, over and over until none is left that has one, as
+    the reference fills them before writing. `buried` (uint8 per luxel) is cleared as it
+    goes; lux is (slots, luxels, 3)."""
+    for j in range(faces.shape[0]):
+        f = faces[j]
+        w = extents[f, 0] + 1
+        h = extents[f, 1] + 1
+        base = l_first[j]
+        left = 0
+        for k in range(w * h):
+            left += buried[base + k]
+        if left == 0 or left == w * h:
+            continue
+        while left > 0:
+            filled = 0
+            for y in range(h):
+                for x in range(w):
+                    i = base + y * w + x
+                    if buried[i] == 0:
+                        continue
+                    n = 0
+                    for y0 in range(max(y - 1, 0), min(y + 2, h)):
+                        for x0 in range(max(x - 1, 0), min(x + 2, w)):
+                            if buried[base + y0 * w + x0] == 0:
+                                n += 1
+                    if n == 0:
+                        continue
+                    for s in range(lux.shape[0]):
+                        for c in range(3):
+                            acc = 0.0
+                            for y0 in range(max(y - 1, 0), min(y + 2, h)):
+                                for x0 in range(max(x - 1, 0), min(x + 2, w)):
+                                    q = base + y0 * w + x0
+                                    if buried[q] == 0:
+                                        acc += lux[s, q, c]
+                            lux[s, i, c] = acc / n
+                    buried[i] = 0
+                    filled += 1
+            left -= filled
+            if filled == 0:
+                break

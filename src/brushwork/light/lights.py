@@ -508,6 +508,12 @@ def surface_lights(bsp: Bsp, templates: list[SurfaceTemplate], names: list[str],
                 if t.spotlight:
                     _set_spot(lt, normal, t.spot_angle, 0.0)
                 out.append(lt)
+    # every face with a template's texture counts as emitting (both sides of a liquid), so
+    # none of them bounces light, as in the reference
+    if len(bsp.faces):
+        mts = bsp.texinfo["miptex"][bsp.faces["texinfo"]]
+        tex_emits = np.array([n.lower() in by_tex for n in names] + [False], bool)
+        emits |= tex_emits[np.where((mts >= 0) & (mts < len(names)), mts, len(names))]
     return out, emits
 
 
