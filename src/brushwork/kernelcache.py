@@ -113,7 +113,10 @@ def _compile(e: Entry, ns: dict) -> str | None:
     return None
 
 
-def _worker(entries: list[Entry], next_index, lock) -> None:
+def _worker(entries: list[Entry], next_index, lock, parent: int) -> None:
+    from brushwork.workers import die_with_parent
+
+    die_with_parent(parent)
     ns = _types_namespace()
     while True:
         with lock:
@@ -152,7 +155,8 @@ def ensure_compiled(stages, reporter=None, threads: int | None = None) -> int:
     ctx = multiprocessing.get_context(_start_method())
     next_index = ctx.Value("i", 0, lock=False)
     lock = ctx.Lock()
-    procs = [ctx.Process(target=_worker, args=(todo, next_index, lock), daemon=True)
+    procs = [ctx.Process(target=_worker, args=(todo, next_index, lock, os.getpid()),
+                         daemon=True)
              for _ in range(workers)]
     for p in procs:
         p.start()

@@ -13,6 +13,7 @@ solid or empty.
 from __future__ import annotations
 
 import multiprocessing
+import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
@@ -25,6 +26,7 @@ from brushwork.bsp.tree import Node, build_tree, iter_nodes
 from brushwork.formats import contents as C
 from brushwork.geometry.winding import brush_windings, split_sides
 from brushwork.progress import Reporter
+from brushwork.workers import die_with_parent
 
 HULLS = {
     1: (np.array([-16.0, -16.0, -24.0]), np.array([16.0, 16.0, 32.0])),
@@ -173,7 +175,9 @@ class HullBuilder:
         self._pool = None
         try:
             ctx = multiprocessing.get_context("fork")
-            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx)
+            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx,
+                                             initializer=die_with_parent,
+                                             initargs=(os.getpid(),))
             self._futures = [self._pool.submit(_hull_job, h) for h in (1, 2)]
         except (ValueError, OSError):
             self._pool = None

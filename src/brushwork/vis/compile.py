@@ -50,6 +50,7 @@ from brushwork.geometry.check import Part, check_prt, load_checked
 from brushwork.progress import Reporter, Summary
 from brushwork.vis import kernels as K
 from brushwork.vis.ambient import KINDS, ambient_levels
+from brushwork.workers import die_with_parent
 
 # A pool only pays off past this many one-way portals (its workers take a moment to start).
 POOL_MIN_PORTALS = 600
@@ -219,8 +220,10 @@ class _Flow:
 _WORKER: _Flow | None = None
 
 
-def _worker_init(g: PortalGraph, folder: str, shape: tuple[int, int], level: int) -> None:
+def _worker_init(g: PortalGraph, folder: str, shape: tuple[int, int], level: int,
+                 parent: int) -> None:
     global _WORKER
+    die_with_parent(parent)
     mightsee, visbits, status, final = _open_shared(folder, shape, "r+")
     _WORKER = _Flow(g, mightsee, visbits, status, final, level)
 
@@ -473,7 +476,8 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
         if use_pool:
             warm_up()
             ctx = multiprocessing.get_context(_start_method())
-            pool = ctx.Pool(threads, initializer=_worker_init, initargs=(g, folder, (P, W), level))
+            pool = ctx.Pool(threads, initializer=_worker_init,
+                            initargs=(g, folder, (P, W), level, os.getpid()))
 
         # fast vis --------------------------------------------------------------------
         if saved is not None:

@@ -1,0 +1,101 @@
+"""Worker processes end with their parent, however it ends (kill -9 included)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from brushwork.formats.mapbuild import box, hollow, level
+
+pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").exists(),
+                                reason="needs /proc to list child processes")
+
+
+def pillars_map(path: Path, n: int = 14) -> Path:
+    """A hall of n x n pillars: clip hulls and full vis that take seconds, not moments."""
+    world = hollow(-1024, -1024, 0, 1024, 1024, 512, "wall")
+    for i in range(n):
+        for j in range(n):
+            x, y = -960 + i * 140, -960 + j * 140
+            world.append(box(x, y, 0, x + 40 + (i * 7) % 30, y + 40 + (j * 5) % 30,
+                             64 + 8 * ((i + j) % 20), "rock"))
+    path.write_text(level(world, [{"classname": "info_player_start", "origin": "8 8 300"}]))
+    return path
+
+
+def _parents() -> dict[int, int]:
+    out = {}
+    for name in os.listdir("/proc"):
+        if not name.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{name}/stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()
+        if fields[0] != "Z":
+            out[int(name)] = int(fields[1])
+    return out
+
+
+def descendants(pid: int) -> set[int]:
+    parents = _parents()
+    found, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        for child, parent in parents.items():
+            if parent == p and child not in found:
+                found.add(child)
+                todo.append(child)
+    return found
+
+
+def kill_with_workers_running(argv: list[str], cwd: Path, settle: float = 0.5) -> set[int]:
+    """Start brushwork, SIGKILL it once it has worker processes; return the workers."""
+    proc = subprocess.Popen([sys.executable, "-m", "brushwork", *argv], cwd=cwd,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 600
+        workers: set[int] = set()
+        while not workers:
+            assert proc.poll() is None, "the run ended before any worker started"
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+            workers = descendants(proc.pid)
+        time.sleep(settle)  # let them get into their work
+        workers |= descendants(proc.pid)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    return workers
+
+
+def survivors(workers: set[int], wait: float = 10.0) -> set[int]:
+    deadline = time.monotonic() + wait
+    while True:
+        alive = workers & set(_parents())
+        if not alive or time.monotonic() > deadline:
+            return alive
+        time.sleep(0.1)
+
+
+def test_kill_during_hulls_leaves_no_worker(tmp_path):
+    path = pillars_map(tmp_path / "pillars.map")
+    workers = kill_with_workers_running(["bsp", path.name], tmp_path)
+    assert survivors(workers) == set()
+
+
+def test_kill_during_vis_leaves_no_worker(tmp_path):
+    path = pillars_map(tmp_path / "pillars.map")
+    subprocess.run([sys.executable, "-m", "brushwork", "bsp", path.name], cwd=tmp_path,
+                   check=True, capture_output=True)
+    workers = kill_with_workers_running(["vis", "pillars.bsp", "--threads", "2"], tmp_path,
+                                        settle=1.0)
+    assert len(workers) >= 2
+    assert survivors(workers) == set()
