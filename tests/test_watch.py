@@ -101,3 +101,14 @@ def test_each_save_compiles_and_a_quiet_spell_compiles_fully(tmp_path):
     work = tmp_path / ".example.watch"
     assert not any(p.suffix == ".bsp" for p in work.iterdir()) if work.exists() else True
     assert np.isfinite(quick.seconds)
+
+
+def test_watch_command_on_a_missing_map_is_one_error_line(tmp_path):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "brushwork", "watch", str(tmp_path / "nope")],
+                       capture_output=True, text=True, timeout=120, check=False)
+    assert r.returncode == 2
+    assert r.stderr.strip() == f"{tmp_path / 'nope'}: error: no such file"
+    assert list(tmp_path.iterdir()) == []
