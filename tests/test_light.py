@@ -130,7 +130,7 @@ def grid_level(grid: np.ndarray, cell: float = 64.0, origin=(0.0, 0.0, 0.0),
                     name = texture_of(idx, axis, -sign)
                 else:
                     name = "wall"
-                faces.append((pn, side, first, 4, texinfo(axis, name)))
+                faces.append((pn, side, first, 4, texinfo(axis, name), idx, tuple(nb)))
 
     # BSP tree over cell ranges
     nodes = []
@@ -176,12 +176,29 @@ def grid_level(grid: np.ndarray, cell: float = 64.0, origin=(0.0, 0.0, 0.0),
         bsp.texinfo[i]["vecs"] = np.array([s, t])
         bsp.texinfo[i]["miptex"] = mt
         bsp.texinfo[i]["flags"] = flags
+    # each face on the node that parts its two cells (its plane), faces grouped by node
+    def node_of(a, b) -> int:
+        node = root
+        ca = org + cell * (np.array(a) + 0.5)
+        cb = org + cell * (np.array(b) + 0.5)
+        while node >= 0:
+            pn, front, back, _mins, _maxs = nodes[node]
+            _n, d, ax = plane_rows[pn]
+            if (ca[ax] >= d) != (cb[ax] >= d):
+                return node
+            node = front if ca[ax] >= d else back
+        raise AssertionError("the two cells of a face share a leaf")
+    on = [node_of(f[5], f[6]) for f in faces]
+    order = sorted(range(len(faces)), key=lambda i: on[i])
+    faces = [faces[i] for i in order]
+    on = [on[i] for i in order]
     bsp.faces = bspfile.empty("faces", len(faces))
-    for i, (pn, side, first, n, ti) in enumerate(faces):
+    for i, (pn, side, first, n, ti, _a, _b) in enumerate(faces):
         bsp.faces[i] = (pn, side, first, n, ti, (0, 255, 255, 255), -1)
     bsp.nodes = bspfile.empty("nodes", len(nodes))
     for i, (pn, front, back, mins, maxs) in enumerate(nodes):
-        bsp.nodes[i] = (pn, (front, back), mins, maxs, 0, 0)
+        mine = [k for k, x in enumerate(on) if x == i]
+        bsp.nodes[i] = (pn, (front, back), mins, maxs, mine[0] if mine else 0, len(mine))
     bsp.leaves = bspfile.empty("leaves", len(leaves))
     for i, (c, mins, maxs) in enumerate(leaves):
         bsp.leaves[i] = (c, -1, mins, maxs, 0, 0, (0, 0, 0, 0))
