@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from brushwork.formats import contents as C
+from brushwork.formats.contents import KIND_CONTENTS
 from brushwork.formats.keyvalues import key_vector
 from brushwork.formats.mapfile import MapBrush, MapEntity, MapFace, MapFile
 from brushwork.formats.miptex import MipTexture
@@ -59,9 +60,13 @@ class PlaneTable:
     def find(self, normal: np.ndarray, dist: float) -> int:
         """The index of this plane, adding it (and its flip) when new."""
         nx, ny, nz = _snap_normal(normal)
-        r = round(dist)
-        if abs(dist - r) < DIST_EPSILON:
-            dist = float(r)
+        if nx * nx == 1.0 or ny * ny == 1.0 or nz * nz == 1.0:
+            # an axial plane's distance is a coordinate: round off the noise of the points.
+            # A slanted plane through whole-unit points rarely has a whole distance, and
+            # moving it would open a gap where it meets its neighbours at a corner.
+            r = round(dist)
+            if abs(dist - r) < DIST_EPSILON:
+                dist = float(r)
         key = math.floor(dist)
         for k in (key, key - 1, key + 1):
             for i in self._buckets.get(k, ()):
@@ -295,6 +300,11 @@ def valve_texture_vecs(face: MapFace) -> np.ndarray:
     return out
 
 
+def _is_liquid_skip(name: str) -> bool:
+    """`*waterskip`, `*slimeskip`, `*lavaskip`: liquid you cannot see the surface of."""
+    return name.lower() in ("*waterskip", "*slimeskip", "*lavaskip")
+
+
 def make_brush(mb: MapBrush, ent_index: int, number: int, planes: PlaneTable,
                texinfo: TexInfoTable, texture_set, reporter: Reporter, path: str,
                classname: str, origin: np.ndarray | None = None) -> Brush | None:
@@ -336,7 +346,7 @@ def make_brush(mb: MapBrush, ent_index: int, number: int, planes: PlaneTable,
         mt = texinfo.texture_index(f.texture, texture_set)
         flags = C.TEX_SPECIAL if kind in ("sky", "water", "slime", "lava") else 0
         ti = texinfo.find(vecs, mt, flags)
-        visible = kind not in ("skip", "hint", "clip", "origin")
+        visible = kind not in ("skip", "hint", "clip", "origin") and not _is_liquid_skip(f.texture)
         sides.append(Side(planenum=pn, texinfo=ti, winding=w, kind=kind, visible=visible))
     # check that the sides close: the points bound a volume
     mins = points.min(axis=0)
@@ -344,25 +354,17 @@ def make_brush(mb: MapBrush, ent_index: int, number: int, planes: PlaneTable,
     if np.any(maxs - mins < 0.01):
         reporter.warning(f"{path}:{mb.line}: {where}: has no volume, dropped")
         return None
-    # what the brush is made of: the strongest kind among its sides
-    side_kinds = set(kinds)
-    brush_hint = "hint" in side_kinds
-    brush_clip = "clip" in side_kinds
-    if "origin" in side_kinds:
-        contents = C.SOLID
-    elif brush_hint:
+    # What the brush is made of: the first side (in file order) whose texture gives
+    # contents, as qbsp reads it; hint sides give none. A brush with mixed textures is thus
+    # a wall when its first side is, even if another side says clip, sky or water.
+    brush_hint = "hint" in kinds
+    first = next((k for k in kinds if k != "hint"), "solid")
+    brush_clip = not brush_hint and first == "clip"
+    if brush_hint:
         contents = C.EMPTY
-    elif "sky" in side_kinds:
-        contents = C.SKY
-    elif "lava" in side_kinds:
-        contents = C.LAVA
-    elif "slime" in side_kinds:
-        contents = C.SLIME
-    elif "water" in side_kinds:
-        contents = C.WATER
     else:
-        contents = C.SOLID
-    detail = classname.startswith("func_detail")
+        contents = KIND_CONTENTS.get(first, C.SOLID)
+    detail = classname.lower().startswith("func_detail")
     return Brush(sides=sides, contents=contents, mins=mins, maxs=maxs, entity=ent_index,
                  number=number, detail=detail, hint=brush_hint, clip=brush_clip)
 
@@ -382,7 +384,7 @@ def load_brushes(mapfile: MapFile, texture_set, reporter: Reporter) -> BrushSet:
         if not ent.brushes:
             continue
         classname = ent.keys.get("classname", "")
-        in_world = ei == 0 or classname in WORLD_CLASSES
+        in_world = ei == 0 or classname.lower() in WORLD_CLASSES
         origin = None
         if not in_world:
             origin = origin_brush_center(ent)

@@ -186,7 +186,7 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
         all_faces.extend(flist)
         face_model.extend([mi] * len(flist))
         origin = brushset.model_origins[mi]
-        mins, maxs = tree.mins.copy(), tree.maxs.copy()
+        mins, maxs = _model_bounds(brushset.models[mi])
         models.append(ModelData(head=tree.head, mins=mins, maxs=maxs, origin=origin,
                                 hulls=hull_trees[mi]))
 
@@ -259,6 +259,15 @@ def leak_message(occupant, pts_path: Path) -> str:
     return (f"the level leaks: {occupant.classname} (entity {occupant.entity}) at ({x} {y} {z}) "
             f"reaches the void; the point file {pts_path.name} traces the way out "
             "(load it in the editor)")
+
+
+def _model_bounds(brushes) -> tuple[np.ndarray, np.ndarray]:
+    """The box of all of a model's brushes, clip brushes too: the engine only tests
+    collisions with a model inside its box, and clip brushes are all a model may have."""
+    if not brushes:
+        return np.zeros(3), np.zeros(3)
+    return (np.min([b.mins for b in brushes], axis=0),
+            np.max([b.maxs for b in brushes], axis=0))
 
 
 def _number(tree: Tree, start: int = 0) -> int:
@@ -354,7 +363,7 @@ def _entities_text(brushset: BrushSet) -> str:
     ents = []
     for ei, ent in enumerate(brushset.entities):
         classname = ent.keys.get("classname", "")
-        if ei > 0 and classname in WORLD_CLASSES:
+        if ei > 0 and classname.lower() in WORLD_CLASSES:
             continue
         keys = dict(ent.keys)
         if ei in model_of:

@@ -88,7 +88,7 @@ def make_portals(tree: Tree, reporter: Reporter, step: str = "portals") -> Node:
         _bounds_from_portals(node)
         if node.is_leaf:
             continue
-        _make_node_portal(node, planes)
+        _make_node_portal(node, planes, mins, maxs)
         _split_node_portals(node, planes)
         stack.append(node.children[1])
         stack.append(node.children[0])
@@ -96,7 +96,12 @@ def make_portals(tree: Tree, reporter: Reporter, step: str = "portals") -> Node:
     return outside
 
 
-def _make_node_portal(node: Node, planes: PlaneTable) -> None:
+def _make_node_portal(node: Node, planes: PlaneTable, mins: np.ndarray,
+                      maxs: np.ndarray) -> None:
+    if not node.portals:
+        # Every tiny piece of the node's boundary was dropped: it is a sliver cut off from
+        # the rest, and an unclipped polygon here would span the whole world.
+        return
     pn = node.planenum
     w = base_winding(planes.normal(pn), planes.dist(pn))
     for p in node.portals:
@@ -109,10 +114,30 @@ def _make_node_portal(node: Node, planes: PlaneTable) -> None:
             w = clip_winding(w, n, d, PORTAL_EPSILON)
         if w.shape[0] < 3:
             return
+    if (w < mins - 1.0).any() or (w > maxs + 1.0).any():
+        # The node's portals do not close around it (pieces too small to keep were
+        # dropped from a sliver): bound the polygon by the planes above the node instead,
+        # which is the node's own region, so it cannot reach out across the world.
+        w = _clip_by_ancestors(w, node, planes)
+        if w.shape[0] < 3:
+            return
     if is_tiny(w, 0.2):
         return
     np_ = Portal(pn, w, node)
     np_.add(node.children[0], node.children[1])
+
+
+def _clip_by_ancestors(w: np.ndarray, node: Node, planes: PlaneTable) -> np.ndarray:
+    child, parent = node, node.parent
+    while parent is not None and w.shape[0] >= 3:
+        n = planes.normal(parent.planenum)
+        d = planes.dist(parent.planenum)
+        if parent.children[0] is child:
+            w = clip_winding(w, -n, -d, PORTAL_EPSILON)  # keep the front
+        else:
+            w = clip_winding(w, n, d, PORTAL_EPSILON)
+        child, parent = parent, parent.parent
+    return w
 
 
 def _split_node_portals(node: Node, planes: PlaneTable) -> None:

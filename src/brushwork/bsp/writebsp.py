@@ -210,10 +210,24 @@ def _emit_nodes(head: Node, nodes: list, leaves: list, leaf_of_id: dict[int, int
 
 def _emit_single_leaf_model(model: ModelData, nodes: list, leaves: list,
                             leaf_of_id: dict[int, int], out_planes: _Planes) -> None:
+    """A model whose drawing hull is one leaf (all its brushes are clip, say) still needs
+    a node at its head: split its box in two at an axial plane through the middle, each
+    half a leaf of its own, so that every leaf has exactly one parent."""
     leaf = model.head
-    child = _leaf_child(leaf, leaves, leaf_of_id)
-    plane, _ = out_planes.out(0) if len(out_planes.table) else (0, 0)
-    nodes.append((plane, [child, child], model.mins, model.maxs, 0, 0))
+    mins = np.asarray(model.mins, dtype=np.float64)
+    maxs = np.asarray(model.maxs, dtype=np.float64)
+    normal = np.array([0.0, 0.0, 1.0])
+    plane, side = out_planes.out(out_planes.table.find(normal, float((mins[2] + maxs[2]) / 2)))
+    if leaf.contents == C.SOLID:
+        children = [-1, -1]
+    else:
+        first = _leaf_child(leaf, leaves, leaf_of_id)
+        leaves[-(first + 1)] = (leaf.contents, mins, maxs, [leaf.index])
+        leaves.append((leaf.contents, mins, maxs, []))
+        children = [first, -len(leaves)]
+        if side:
+            children.reverse()
+    nodes.append((plane, children, mins, maxs, 0, 0))
 
 
 def _emit_clipnodes(hull: HullData, clipnodes: list, out_planes: _Planes) -> None:
