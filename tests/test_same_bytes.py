@@ -26,10 +26,10 @@ LEVELS = ("d3_house", "d5_start")
 # "light" after light.
 DIGESTS = {
     "d3_house": {
-        "bsp": "7cf95906545d6b5735e8e2d92fcf75b761c06848c0dab05615bdd9ce83277f2c",
-        "prt": "97a5c752721caf8713b06fe610d559c29b11c6940050eb7639e91805ac404b43",
-        "vis": "4c38db1ed7266dbfd0d911ecd8e6bdaa76c6d3dcbc6b71acc5c4bc12d075f2eb",
-        "light": "fc0bdc6c816ce1b622e2b19e32ccde4b5cc98158e61b66424c74147e1ad7ad24",
+        "bsp": "db5e3cb946b9daa7827eb21b6e355b60a7fa926583f79a413f7cd0422dce699d",
+        "prt": "2eafd109d1889631add5a617b4cdb7efe47a0fbf44fdbc89360f50c97589f5d1",
+        "vis": "add789af2faea2965c6e7cd2254d1ed6dc55ea24bc8a0a08b0f2353a0045e428",
+        "light": "40e1693ac43559bf00685892e611922a1b99c184404ed52f27cd2c3f39251064",
         "lit": "a25693e7f4be9840d616b20c76c0e01a36f58601d2500934a40b671dc4c949b2",
     },
     "d5_start": {
