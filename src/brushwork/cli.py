@@ -104,6 +104,15 @@ def _write_log(path: Path, lines: list[str], *, fresh: bool, failed: bool) -> No
         pass  # the log is a convenience: a read-only folder does not fail the compile
 
 
+def _skip_blas_probe() -> None:
+    """numba looks for a BLAS through scipy when its first kernel loads (0.25 s of CPU and
+    about a second on a busy disk, at every start of every stage). No brushwork kernel
+    calls one, so the command line tells numba there is none; library users keep numba's
+    own probe."""
+    if "scipy" not in sys.modules:
+        sys.modules.setdefault("scipy.linalg.cython_blas", None)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser()
@@ -115,6 +124,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         parser.parse_args(argv)  # --version, --help, or an error naming the commands
         return 2
+    if command in STAGES:
+        _skip_blas_probe()
     try:
         module = importlib.import_module(COMMANDS[command][0])
     except ImportError as exc:

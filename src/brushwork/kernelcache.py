@@ -127,6 +127,15 @@ def _worker(entries: list[Entry], next_index, lock, parent: int) -> None:
         _compile(entries[i], ns)
 
 
+def _warm_compiler() -> None:
+    """Load numba's registries and run its pipeline once (half a second the first compile
+    of a process pays), so that forked workers start with it done."""
+    import numpy as np
+    from numba import njit
+
+    njit(lambda a: a[0] + 1.0)(np.zeros(1))
+
+
 def _start_method() -> str:
     if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
         return "fork"
@@ -152,7 +161,10 @@ def ensure_compiled(stages, reporter=None, threads: int | None = None) -> int:
     else:
         reporter.info(msg)
         reporter.begin(step, total=len(todo))
-    ctx = multiprocessing.get_context(_start_method())
+    method = _start_method()
+    if method == "fork" and workers:
+        _warm_compiler()  # once here, inherited by every worker instead of paid in each
+    ctx = multiprocessing.get_context(method)
     next_index = ctx.Value("i", 0, lock=False)
     lock = ctx.Lock()
     procs = [ctx.Process(target=_worker, args=(todo, next_index, lock, os.getpid()),
