@@ -8,6 +8,7 @@ with a warning naming their entity and brush number, as qbsp does.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -153,34 +154,74 @@ class TexInfoTable:
             self.textures.append(tex)
         return idx
 
-    def add_animation_frames(self, texture_set) -> int:
-        """Embed every frame of the animated textures used (`+0name`, `+1name`, ... and the
-        alternate `+aname` ...). Engines refuse a level where a sequence lacks a frame below
-        the highest one, so missing frames get stand-ins. Returns the frames added."""
-        seqs: dict[tuple[str, bool], int] = {}
-        for name in self.names:
-            if len(name) > 2 and name[0] == "+":
-                c = name[1].lower()
-                if c.isdigit():
-                    key, idx = (name[2:].lower(), False), int(c)
-                elif "a" <= c <= "j":
-                    key, idx = (name[2:].lower(), True), ord(c) - ord("a")
-                else:
-                    continue
-                seqs[key] = max(seqs.get(key, -1), idx)
+    def add_animation_frames(self, texture_set, reporter: Reporter | None = None) -> int:
+        """Make every animated sequence used (`+0name`, `+1name`, ... and the alternate
+        `+aname` ...) whole, as engines require at load: frames from 0 up to the highest one
+        used (or the highest a wad has), all spelt as the engine matches them (the frame
+        letter in any case, the rest of the name exactly), the missing ones as stand-ins of
+        the sequence's size. A `+` name with no frame letter loses its `+` (engines refuse
+        it). Returns the frames added."""
+        from brushwork.formats.miptex import stand_in
+
+        seqs: dict[tuple[str, bool], list[int]] = {}   # (base, alternate) -> used indices
+        spelling: dict[str, str] = {}                   # base lowered -> first spelling
+        for idx, name in enumerate(self.names):
+            if not name.startswith("+"):
+                continue
+            frame = name[1:2].lower()
+            if len(name) < 3 or not (frame.isdigit() or "a" <= frame <= "j"):
+                fixed = "_" + name[1:]
+                if reporter is not None:
+                    reporter.warning(f"texture '{name}' starts with '+' but names no "
+                                     f"animation frame: written as '{fixed}'")
+                self._rename(idx, fixed)
+                continue
+            base = spelling.setdefault(name[2:].lower(), name[2:])
+            alt = not frame.isdigit()
+            seqs.setdefault((base, alt), []).append(idx)
         added = 0
-        for (base, alt), top in seqs.items():
+        for (base, alt), used in seqs.items():
             chars = "abcdefghij" if alt else "0123456789"
-            last = top
+            frames = {}
+            for idx in used:
+                k = chars.index(self.names[idx][1].lower())
+                frames.setdefault(k, idx)
+                self._rename(idx, f"+{self.names[idx][1]}{base}")
+            last = max(frames)
             if texture_set is not None:  # frames the wads have beyond the highest one used
-                while last + 1 < 10 and f"+{chars[last + 1]}{base}" in texture_set.textures:
-                    last += 1
-            for i in range(last + 1):
-                name = f"+{chars[i]}{base}"
-                if name not in self._names:
-                    self.texture_index(name, texture_set)
-                    added += 1
+                last = max([last] + [k for k in range(10)
+                                     if f"+{chars[k]}{base}".lower() in texture_set.textures])
+            sizes = [(self.textures[i].width, self.textures[i].height) for i in used
+                     if texture_set is None or texture_set.get(self.names[i])[1]]
+            width, height = sizes[0] if sizes else (64, 64)
+            stand_ins = [self.names[i] for i in used
+                         if texture_set is not None and not texture_set.get(self.names[i])[1]]
+            for k in range(last + 1):
+                if k in frames:
+                    continue
+                name = f"+{chars[k]}{base}"
+                tex = None
+                if texture_set is not None and name.lower() in texture_set.textures:
+                    tex = texture_set.get(name)[0]
+                if tex is None:
+                    tex = stand_in(name, width, height)
+                    stand_ins.append(name)
+                self._names[name.lower()] = len(self.names)
+                self.names.append(name)
+                self.textures.append(tex)
+                added += 1
+            if stand_ins and reporter is not None:
+                first = f"+{chars[0]}{base}"
+                stand_ins.sort(key=lambda n: chars.index(n[1].lower()))
+                reporter.warning(f"animated texture {first}: frames {', '.join(stand_ins)} "
+                                 f"are stand-ins ({width} x {height})")
         return added
+
+    def _rename(self, idx: int, name: str) -> None:
+        """Write texture `idx` under another spelling (the lookup stays as it was)."""
+        if self.names[idx] != name:
+            self.names[idx] = name
+            self.textures[idx] = dataclasses.replace(self.textures[idx], name=name)
 
     def find(self, vecs: np.ndarray, miptex: int, flags: int) -> int:
         flat = tuple(round(float(v), 6) + 0.0 for v in vecs.reshape(-1))
@@ -409,7 +450,7 @@ def load_brushes(mapfile: MapFile, texture_set, reporter: Reporter) -> BrushSet:
             models.append(brushes)
             model_entities.append(ei)
             model_origins.append(origin if origin is not None else np.zeros(3))
-    texinfo.add_animation_frames(texture_set)
+    texinfo.add_animation_frames(texture_set, reporter)
     reporter.end()
     return BrushSet(planes=planes, texinfo=texinfo, models=models,
                     model_entities=model_entities, model_origins=model_origins,
