@@ -93,3 +93,28 @@ def test_a_plus_name_without_a_frame_letter_is_renamed(tmp_path):
     textures, warnings = _compile(tmp_path, ["+xyz"])
     assert "+xyz" not in textures and "_xyz" in textures
     assert any("'+xyz'" in w for w in warnings)
+
+
+def test_a_sky_stand_in_has_both_halves():
+    from brushwork.formats.miptex import stand_in
+
+    sky = stand_in("sky4")
+    assert (sky.width, sky.height) == (256, 128)
+    rows = [sky.mips[0][y * 256:(y + 1) * 256] for y in range(128)]
+    near = b"".join(r[:128] for r in rows)
+    far = b"".join(r[128:] for r in rows)
+    assert 0 not in far                       # the far layer is opaque
+    assert near.count(0) > len(near) // 2     # the near one mostly shows it through
+
+
+def test_bsp29_takes_no_more_leaves_than_engines_load():
+    import numpy as np
+
+    from brushwork.formats import bspfile
+
+    bsp = bspfile.Bsp(version=bspfile.BSP29)
+    bsp.leaves = np.zeros(32767, bsp.leaves.dtype)
+    assert bspfile.bsp29_overflow(bsp) is None
+    bsp.leaves = np.zeros(32768, bsp.leaves.dtype)
+    assert "leaves" in bspfile.bsp29_overflow(bsp)
+    assert bspfile.choose_version(bsp)[0] == bspfile.BSP2

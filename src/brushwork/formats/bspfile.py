@@ -268,6 +268,7 @@ def _encode_textures(textures: list[MipTexture | None]) -> bytes:
 
 
 # Limits and writing --------------------------------------------------------------------------
+BSP29_ENGINE_LEAVES = 32767
 BSP29_LIMITS = (
     # (lump, field, lowest, highest, what the limit is)
     ("nodes", "children", -32768, 32767, "node children (32767 nodes or leaves)"),
@@ -290,6 +291,9 @@ BSP29_LIMITS = (
 
 def bsp29_overflow(bsp: Bsp) -> str | None:
     """The first BSP29 limit this level exceeds, or None when it fits BSP29."""
+    if len(bsp.leaves) > BSP29_ENGINE_LEAVES:
+        # the format would take one more, but Quakespasm refuses a BSP29 level with it
+        return f"leaves ({BSP29_ENGINE_LEAVES}, as engines load them)"
     for lump, fname, lo, hi, what in BSP29_LIMITS:
         arr = getattr(bsp, lump)
         if len(arr) == 0:

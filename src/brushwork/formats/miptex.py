@@ -67,10 +67,20 @@ def make_mips(width: int, height: int, pixels: bytes) -> list[bytes]:
     return levels
 
 
-def stand_in(name: str, width: int = 64, height: int = 64) -> MipTexture:
-    """A checkerboard that takes the place of a texture that no wad provides."""
+def stand_in(name: str, width: int | None = None, height: int | None = None) -> MipTexture:
+    """A checkerboard that takes the place of a texture that no wad provides.
+
+    A sky (`sky*`) is 256 x 128, as engines cut it: the right half is the far layer, the left
+    the near one, where index 0 shows the far layer through; so the stand-in has both."""
     a, b = 15, 251  # white-ish and magenta-ish in the Quake palette
+    sky = name.lower().startswith("sky")
+    width = width or (256 if sky else 64)
+    height = height or (128 if sky else 64)
     y, x = np.mgrid[0:height, 0:width]
-    pixels = np.where(((x // 8) + (y // 8)) % 2 == 0, a, b).astype(np.uint8).tobytes()
+    pixels = np.where(((x // 8) + (y // 8)) % 2 == 0, a, b).astype(np.uint8)
+    if sky:
+        near = x < width // 2
+        grid = (x % 32 == 0) | (y % 32 == 0)
+        pixels = np.where(near, np.where(grid, a, 0), pixels).astype(np.uint8)
     return MipTexture(name=name, width=width, height=height,
-                      mips=make_mips(width, height, pixels))
+                      mips=make_mips(width, height, pixels.tobytes()))
