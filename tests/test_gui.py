@@ -319,6 +319,7 @@ def test_options_are_remembered(qtbot, settings, tmp_path, rooms):
     first.extra.setChecked(True)
     first.bounce.setValue(3)
     first.threads.setValue(2)
+    first.cluster.setText("tcp://render1:8786")
     first.lights_file.setText(str(tmp_path / "lights.rad"))
     first.wad_list.addItems([str(tmp_path / "wads"), str(tmp_path / "more")])
     first.open_map(rooms)
@@ -332,6 +333,9 @@ def test_options_are_remembered(qtbot, settings, tmp_path, rooms):
     c = o.to_compile_options()
     assert c.lights_file == tmp_path / "lights.rad" and c.fast_vis and c.extra
     assert c.bsp.wadpath == [tmp_path / "wads", tmp_path / "more"]
+    assert c.cluster == "tcp://render1:8786"
+    second.cluster.setText("")
+    assert second.options().to_compile_options().cluster is None
     # the default bounce count is "whatever the level says"
     second.bounce.setValue(-1)
     assert second.options().to_compile_options().bounce is None

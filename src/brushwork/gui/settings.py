@@ -35,6 +35,7 @@ class GuiOptions:
     lights_file: str = ""
     wadpath: list[str] = field(default_factory=list)
     threads: int | None = None       # None: all cores
+    cluster: str = ""                # a Dask scheduler or local:N for vis and light; "": none
 
     def to_compile_options(self) -> CompileOptions:
         return CompileOptions(bsp=QbspOptions(wadpath=[Path(p) for p in self.wadpath]),
@@ -42,7 +43,7 @@ class GuiOptions:
                               fast_vis=self.fast_vis, nolight=self.nolight,
                               bounce=self.bounce, extra=self.extra,
                               lights_file=Path(self.lights_file) if self.lights_file else None,
-                              threads=self.threads)
+                              threads=self.threads, cluster=self.cluster.strip() or None)
 
 
 def _bool(value, default: bool) -> bool:
@@ -79,6 +80,7 @@ def load_options(s: QSettings) -> GuiOptions:
         lights_file=str(s.value("options/lights_file", "") or ""),
         wadpath=_list(s.value("options/wadpath")),
         threads=_int_or_none(s.value("options/threads", -1)) or None,
+        cluster=str(s.value("options/cluster", "") or ""),
     )
 
 
@@ -91,6 +93,7 @@ def save_options(s: QSettings, o: GuiOptions) -> None:
     s.setValue("options/lights_file", o.lights_file)
     s.setValue("options/wadpath", list(o.wadpath))
     s.setValue("options/threads", -1 if o.threads is None else o.threads)
+    s.setValue("options/cluster", o.cluster)
     s.sync()
 
 

@@ -205,6 +205,8 @@ class MainWindow(QMainWindow):
         self.threads = QSpinBox()
         self.threads.setRange(0, 256)
         self.threads.setSpecialValueText("all cores")
+        self.cluster = QLineEdit()
+        self.cluster.setPlaceholderText("none (tcp://HOST:8786 or local:N)")
         lights_row = QHBoxLayout()
         self.lights_file = QLineEdit()
         self.lights_file.setPlaceholderText("none")
@@ -231,6 +233,7 @@ class MainWindow(QMainWindow):
         form.addRow("wad folders", self.wad_list)
         form.addRow("", wad_buttons)
         form.addRow("threads", self.threads)
+        form.addRow("cluster", self.cluster)
         lv.addWidget(opts)
 
         stages = QGroupBox("Stages")
@@ -321,7 +324,7 @@ class MainWindow(QMainWindow):
             bounce=None if self.bounce.value() < 0 else self.bounce.value(),
             extra=self.extra.isChecked(), lights_file=self.lights_file.text().strip(),
             wadpath=[self.wad_list.item(i).text() for i in range(self.wad_list.count())],
-            threads=self.threads.value() or None)
+            threads=self.threads.value() or None, cluster=self.cluster.text().strip())
 
     def set_options(self, o: S.GuiOptions) -> None:
         self.fast_vis.setChecked(o.fast_vis)
@@ -333,6 +336,7 @@ class MainWindow(QMainWindow):
         self.wad_list.clear()
         self.wad_list.addItems(o.wadpath)
         self.threads.setValue(o.threads or 0)
+        self.cluster.setText(o.cluster)
 
     def _load_options(self) -> None:
         self.set_options(S.load_options(self.settings))
