@@ -181,7 +181,9 @@ def _disk_layouts(version: int) -> dict[str, np.dtype]:
 
 
 def read_bsp(path: str | os.PathLike) -> Bsp:
-    """Read a BSP29, BSP2 or 2PSB file."""
+    """Read a BSP29, BSP2 or 2PSB file (first finishing a replacement of it that a kill
+    interrupted: see replace_together)."""
+    finish_replacing(level_files(path))
     return decode_bsp(read_input(path, "level"), os.fspath(path))
 
 
@@ -369,13 +371,17 @@ def encode_bsp(bsp: Bsp) -> bytes:
     return HEADER.pack(*header_fields) + b"".join(chunks)
 
 
-def atomic_write(path: str | os.PathLike, data: bytes) -> None:
-    """Write to a temporary file beside `path`, then rename: never a half-written file."""
+def atomic_write(path: str | os.PathLike, data: bytes, sync: bool = False) -> None:
+    """Write to a temporary file beside `path`, then rename: never a half-written file.
+    With `sync`, the data is on disk before the rename (it then survives a power cut too)."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
+            if sync:
+                fh.flush()
+                os.fsync(fh.fileno())
         # mkstemp makes the file private; give it the mode any new file would get
         umask = os.umask(0)
         os.umask(umask)
@@ -387,6 +393,64 @@ def atomic_write(path: str | os.PathLike, data: bytes) -> None:
         except OSError:
             pass
         raise
+
+
+# Files replaced together -----------------------------------------------------------------------
+# The light stage rewrites LEVEL.lit and LEVEL.bsp, whose lightmap offsets the .lit follows; a
+# kill between two plain renames would leave a new .lit beside the old .bsp. So each new file is
+# first written whole (and synced) as `.NAME.new` beside its target, the .bsp last: once
+# `.LEVEL.bsp.new` exists the replacement is decided. Then the files are renamed over their
+# targets, the .bsp last. The recovery rule, applied by read_bsp before every read: if
+# `.LEVEL.bsp.new` exists, rename the `.new` files still there over their targets (the .bsp
+# last); if only `.LEVEL.lit.new` exists, the run was stopped before it decided: delete it.
+def level_files(bsp_path: str | os.PathLike) -> list[Path]:
+    """The files of a level replaced together, the deciding one (the .bsp) last."""
+    path = Path(bsp_path)
+    return [path.with_suffix(".lit"), path]
+
+
+def pending_name(path: Path) -> Path:
+    return path.with_name(f".{path.name}.new")
+
+
+def replace_together(files: list[tuple[Path, bytes]]) -> None:
+    """Replace every (path, data) so that a kill at any moment leaves all the old files or,
+    after finish_replacing, all the new ones. The last file decides (see above)."""
+    paths = [Path(p) for p, _ in files]
+    finish_replacing(paths)
+    try:
+        for path, data in files:
+            atomic_write(pending_name(Path(path)), data, sync=True)
+    except BaseException:
+        if not pending_name(paths[-1]).exists():  # not decided: the old files stay
+            for path in paths:
+                _unlink(pending_name(path))
+        raise
+    finish_replacing(paths)
+
+
+def finish_replacing(paths: list[Path]) -> None:
+    """Complete (or, when it was not decided, undo) an interrupted replace_together."""
+    paths = [Path(p) for p in paths]
+    if not any(pending_name(p).exists() for p in paths):
+        return
+    try:
+        if pending_name(paths[-1]).exists():
+            for path in paths:
+                if pending_name(path).exists():
+                    os.replace(pending_name(path), path)
+        else:
+            for path in paths[:-1]:
+                _unlink(pending_name(path))
+    except OSError:
+        pass  # a folder we may not write: leave it to a run that can
+
+
+def _unlink(path: Path) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
 
 
 def write_bsp(path: str | os.PathLike, bsp: Bsp) -> None:

@@ -40,9 +40,9 @@ import numpy as np
 from brushwork.cluster import add_argument as add_cluster_argument
 from brushwork.cluster import parse_address
 from brushwork.errors import BrushworkError
-from brushwork.formats.bspfile import Bsp, unparse_entities, write_bsp
+from brushwork.formats.bspfile import Bsp, encode_bsp, replace_together, unparse_entities
 from brushwork.formats.contents import SOLID
-from brushwork.formats.litfile import write_lit
+from brushwork.formats.litfile import encode_lit
 from brushwork.formats.radfile import GlowTexture, lights_for_level
 from brushwork.geometry.bsputil import load_palette, palette_colors, tree_arrays
 from brushwork.geometry.check import Part, load_checked
@@ -697,8 +697,7 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     lighting, lit = _assemble(bsp, sm, lux, styles, world.rangescale, world.gamma, reporter)
     bsp.lighting = lighting
     lit_path = bsp_path.with_suffix(".lit")
-    write_lit(lit_path, lit)
-    write_bsp(bsp_path, bsp)
+    replace_together([(lit_path, encode_lit(lit)), (bsp_path, encode_bsp(bsp))])
     reporter.end()
     times["write"] = time.perf_counter() - t0
     times["total"] = time.perf_counter() - t_start
