@@ -118,3 +118,11 @@ def test_bsp29_takes_no_more_leaves_than_engines_load():
     bsp.leaves = np.zeros(32768, bsp.leaves.dtype)
     assert "leaves" in bspfile.bsp29_overflow(bsp)
     assert bspfile.choose_version(bsp)[0] == bspfile.BSP2
+
+
+def test_a_wad_texture_not_a_multiple_of_16_is_named(tmp_path):
+    pixels = bytes(24 * 40)
+    wad = [MipTexture("odd", 24, 40, make_mips(24, 40, pixels))]
+    textures, warnings = _compile(tmp_path, ["odd"], wad)
+    assert (textures["odd"].width, textures["odd"].height) == (24, 40)
+    assert sum("'odd' is 24 x 40" in w for w in warnings) == 1

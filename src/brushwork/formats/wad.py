@@ -212,6 +212,7 @@ class TextureSet:
         self.textures: dict[str, MipTexture] = {}
         self.missing: list[str] = []
         self._missing: set[str] = set()
+        self._odd: set[str] = set()
         self._cache: dict[str, MipTexture] = {}
         for wad in wads:
             try:
@@ -240,7 +241,15 @@ class TextureSet:
                 if self.reporter is not None:
                     self.reporter.warning(
                         f"texture '{name}' is in none of the wads: using a stand-in")
-        elif texture.name != name:
-            texture = dataclasses.replace(texture, name=name)
+        else:
+            if (texture.width % 16 or texture.height % 16) and key not in self._odd:
+                self._odd.add(key)
+                if self.reporter is not None:
+                    # Quakespasm warns at load; software renderers draw such a texture skewed
+                    self.reporter.warning(f"texture '{name}' is {texture.width} x "
+                                          f"{texture.height}: engines expect sizes that are "
+                                          "multiples of 16")
+            if texture.name != name:
+                texture = dataclasses.replace(texture, name=name)
         self._cache[name] = texture
         return texture, found
