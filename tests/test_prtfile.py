@@ -80,5 +80,5 @@ def test_errors_name_the_line(tmp_path, text, line, fragment):
 
 
 def test_missing_file(tmp_path):
-    with pytest.raises(BrushworkError, match="cannot read"):
+    with pytest.raises(BrushworkError, match="no such file"):
         read_prt(tmp_path / "nope.prt")

@@ -150,7 +150,7 @@ def test_zero_run_longer_than_255():
 def test_missing_or_mismatched_portal_file(tmp_path):
     path = cell_level(tmp_path, L_CELLS)
     path.with_suffix(".prt").unlink()
-    with pytest.raises(BrushworkError, match="no portal file"):
+    with pytest.raises(BrushworkError, match="no such file"):
         vis_bsp(path)
     write_prt(path.with_suffix(".prt"), PortalFile(5, []))
     with pytest.raises(BrushworkError, match="5 leaves but the level has 7"):
@@ -212,7 +212,7 @@ def test_command_line(tmp_path, capsys):
     assert main(["vis", str(path), "--fast"]) == 0
     path.with_suffix(".prt").unlink()
     assert main(["vis", str(path)]) == 2
-    assert "no portal file" in capsys.readouterr().err
+    assert "no such file" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------------------------

@@ -39,6 +39,13 @@ class Cancelled(Exception):
     """Raised inside a stage when the user asked to stop (the window's Cancel button)."""
 
 
+def missing_file(path, hint: str = "") -> BrushworkError:
+    """The one wording for an input file that is not there: `FILE: error: no such file`."""
+    import os
+
+    return BrushworkError("no such file" + (f" ({hint})" if hint else ""), os.fspath(path))
+
+
 def read_input(path, what: str = "file") -> bytes:
     """A whole input file's bytes; a file that cannot be read is a BrushworkError naming it."""
     import os
@@ -47,5 +54,7 @@ def read_input(path, what: str = "file") -> bytes:
     try:
         with open(name, "rb") as fh:
             return fh.read()
+    except FileNotFoundError:
+        raise missing_file(name) from None
     except OSError as exc:
         raise BrushworkError(f"cannot read the {what}: {exc.strerror or exc}", name) from None

@@ -28,7 +28,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from brushwork.bsp.options import QbspOptions, add_options, options_from
-from brushwork.errors import BrushworkError, Cancelled
+from brushwork.errors import BrushworkError, Cancelled, missing_file
 from brushwork.progress import Reporter
 
 POLL = 0.03  # seconds between looks at the map
@@ -201,7 +201,7 @@ def run(args: argparse.Namespace, reporter: Reporter) -> int:
 
     map_path = find_input(args.map, ".map")
     if not map_path.is_file():
-        raise BrushworkError("no such file", str(map_path))
+        raise missing_file(map_path)
     if args.quiet_time < 0:
         raise BrushworkError("--quiet-time must be 0 or more")
     args.output = None

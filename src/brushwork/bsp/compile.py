@@ -25,7 +25,7 @@ from brushwork.bsp.portals import all_portals, make_portals
 from brushwork.bsp.tjunc import build_edges
 from brushwork.bsp.tree import Tree, build_tree, iter_nodes
 from brushwork.bsp.writebsp import ModelData, assemble
-from brushwork.errors import BrushworkError, LeakError
+from brushwork.errors import BrushworkError, LeakError, missing_file
 from brushwork.formats import bspfile
 from brushwork.formats import contents as C
 from brushwork.formats.mapfile import read_map
@@ -71,7 +71,7 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
     prt_path = bsp_path.with_suffix(".prt")
     pts_path = bsp_path.with_suffix(".pts")
     if not map_path.exists():
-        raise BrushworkError("no such file", str(map_path))
+        raise missing_file(map_path)
     if not bsp_path.parent.is_dir():
         raise BrushworkError("the output folder does not exist", str(bsp_path.parent))
 

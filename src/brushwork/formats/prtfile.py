@@ -26,6 +26,7 @@ import numpy as np
 
 from brushwork.errors import BrushworkError, read_input
 from brushwork.formats.bspfile import atomic_write
+from brushwork.formats.keyvalues import NUMBER_LIMIT, NUMBER_TEXT, RANGE_TEXT
 
 
 @dataclass
@@ -87,6 +88,9 @@ def write_prt(path: str | os.PathLike, prt: PortalFile) -> None:
     atomic_write(path, encode_prt(prt).encode("ascii"))
 
 
+# Leaves, clusters or portals a file may count: BSP2's leaf numbers are 32-bit, but a count
+# past this would only make vis allocate rows for leaves that no level has.
+MAX_COUNT = 1 << 24
 _TOKEN = re.compile(r"\(|\)|[^\s()]+")
 
 
@@ -123,11 +127,15 @@ class _Tokens:
 
     def number(self, what: str) -> float:
         tok = self.next(what)
-        try:
-            return float(tok)
-        except ValueError:
+        if not NUMBER_TEXT.match(tok):
             self.pos -= 1
-            raise self.error(f"expected {what} (a number), found {tok!r}") from None
+            raise self.error(f"expected {what} (a number), found {tok!r}")
+        value = float(tok)
+        if not -NUMBER_LIMIT <= value <= NUMBER_LIMIT:
+            self.pos -= 1
+            raise self.error(f"{what} is {tok}, outside the range a level can hold "
+                             f"({RANGE_TEXT})")
+        return value
 
     def expect(self, sym: str) -> None:
         tok = self.next(f"'{sym}'")
@@ -166,6 +174,8 @@ def decode_prt(text: str, path: str = "<text>") -> PortalFile:
         nodes = clusters
     if leafs < 0 or nportals < 0 or nodes < 0:
         raise toks.error("negative count in the portal file header")
+    if max(leafs, nportals, nodes) > MAX_COUNT:
+        raise toks.error(f"a count in the portal file header is over {MAX_COUNT}")
     portals: list[tuple[int, int, np.ndarray]] = []
     for i in range(nportals):
         npts = toks.integer(f"the point count of portal {i}")
@@ -214,6 +224,10 @@ def decode_prt(text: str, path: str = "<text>") -> PortalFile:
                 raise toks.error(f"leaf {leaf} has cluster {c}, outside 0..{clusters - 1}")
             lc.append(c)
         leaf_clusters = lc
+    if toks.pos < len(toks.items):
+        raise toks.error(f"found {toks.items[toks.pos][0]!r} after the last of the {nportals} "
+                         "portals the header counts (the count is wrong, or the file was "
+                         "joined to another)")
     return PortalFile(num_leafs=leafs, portals=portals, num_clusters=clusters,
                       leaf_clusters=leaf_clusters)
 

@@ -13,12 +13,16 @@ one, by the area's form factor).
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 from brushwork.errors import BrushworkError, read_input
+from brushwork.formats.keyvalues import NUMBER_TEXT
+
+# A glowing surface reaches as far as the square root of its intensity; past this it lights
+# every luxel of any level from every patch, and the light stage's time grows with it.
+MAX_INTENSITY = 100_000.0
 
 
 @dataclass(frozen=True)
@@ -58,13 +62,13 @@ def parse_rad(text: str, path: str = "<lights>") -> dict[str, GlowTexture]:
         name = tokens[0][0]
         values = []
         for what, (tok, col) in zip(("red", "green", "blue", "intensity"), tokens[1:]):
-            try:
-                value = float(tok)
-            except ValueError:
+            if not NUMBER_TEXT.match(tok):
                 raise BrushworkError(f"expected a number for {what}, found {tok!r}", path,
-                                     lineno, col) from None
-            if not math.isfinite(value) or value < 0:
-                raise BrushworkError(f"{what} must be a finite number >= 0, found {tok!r}",
+                                     lineno, col)
+            value = float(tok)
+            top = MAX_INTENSITY if what == "intensity" else 255.0
+            if not 0 <= value <= top:
+                raise BrushworkError(f"{what} must be 0 to {top:g}, found {tok!r}",
                                      path, lineno, col)
             values.append(value)
         r, g, b, intensity = values

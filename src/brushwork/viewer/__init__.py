@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from brushwork.errors import BrushworkError
+from brushwork.errors import BrushworkError, missing_file
 from brushwork.progress import Reporter
 
 MODES = ("textured", "lightmap", "texture", "wireframe", "portals")
@@ -75,7 +75,7 @@ def run(args: argparse.Namespace, reporter: Reporter) -> int:
 
     path = Path(args.level)
     if not path.is_file():
-        raise BrushworkError("no such level file", str(path))
+        raise missing_file(path)
     level = load_level(path, palette=args.palette, fullbright=args.fullbright,
                        reporter=reporter)
     if args.mode == "portals" and level.portals is None:

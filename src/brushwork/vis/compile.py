@@ -42,7 +42,7 @@ import numpy as np
 
 from brushwork.cluster import add_argument as add_cluster_argument
 from brushwork.cluster import parse_address
-from brushwork.errors import BrushworkError
+from brushwork.errors import BrushworkError, missing_file
 from brushwork.formats.bspfile import Bsp, atomic_write, write_bsp
 from brushwork.formats.prtfile import PortalFile, read_prt
 from brushwork.geometry.bsputil import decode_row
@@ -419,8 +419,8 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     # both files are validated before anything uses them: the kernels trust every index
     bsp = load_checked(bsp_path, ignore=(Part.VISIBILITY,))
     if not prt_path.exists():
-        raise BrushworkError(f"no portal file {prt_path.name} beside the level (the bsp stage "
-                             "writes it; a leaked level has none)", str(prt_path))
+        raise missing_file(prt_path, "the bsp stage writes the portal file beside the level; "
+                                     "a leaked level has none")
     prt_bytes = prt_path.read_bytes()
     prt = read_prt(prt_path)
     problems = check_prt(prt, bsp)
