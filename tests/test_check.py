@@ -15,7 +15,8 @@ import pytest
 from brushwork.errors import BrushworkError
 from brushwork.formats.bspfile import HEADER, LUMP_NAMES, Bsp, decode_bsp, encode_bsp
 from brushwork.formats.litfile import encode_lit
-from brushwork.geometry.check import Kind, Part, check_data, load_checked
+from brushwork.formats.prtfile import PortalFile, read_prt
+from brushwork.geometry.check import Kind, Part, check_data, check_prt, load_checked
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data"
@@ -208,6 +209,33 @@ def test_faces_on_their_nodes(level):
         i = int(np.flatnonzero(b.nodes["numfaces"])[0])
         b.nodes["planenum"][i] = (b.nodes["planenum"][i] + 1) % len(b.planes)
     assert (Part.FACES, Kind.NODE_FACES) in kinds(broken(level, other_plane))
+
+
+def test_leaf_contents_engines_know(level):
+    def change(b):
+        b.leaves["contents"][1] = -40
+    assert kinds(broken(level, change)) == {(Part.LEAVES, Kind.CONTENTS)}
+
+
+def test_counts(level, room):
+    assert (Part.MODELS, Kind.COUNT) in kinds(broken(level, lambda b: setattr(
+        b, "models", b.models[:0])))
+    data = bytearray(room.read_bytes())
+    fields = HEADER.unpack_from(bytes(data), 0)
+    struct.pack_into("<i", data, fields[1 + 2 * LUMP_NAMES.index("textures")], 10 ** 6)
+    assert kinds(check_data(bytes(data)).problems) == {(Part.TEXTURES, Kind.COUNT)}
+
+
+def test_portal_file_against_its_level(level, room):
+    prt = read_prt(room.with_suffix(".prt"))
+    assert check_prt(prt, level) == []
+    fewer = PortalFile(num_leafs=prt.num_leafs - 1, portals=prt.portals)
+    assert (Part.PORTALS, Kind.COUNT) in kinds(check_prt(fewer, level))
+    a, b, w = prt.portals[0]
+    w = w.copy()
+    w[1, 2] = np.inf
+    bad = PortalFile(num_leafs=prt.num_leafs, portals=[(a, b, w)] + prt.portals[1:])
+    assert kinds(check_prt(bad, level)) == {(Part.PORTALS, Kind.NONFINITE)}
 
 
 # trees ------------------------------------------------------------------------------------
