@@ -201,9 +201,11 @@ def test_face_wound_backwards(level):
 
 
 def test_faces_on_their_nodes(level):
-    def none(b):
-        b.nodes["numfaces"][int(np.flatnonzero(b.nodes["numfaces"])[0])] -= 1
-    assert (Part.FACES, Kind.NODE_FACES) in kinds(broken(level, none))
+    def twice(b):
+        i = int(np.flatnonzero(b.nodes["numfaces"])[0])
+        j = int(np.flatnonzero(b.nodes["numfaces"])[1])
+        b.nodes["firstface"][j] = b.nodes["firstface"][i]
+    assert (Part.FACES, Kind.NODE_FACES) in kinds(broken(level, twice))
 
     def other_plane(b):
         i = int(np.flatnonzero(b.nodes["numfaces"])[0])

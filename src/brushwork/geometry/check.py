@@ -551,14 +551,13 @@ def _face_geometry(p: _Problems, bsp: Bsp, lit, verts_ok, texinfo_ok) -> None:
 
 
 def _node_faces(p: _Problems, bsp: Bsp) -> None:
-    """Engines draw a face from the node it lies on: each face on one node, on its plane."""
+    """Engines draw a face from the node it lies on: no face on two nodes, and each on its
+    node's plane. (A face on no node is only never drawn; hand-made test levels have them.)"""
     nf = len(bsp.faces)
     first = bsp.nodes["firstface"].astype(np.int64)
     count = bsp.nodes["numfaces"].astype(np.int64)
     faces = ranges(first, count)
     on = np.bincount(faces, minlength=nf)
-    p.mask(Part.FACES, Kind.NODE_FACES, on == 0, "faces lie on no node (engines never draw "
-           "them)", lambda i: f"face {i}")
     p.mask(Part.FACES, Kind.NODE_FACES, on > 1, "faces lie on two nodes",
            lambda i: f"face {i}, on {on[i]}")
     node = np.repeat(np.arange(len(count)), count)

@@ -704,6 +704,8 @@ class MainWindow(QMainWindow):
         else:
             res = outcome.result
             if res.leaked:
+                if "vis" not in res.results:
+                    self.stage_rows["vis"].skip()   # no portal file on a leak: no vis
                 bsp_res = res.results.get("bsp")
                 ent = getattr(bsp_res, "leak_entity", None) or "an entity"
                 self.leak_bsp = res.bsp_path
