@@ -814,6 +814,7 @@ def _count(bsp: Bsp, lump: str) -> int:
 def check_file(path: str | os.PathLike, lit_path: str | os.PathLike | None = None) -> Report:
     """Check LEVEL.bsp and, when present (or named), the LEVEL.lit beside it."""
     path = Path(path)
+    bspfile.finish_replacing(bspfile.level_files(path))   # as read_bsp does
     data = read_input(path, "level")
     lit = None
     lp = Path(lit_path) if lit_path is not None else path.with_suffix(".lit")
@@ -828,7 +829,11 @@ def load_checked(path: str | os.PathLike, *, ignore: tuple[Part, ...] = (),
     problem) unless it is sound. `ignore` names the parts the stage rewrites (vis the
     visibility, light the lighting); `lit` checks the .lit beside it too."""
     path = Path(path)
-    report = check_file(path) if lit else check_data(read_input(path, "level"), str(path))
+    if lit:
+        report = check_file(path)
+    else:
+        bspfile.finish_replacing(bspfile.level_files(path))   # as read_bsp does
+        report = check_data(read_input(path, "level"), str(path))
     problems = [q for q in report.problems if q.part not in ignore]
     if problems:
         first = problems[0]
