@@ -340,7 +340,7 @@ def _texture_header_offset(data: bytes) -> int:
 
 
 @pytest.mark.parametrize("width, height, why", [
-    (65536, 65536, "sides lie in"), (0, 64, "sides lie in"), (72, 64, "multiples of 16"),
+    (65536, 65536, "sides lie in"), (0, 64, "sides lie in"),
     (1024, 1024, "lies outside the textures lump"),
 ])
 def test_miptex_sizes(room, width, height, why):

@@ -209,9 +209,8 @@ def _textures_raw(raw: bytes, problems: _Problems) -> int:
             problems.add(Part.TEXTURES, Kind.MIPTEX,
                          f"{what} is {width}x{height} texels; sides lie in 1..{MAX_TEXTURE}")
             continue
-        if width % 16 or height % 16:
-            problems.add(Part.TEXTURES, Kind.MIPTEX,
-                         f"{what} is {width}x{height}: sides must be multiples of 16")
+        # sides that are not multiples of 16 are left alone: classic engines refuse them,
+        # later ones take them, and real wads have a few
         if not any(mips):
             continue  # pixels kept in a wad, as some compilers leave them
         for level, mofs in enumerate(mips):
