@@ -87,7 +87,11 @@ class Cluster:
 
     @property
     def workers(self) -> int:
-        return len(self.client.scheduler_info(n_workers=-1).get("workers", {}))
+        try:
+            info = self.client.scheduler_info(n_workers=-1)  # all of them, not the first few
+        except TypeError:  # Dask before 2025 lists every worker anyway
+            info = self.client.scheduler_info()
+        return len(info.get("workers", {}))
 
     def token(self) -> str:
         """A fresh name for worker-side state of one run."""
