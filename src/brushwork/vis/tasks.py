@@ -16,7 +16,7 @@ import numpy as np
 from brushwork.cluster import Cluster, cached
 
 # tasks per worker in a pass (or a wave): enough to even out the tail, few enough that the
-# scheduler's cost per task (about a millisecond) stays small
+# scheduler's cost per task (a few milliseconds) stays small
 TASKS_PER_WORKER = 2
 
 
