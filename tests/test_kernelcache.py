@@ -39,8 +39,9 @@ def test_the_table_lists_the_types_a_compile_uses(tmp_path):
     unlisted = [(kernel, repr(tuple(sig))) for kernel, sigs in listed.items()
                 for sig in kernelcache._dispatcher(kernel).signatures
                 if repr(tuple(sig)) not in sigs]
-    assert unlisted == []
-    assert kernelcache.missing(STAGES) == []
+    hint = "kernel arguments changed: run `python -m brushwork.kernelcache record`"
+    assert unlisted == [], hint
+    assert kernelcache.missing(STAGES) == [], hint
 
 
 @pytest.mark.slow
