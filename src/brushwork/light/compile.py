@@ -525,7 +525,8 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     if too_big:
         reporter.warning(f"{too_big} faces have lightmaps wider than 18 luxels, which "
                          f"classic engines refuse")
-    sm = sample_grid(geo, tree, head, oversample)
+    sm = sample_grid(geo, tree, head, oversample,
+                     np.stack([bsp.faces["planenum"], bsp.faces["side"]], axis=1))
     vis = face_visibility(bsp, sm, tree, head)
     shadow_heads = np.array([int(bsp.models[i]["headnode"][0])
                              for i in np.flatnonzero(mk.shadow)], np.int64)
@@ -683,8 +684,7 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     # luxels whose sample point stayed in a wall take their neighbours' light (brush-model
     # luxels that took the light at their model's middle above are done)
     if sm.nlux:
-        leaf = lt.leaf_of(sm.lpos)
-        buried = np.isin(bsp.leaves["contents"][leaf], (SOLID, -6)).astype(np.uint8)
+        buried = sm.buried.copy()
         buried[auto_done] = 0
         K.flood_fill(sm.faces, sm.lfirst, geo.extents, buried, lux)
     soft_n = soft if soft is not None else 0
@@ -737,8 +737,7 @@ def _auto_minlight(lt: _Lighter, bsp: Bsp, mk: ModelKeys, lux: np.ndarray, L: np
     none = np.zeros(sm.nlux, bool)
     if not want.any() or sm.nlux == 0:
         return none
-    leaf = lt.leaf_of(sm.lpos)
-    buried = np.isin(bsp.leaves["contents"][leaf], (SOLID, -6))
+    buried = sm.buried.astype(bool)
     group = np.repeat(np.arange(len(sm.faces)), sm.lcount)
     take = want[group] & (buried | (mk.autominlight[fmodel][group] > 0))
     models = np.unique(fmodel[group[take]])

@@ -976,3 +976,133 @@ def flood_fill(faces, l_first, extents, buried, lux):
             left -= filled
             if filled == 0:
                 break
+
+
+@njit(cache=True, nogil=True)
+def in_solid(tree, head, x, y, z, stack):
+    """Whether the point is in solid or sky, a point within 0.1 of a plane counting as on
+    both of its sides (`stack`: int32 scratch of STACK_DEPTH)."""
+    node_plane, node_children, pnormal, pdist, contents = tree
+    sp = 0
+    stack[sp] = head
+    sp += 1
+    while sp > 0:
+        sp -= 1
+        node = stack[sp]
+        while node >= 0:
+            p = node_plane[node]
+            d = pnormal[p, 0] * x + pnormal[p, 1] * y + pnormal[p, 2] * z - pdist[p]
+            if d > 0.1:
+                node = node_children[node, 0]
+            elif d < -0.1:
+                node = node_children[node, 1]
+            else:
+                if sp < stack.shape[0]:
+                    stack[sp] = node_children[node, 1]
+                    sp += 1
+                node = node_children[node, 0]
+        c = contents[-(node + 1)]
+        if c == -2 or c == -6:
+            return True
+    return False
+
+
+@njit(parallel=True, cache=True)
+def place_samples(faces, first, texmins, extents, inv, fdist, tex_vecs, f_texinfo,
+                  f_firstedge, f_numedges, surfedges, edge_v, verts, edge_shared, oversample,
+                  tree, head, out_pos, out_buried):
+    """World points of every sample of the given faces, one unit in front of the face, placed
+    as the reference places them: a grid point off the face's polygon stays where it is when
+    the nearest edge is shared with a face on the same plane (it lies on that face), else it
+    moves to the nearest point of the edge when that is within one luxel, else it is buried
+    (`edge_shared` is per surfedge); a point inside a
+    wall tries the eight corners of a unit cube about it, else it is buried. Buried samples
+    (`out_buried` 1) take their neighbours' light later."""
+    step = 16.0 / oversample
+    for j in prange(faces.shape[0]):
+        f = faces[j]
+        ti = f_texinfo[f]
+        s0 = tex_vecs[ti, 0, 3]
+        t0 = tex_vecs[ti, 1, 3]
+        dist = fdist[f] + 1.0
+        n = f_numedges[f]
+        ss = np.empty(n)
+        tt = np.empty(n)
+        for k in range(n):
+            e = surfedges[f_firstedge[f] + k]
+            v = edge_v[e, 0] if e >= 0 else edge_v[-e, 1]
+            ss[k] = verts[v, 0] * tex_vecs[ti, 0, 0] + verts[v, 1] * tex_vecs[ti, 0, 1] \
+                + verts[v, 2] * tex_vecs[ti, 0, 2]
+            tt[k] = verts[v, 0] * tex_vecs[ti, 1, 0] + verts[v, 1] * tex_vecs[ti, 1, 1] \
+                + verts[v, 2] * tex_vecs[ti, 1, 2]
+        area2 = 0.0
+        for k in range(n):
+            k2 = (k + 1) % n
+            area2 += ss[k] * tt[k2] - ss[k2] * tt[k]
+        sgn = 1.0 if area2 >= 0 else -1.0
+        stack = np.empty(STACK_DEPTH, np.int32)
+        w = (extents[f, 0] + 1) * oversample
+        h = (extents[f, 1] + 1) * oversample
+        starts = (texmins[f, 0] - 0.5 + 0.5 / oversample) * 16.0 - s0
+        startt = (texmins[f, 1] - 0.5 + 0.5 / oversample) * 16.0 - t0
+        for t in range(h):
+            for s in range(w):
+                k = first[j] + t * w + s
+                ps = starts + s * step
+                pt = startt + t * step
+                inside = True
+                for q in range(n):
+                    q2 = (q + 1) % n
+                    ex = ss[q2] - ss[q]
+                    ey = tt[q2] - tt[q]
+                    cr = (ex * (pt - tt[q]) - ey * (ps - ss[q])) * sgn
+                    if cr < -0.01 * math.sqrt(ex * ex + ey * ey):
+                        inside = False
+                        break
+                buried = 0
+                if not inside:
+                    best = 1e30
+                    bs = ps
+                    bt = pt
+                    bq = 0
+                    for q in range(n):
+                        q2 = (q + 1) % n
+                        ex = ss[q2] - ss[q]
+                        ey = tt[q2] - tt[q]
+                        ll = ex * ex + ey * ey
+                        u = 0.0
+                        if ll > 0:
+                            u = min(max(((ps - ss[q]) * ex + (pt - tt[q]) * ey) / ll, 0.0), 1.0)
+                        cs = ss[q] + u * ex
+                        ct = tt[q] + u * ey
+                        d2 = (cs - ps) * (cs - ps) + (ct - pt) * (ct - pt)
+                        if d2 < best:
+                            best = d2
+                            bs = cs
+                            bt = ct
+                            bq = q
+                    if edge_shared[f_firstedge[f] + bq]:
+                        pass
+                    elif math.sqrt(best) <= 16.0:
+                        ps = bs
+                        pt = bt
+                    else:
+                        buried = 1
+                _tex_to_world(inv, f, 0.0, 0.0, dist, ps, pt, out_pos, k)
+                if buried == 0:
+                    x = out_pos[k, 0]
+                    y = out_pos[k, 1]
+                    z = out_pos[k, 2]
+                    if in_solid(tree, head, x, y, z, stack):
+                        buried = 1
+                        for a in range(8):
+                            jx = x + (0.5 if a & 4 else -0.5)
+                            jy = y + (0.5 if a & 2 else -0.5)
+                            jz = z + (0.5 if a & 1 else -0.5)
+                            if not in_solid(tree, head, jx, jy, jz, stack):
+                                out_pos[k, 0] = jx
+                                out_pos[k, 1] = jy
+                                out_pos[k, 2] = jz
+                                buried = 0
+                                break
+                out_buried[k] = buried

@@ -4,8 +4,9 @@ Three explicit steps, each a function from plain data to a typed record of array
 
 - `face_geometry(bsp, tree)`: every face's plane (facing out), centroid, area, lightmap
   extents and texture-to-world map, and whether it gets a lightmap (`FaceGeometry`);
-- `sample_grid(geo, tree, head, oversample)`: the luxels of the lightmapped faces, one per 16
-  texture units, each a world point one unit in front of its face (`Samples`);
+- `sample_grid(geo, tree, head, oversample, planes)`: the luxels of the lightmapped faces,
+  one per 16 texture units, each a world point one unit in front of its face, placed as the
+  reference places them (`Samples`);
 - `face_visibility(bsp, samples, tree, head)`: the leaves each face's luxels can see through
   the PVS, so a pass considers only the lights a face may see (`Visibility`).
 """
@@ -57,6 +58,7 @@ class Samples:
     lcount: np.ndarray        # (ng,)
     lpos: np.ndarray          # (nlux, 3) luxel points, one unit off the face
     inside: np.ndarray        # (nlux,) 1 where the luxel's centre lies on the face
+    buried: np.ndarray        # (nlux,) 1 where no good sample point was found
     oversample: int
     sfirst: np.ndarray        # the same for the samples (oversample^2 per luxel)
     scount: np.ndarray
@@ -121,7 +123,29 @@ def texture_names(bsp: Bsp) -> list[str]:
     return [t.name if t is not None else "" for t in bsp.textures]
 
 
-def sample_grid(geo: FaceGeometry, tree: tuple, head: int, oversample: int) -> Samples:
+def shared_edges(geo: FaceGeometry, planes: np.ndarray) -> np.ndarray:
+    """Per surfedge: 1 where another face on the same plane (and side) has the same edge."""
+    out = np.zeros(len(geo.surfedges), np.uint8)
+    if not len(geo.surfedges):
+        return out
+    count: dict[tuple, int] = {}
+    keys = []
+    for f in range(len(geo.f_firstedge)):
+        first, n = int(geo.f_firstedge[f]), int(geo.f_numedges[f])
+        for k in range(n):
+            e = int(geo.surfedges[first + k])
+            a, b = geo.edge_v[abs(e)]
+            key = (int(planes[f, 0]), int(planes[f, 1]), min(int(a), int(b)), max(int(a), int(b)))
+            keys.append((first + k, key))
+            count[key] = count.get(key, 0) + 1
+    for i, key in keys:
+        if count[key] > 1:
+            out[i] = 1
+    return out
+
+
+def sample_grid(geo: FaceGeometry, tree: tuple, head: int, oversample: int,
+                planes: np.ndarray) -> Samples:
     """Luxel (and, with oversampling, sample) points of every lightmapped face."""
     faces = np.flatnonzero(geo.lightmapped).astype(np.int64)
     ex = geo.extents[faces]
@@ -130,16 +154,20 @@ def sample_grid(geo: FaceGeometry, tree: tuple, head: int, oversample: int) -> S
         if len(faces) else np.zeros(0, np.int64)
     nlux = int(lcount.sum())
     lpos = np.zeros((nlux, 3))
-    fixed = np.zeros(len(faces), np.int64)
-    K.sample_points(faces, lfirst, geo.texmins, geo.extents, geo.mid, geo.inv, geo.dist,
-                    geo.normal, geo.tex_vecs, geo.f_texinfo, 1, tree, head, lpos, fixed)
+    buried = np.zeros(nlux, np.uint8)
+    shared = shared_edges(geo, planes)
+    K.place_samples(faces, lfirst, geo.texmins, geo.extents, geo.inv, geo.dist, geo.tex_vecs,
+                    geo.f_texinfo, geo.f_firstedge, geo.f_numedges, geo.surfedges, geo.edge_v,
+                    geo.verts, shared, 1, tree, head, lpos, buried)
     if oversample > 1:
         scount = lcount * oversample * oversample
         sfirst = lfirst * oversample * oversample
         spos = np.zeros((int(scount.sum()), 3))
-        K.sample_points(faces, sfirst, geo.texmins, geo.extents, geo.mid, geo.inv, geo.dist,
-                        geo.normal, geo.tex_vecs, geo.f_texinfo, oversample, tree, head, spos,
-                        fixed)
+        K.place_samples(faces, sfirst, geo.texmins, geo.extents, geo.inv, geo.dist,
+                        geo.tex_vecs, geo.f_texinfo, geo.f_firstedge, geo.f_numedges,
+                        geo.surfedges, geo.edge_v, geo.verts, shared, oversample, tree, head,
+                        spos,
+                        np.zeros(len(spos), np.uint8))
     else:
         scount, sfirst, spos = lcount, lfirst, lpos
     inside = np.zeros(nlux, np.uint8)
@@ -151,6 +179,7 @@ def sample_grid(geo: FaceGeometry, tree: tuple, head: int, oversample: int) -> S
     else:
         bmin = bmax = np.zeros((len(faces), 3))
     return Samples(faces=faces, lfirst=lfirst, lcount=lcount, lpos=lpos, inside=inside,
+                   buried=buried,
                    oversample=oversample, sfirst=sfirst, scount=scount, spos=spos,
                    bmin=bmin, bmax=bmax, normal=_c(geo.normal[faces], np.float64),
                    dist=_c(geo.dist[faces], np.float64))
