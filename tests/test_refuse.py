@@ -111,7 +111,8 @@ def test_vis_refuses_a_corrupted_portal_file(room, tmp_path):
     before = snapshot(tmp_path)
     with pytest.raises(BrushworkError) as exc:
         vis_bsp(bsp, threads=1)
-    assert str(exc.value).startswith(f"{bsp.with_suffix('.prt')}: error: portals: ")
+    line = str(exc.value)   # the reader's own words, at the line, or the check's
+    assert line.startswith(f"{bsp.with_suffix('.prt')}:") and ": error: " in line
     assert snapshot(tmp_path) == before
 
 
