@@ -163,6 +163,24 @@ def test_anglescale_and_negative_light(tmp_path):
     assert (vn >= 0).all()
 
 
+def test_bouncescale_scales_the_bounced_light(tmp_path):
+    """Light round a corner comes only by bounce; `_bouncescale 2` doubles it, 0 removes it."""
+    from test_light import _corner_level
+    g, ent = _corner_level()
+    outs = {}
+    for scale in (0, 1, 2):
+        bsp = _world(grid_level(g, entities=[ent]), _bouncescale=scale)
+        lit, _res, _ = _lit(tmp_path, bsp, f"b{scale}", bounce=1)
+        outs[scale] = floor_luxels(lit, 64.0)
+    q, v1, _ = outs[1]
+    corner = (q[:, 0] > 7 * 64 + 8) & (q[:, 0] < 9 * 64 - 8) & (q[:, 1] > 6 * 64 + 8) \
+        & (q[:, 1] < 8 * 64)
+    assert corner.sum() > 10
+    assert outs[0][1][corner].max() == 0
+    assert v1[corner].mean() > 1
+    assert outs[2][1][corner].mean() == pytest.approx(2 * v1[corner].mean(), rel=0.25)
+
+
 # Worldspawn output keys ------------------------------------------------------------------------
 def test_gamma_and_range(tmp_path):
     g = room(6, 6, 3)
@@ -320,5 +338,5 @@ def test_reference_levels_light_close_to_the_reference(tmp_path):
     path.chmod(0o644)
     light_bsp(path)
     cmp = compare_lightmaps(read_bsp(path), read_bsp(ref / "d3_house.bsp"))
-    assert cmp.within8 > 0.95 and 0.95 < cmp.mean_ratio < 1.05
+    assert cmp.within8 > 0.98 and 0.97 < cmp.mean_ratio < 1.03
     assert cmp.faces_only_ours + cmp.faces_only_ref < 20
