@@ -68,6 +68,8 @@ class Cluster:
                 self._local = distributed.LocalCluster(
                     n_workers=int(where), threads_per_worker=1, processes=True,
                     dashboard_address=None, silence_logs=50,
+                    # no dashboard; its health server on a free port, not on 8787
+                    scheduler_kwargs={"dashboard": False, "dashboard_address": ":0"},
                     env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
                 self.client = distributed.Client(self._local, timeout=timeout)
             else:
