@@ -99,9 +99,11 @@ class Cluster:
         """A fresh name for worker-side state of one run."""
         return uuid.uuid4().hex
 
-    def share(self, value: Any):
-        """Send `value` to every worker once; tasks take the returned handle in its place."""
-        return self.client.scatter(value, broadcast=True, hash=False)
+    def share(self, value: Any, broadcast: bool = True):
+        """Send `value` to every worker once (or, without `broadcast`, to one, and the others
+        fetch it from there when a task needs it); tasks take the returned handle in its
+        place."""
+        return self.client.scatter(value, broadcast=broadcast, hash=False)
 
     def map(self, fn: Callable, tasks: list[tuple], shared: tuple = ()) -> Iterator[Any]:
         """Run `fn(*shared, *task)` for every task; yield results as they complete.

@@ -68,7 +68,7 @@ STEP_BUDGET = 1_000_000
 # The full vis runs in waves over its order: a portal's chains are bounded by the finished
 # rows of earlier waves only, never by rows that happen to be done at the time, so every
 # thread or worker count (and a resumed run) gives the same rows.
-WAVES = 16
+WAVES = 8
 WAVE_MIN = 64
 
 

@@ -63,8 +63,10 @@ class RemoteFlow:
             yield len(part), over
 
     def wave_done(self, portals: np.ndarray, rows: np.ndarray) -> None:
+        # to one worker: the others fetch it from there with their next task, which costs the
+        # client one send per wave instead of one per worker
         self.waves.append(self.cluster.share((len(self.waves), np.array(portals),
-                                              np.array(rows))))
+                                              np.array(rows)), broadcast=False))
 
     def close(self) -> None:
         self.cluster.forget(self.token)
