@@ -72,7 +72,7 @@ class ConsoleReporter(Reporter):
     def advance(self, n: int = 1) -> None:
         super().advance(n)
         if self._progress is not None:
-            self._progress.advance(self._task, n)
+            self._progress.update(self._task, completed=self.done)
 
     def end(self) -> None:
         step = self._step
@@ -110,10 +110,12 @@ class ConsoleReporter(Reporter):
 
     def error(self, message: str) -> None:
         """The one line of a failed run (printed by the caller) goes to the log as well."""
+        super().error(message)
         self.log_lines.append(message)
 
     def summary(self, summary: Summary) -> None:
         """A stage's figures: a table in a terminal, `stage: name value` lines elsewhere."""
+        super().summary(summary)
         title = summary.title
         if self.stage and (title == self.stage or title.startswith((self.stage + " ",
                                                                      self.stage + ":"))):

@@ -119,6 +119,15 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
                          stage_times=times, results=results)
 
 
+def compile_summary(result: CompileResult) -> Summary:
+    """The figures of a whole compile: each stage's time and the total."""
+    total = Summary("compile")
+    for name, t in result.stage_times.items():
+        total.add(f"time {name}", f"{t:.2f} s")
+    total.add("time total", f"{sum(result.stage_times.values()):.2f} s")
+    return total
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from brushwork.light.compile import add_options as light_options
     from brushwork.vis.compile import add_options as vis_options
@@ -154,15 +163,13 @@ def options_from_args(args: argparse.Namespace) -> CompileOptions:
 
 def run(args: argparse.Namespace, reporter: Reporter) -> int:
     """Each stage's figures and files are shown as the stage ends, not after light."""
-    show = getattr(reporter, "summary", None)
 
     def started(name: str) -> None:
         if hasattr(reporter, "stage"):
             reporter.stage = name
 
     def done(name: str, summary: Summary) -> None:
-        if callable(show):
-            show(summary)
+        reporter.summary(summary)
 
     result = compile_level(args.map, options_from_args(args), reporter, on_stage=started,
                            on_stage_done=done)
@@ -173,11 +180,6 @@ def run(args: argparse.Namespace, reporter: Reporter) -> int:
     written += [p for p in (bsp.prt_path, bsp.pts_path) if p is not None and p.exists()]
     if "light" in result.results:
         written.append(result.results["light"].lit_path)
-    if callable(show):
-        total = Summary("compile")
-        for name, t in result.stage_times.items():
-            total.add(f"time {name}", f"{t:.2f} s")
-        total.add("time total", f"{sum(result.stage_times.values()):.2f} s")
-        show(total)
+    reporter.summary(compile_summary(result))
     reporter.info("wrote " + ", ".join(str(p) for p in written))
     return 0

@@ -1,8 +1,14 @@
 """Progress and log reporting that stages call without knowing who listens.
 
-A stage receives a `Reporter` and calls `begin`/`advance`/`end` around each step and
-`warning`/`info` for its log. The command line renders it with rich, the window turns it
-into Qt signals, tests collect it. `check_cancel` lets a listener stop a long step.
+A stage receives a `Reporter` and calls `begin`/`advance`/`end` around each step,
+`info`/`warning`/`error` for its log and `summary` for its figures. The command line renders
+it with rich, the window turns it into Qt signals, tests collect it. `check_cancel` lets a
+listener stop a long step.
+
+The contract every reporter keeps, whoever listens: every method here exists on every
+reporter (subclasses extend them, calling the base); a step's `done` never passes its
+`total`; work done inside a step by a helper (a sub-model's tree, a worker's pieces) goes
+through `part()`, so it can still be cancelled and its warnings still reach the log.
 """
 
 from __future__ import annotations
@@ -19,7 +25,10 @@ class Reporter:
     def __init__(self) -> None:
         self.step_times: dict[str, float] = {}
         self.messages: list[tuple[str, str]] = []
+        self.summaries: list[Summary] = []
         self.cancel_requested = False
+        self.total: int | None = None   # units of the current step, when known
+        self.done = 0                   # units done so far, never more than `total`
         self._step: str | None = None
         self._t0 = 0.0
 
@@ -29,10 +38,15 @@ class Reporter:
         self.check_cancel()
         self._step = step
         self._t0 = time.perf_counter()
+        self.total = total
+        self.done = 0
 
     def advance(self, n: int = 1) -> None:
-        """Mark `n` more units of the current step done."""
+        """Mark `n` more units of the current step done (counted up to `total` at most)."""
         self.check_cancel()
+        self.done += n
+        if self.total is not None and self.done > self.total:
+            self.done = self.total
 
     def end(self) -> None:
         """Finish the current step and record its time."""
@@ -48,6 +62,19 @@ class Reporter:
     def warning(self, message: str) -> None:
         self.messages.append(("warning", message))
 
+    def error(self, message: str) -> None:
+        """The one line of a failed run (the caller prints it; a log keeps it)."""
+        self.messages.append(("error", message))
+
+    def summary(self, summary: Summary) -> None:
+        """A stage's figures, as the stage ends."""
+        self.summaries.append(summary)
+
+    def part(self) -> Reporter:
+        """A reporter for work inside the current step: its own steps show nothing, but it
+        checks this reporter's cancel and passes its messages on."""
+        return _Part(self)
+
     # cancel ----------------------------------------------------------------------------
     def check_cancel(self) -> None:
         if self.cancel_requested:
@@ -56,6 +83,29 @@ class Reporter:
     @property
     def warnings(self) -> list[str]:
         return [m for kind, m in self.messages if kind == "warning"]
+
+
+class _Part(Reporter):
+    """See `Reporter.part`."""
+
+    def __init__(self, parent: Reporter) -> None:
+        super().__init__()
+        self.parent = parent
+
+    def check_cancel(self) -> None:
+        self.parent.check_cancel()
+
+    def info(self, message: str) -> None:
+        self.parent.info(message)
+
+    def warning(self, message: str) -> None:
+        self.parent.warning(message)
+
+    def error(self, message: str) -> None:
+        self.parent.error(message)
+
+    def summary(self, summary: Summary) -> None:
+        self.parent.summary(summary)
 
 
 @dataclass

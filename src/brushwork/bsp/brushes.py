@@ -248,7 +248,6 @@ class Side:
     winding: np.ndarray
     kind: str          # texture_kind of its texture: 'solid', 'skip', 'hint', 'sky', 'water' ...
     visible: bool      # can become a face
-    exposed: bool = False  # a face was made from it: its plane separates spaces worth splitting
 
 
 @dataclass

@@ -119,8 +119,10 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
         # Second pass, as Quake 2's qbsp does: now that the faces of the first tree show
         # which sides are seen, split on those first. Sides buried in walls or facing the
         # void then no longer cut open space into extra leaves.
-        make_faces(all_portals(world_tree.leaves), brushset.planes, Reporter())
-        world_tree = build_tree(brushset.models[0], brushset.planes, reporter, "tree 2")
+        first = make_faces(all_portals(world_tree.leaves), brushset.planes, reporter,
+                           step="faces 1")
+        world_tree = build_tree(brushset.models[0], brushset.planes, reporter, "tree 2",
+                                exposed=first.exposed)
         outside = make_portals(world_tree, reporter, "portals 2")
         next_index = _number(world_tree)
         flood = flood_outside(world_tree, outside, mapfile.entities, reporter)
@@ -143,28 +145,33 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
     prune_tree(world_tree.head)
     world_tree.leaves = [n for n in iter_nodes(world_tree.head) if n.is_leaf]
     world_portals = all_portals(world_tree.leaves)
-    faces, missing = make_faces(world_portals, brushset.planes, reporter,
-                                outside_is_empty=flood.leaked)
-    model_faces: list[list[Face]] = [faces]
+    world_faces = make_faces(world_portals, brushset.planes, reporter,
+                             outside_is_empty=flood.leaked)
+    missing = world_faces.missing
+    model_faces: list[list[Face]] = [world_faces.faces]
     trees = [world_tree]
-    # sub-models -------------------------------------------------------------------------------
+    # sub-models: one step, each model's tree, portals and faces inside it ---------------------
+    if len(brushset.models) > 1:
+        reporter.begin("models", len(brushset.models) - 1)
     for mi in range(1, len(brushset.models)):
-        tree = build_tree(brushset.models[mi], brushset.planes, Reporter(), "tree")
-        make_portals(tree, Reporter())
+        part = reporter.part()
+        tree = build_tree(brushset.models[mi], brushset.planes, part, "tree")
+        make_portals(tree, part)
         prune_tree(tree.head)
         next_index = _number(tree, start=next_index)
-        f, m = make_faces(all_portals(tree.leaves), brushset.planes, Reporter(),
+        made = make_faces(all_portals(tree.leaves), brushset.planes, part,
                           outside_is_empty=True)
-        missing += m
-        model_faces.append(f)
+        missing += made.missing
+        model_faces.append(made.faces)
         trees.append(tree)
+        reporter.advance()
+    if len(brushset.models) > 1:
+        reporter.end()
 
     hull_trees: list[tuple] = [(None, None)] * len(brushset.models)
     if hulls is not None:
-        reporter.begin("hulls")
-        hull_trees = hulls.result()
+        hull_trees = hulls.result(reporter)
         hulls = None
-        reporter.end()
 
     if missing:
         reporter.warning(f"{missing} faces left out: no brush side lies on their portal "
@@ -200,10 +207,11 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
         edges = build_edges(all_faces, model=face_model)
     reporter.end()
 
-    reporter.begin("write")
+    reporter.begin("write", 3)  # the lumps, the portal file, the files on disk
     entities = _entities_text(brushset)
     bsp, leaf_number = assemble(models, all_faces, edges, brushset.planes, brushset.texinfo,
                                 entities)
+    reporter.advance()
     version, reason = bspfile.choose_version(bsp)
     if opts.bsp2:
         version = bspfile.BSP2
@@ -212,9 +220,11 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
     bsp.version = version
     data = bspfile.encode_bsp(bsp)
     prt = _portal_file(world_tree, world_portals, leaf_number, int(bsp.models[0]["visleafs"]))
+    reporter.advance()
     bspfile.atomic_write(bsp_path, data)
     if not flood.leaked:
         write_prt(prt_path, prt)
+    reporter.advance()
     reporter.end()
 
     counts = {

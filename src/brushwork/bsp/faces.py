@@ -9,6 +9,8 @@ lightmap limit, and given shared vertices and edges (`merge`, `tjunc`).
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from brushwork.bsp.merge import Face
@@ -17,13 +19,28 @@ from brushwork.bsp.tree import Node
 from brushwork.formats import contents as C
 from brushwork.progress import Reporter
 
+# One brush side: (entity, brush number within it, side index): what the second tree pass
+# asks of the first (see `FaceSet.exposed` and `bsp.tree.build_tree`).
+SideKey = tuple[int, int, int]
+
+
+@dataclass
+class FaceSet:
+    """What the faces step makes from a tree's portals."""
+
+    faces: list[Face]
+    missing: int = 0   # portals that should make a face but have no brush side on their plane
+    exposed: set[SideKey] = field(default_factory=set)   # sides a face was made from (drawn
+                                                          # or not): they divide space worth it
+
 
 def _seen_through(c: int) -> bool:
     return c in (C.EMPTY, C.WATER, C.SLIME, C.LAVA)
 
 
 def _find_side(leaf: Node, pn: int):
-    """The brush side of the leaf's brushes on plane `pn` (facing out of the leaf).
+    """The brush side of the leaf's brushes on plane `pn` (facing out of the leaf), as
+    (brush, side index).
 
     Pieces that give the leaf its contents come first; a side the tree cut from a larger
     one still carries the original side's texture. None when no piece has a side there
@@ -34,32 +51,35 @@ def _find_side(leaf: Node, pn: int):
             continue
         for p, s in zip(f.planes, f.sides):
             if p == pn and s >= 0:
-                return f.brush.sides[s]
+                return f.brush, s
     for f in leaf.fragments:
         for p, s in zip(f.planes, f.sides):
             if p == pn and s >= 0:
-                return f.brush.sides[s]
+                return f.brush, s
     return None
 
 
 def _nearest_side(leaf: Node, normal: np.ndarray, planes):
+    """(brush, side index) of the side of the leaf's brushes facing most nearly along
+    `normal` (within about 8 degrees), or None."""
     best, best_dot = None, 0.99
     for f in leaf.fragments:
         if f.brush.contents != leaf.contents:
             continue
-        for s in f.brush.sides:
+        for si, s in enumerate(f.brush.sides):
             d = float(planes.normal(s.planenum) @ normal)
             if d > best_dot:
-                best, best_dot = s, d
+                best, best_dot = (f.brush, si), d
     return best
 
 
 def make_faces(portals: list[Portal], planes, reporter: Reporter,
-               outside_is_empty: bool = False) -> tuple[list[Face], int]:
-    """Faces from portals. Returns (faces, portals whose brush side could not be found)."""
+               outside_is_empty: bool = False, step: str = "faces") -> FaceSet:
+    """Faces from portals, with the brush sides they were made from."""
     faces: list[Face] = []
+    exposed: set[SideKey] = set()
     missing = 0
-    reporter.begin("faces", len(portals))
+    reporter.begin(step, len(portals))
     for p in portals:
         reporter.advance()
         if p.onnode is None or len(p.nodes) != 2:
@@ -87,11 +107,13 @@ def make_faces(portals: list[Portal], planes, reporter: Reporter,
                 todo.append((b, a, p.planenum, True))
         # (the owner is never the outside node: that one is empty, so always the viewer)
         for owner, viewer, pn, both in todo:
-            side = _find_side(owner, pn) or _nearest_side(owner, planes.normal(pn), planes)
-            if side is None:
+            found = _find_side(owner, pn) or _nearest_side(owner, planes.normal(pn), planes)
+            if found is None:
                 missing += 1
                 continue
-            side.exposed = True
+            brush, si = found
+            side = brush.sides[si]
+            exposed.add((brush.entity, brush.number, si))
             if not side.visible:
                 continue
             # the portal's winding faces nodes[0]; a face seen from nodes[1] is turned round
@@ -103,4 +125,4 @@ def make_faces(portals: list[Portal], planes, reporter: Reporter,
                                   node=node_index, leaves=[owner.index],
                                   contents=owner.contents))
     reporter.end()
-    return faces, missing
+    return FaceSet(faces=faces, missing=missing, exposed=exposed)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, wait
 from dataclasses import dataclass
 
 import numpy as np
@@ -114,8 +114,8 @@ def build_hull(brushes: list[Brush], planes: PlaneTable, hull: int, entities=Non
              for g in [expand_brush(b, planes, mins, maxs)] if g is not None]
     tree = build_tree(grown, planes, reporter, f"hull {hull}", include_clip=True)
     if entities is not None and grown:
-        outside = make_portals(tree, Reporter())
-        flood_outside(tree, outside, entities, Reporter(), prefer_sealing=False)
+        outside = make_portals(tree, reporter, f"hull {hull} portals")
+        flood_outside(tree, outside, entities, reporter, prefer_sealing=False)
     prune_tree(tree.head)
     return tree.head
 
@@ -152,13 +152,20 @@ def hull_data(head: Node, planes: PlaneTable) -> HullData:
 # Hulls are built in worker processes (forked, so they share the brushes without copying)
 # while the main process builds the drawing hull.
 _JOB: tuple | None = None
+# The pieces of work (hull, world or sub-models), run in this order in one process: the
+# grown brushes add their planes to that process's plane table, so the order is part of
+# the output. The pieces make the steps of the "hulls" bar.
+PIECES = ((1, True), (1, False), (2, True), (2, False))
 
 
-def _hull_job(hull: int) -> list[HullData]:
+def _hull_job(hull: int, world: bool, reporter: Reporter | None = None) -> list[HullData]:
+    """Hull `hull` of the world (`world`) or of every sub-model."""
     brushset, entities = _JOB
+    models = range(1) if world else range(1, len(brushset.models))
     out = []
-    for mi, brushes in enumerate(brushset.models):
-        head = build_hull(brushes, brushset.planes, hull, entities if mi == 0 else None)
+    for mi in models:
+        head = build_hull(brushset.models[mi], brushset.planes, hull,
+                          entities if mi == 0 else None, reporter)
         out.append(hull_data(head, brushset.planes))
     return out
 
@@ -178,22 +185,38 @@ class HullBuilder:
             self._pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx,
                                              initializer=die_with_parent,
                                              initargs=(os.getpid(),))
-            self._futures = [self._pool.submit(_hull_job, h) for h in (1, 2)]
+            self._futures = [self._pool.submit(_hull_job, h, w) for h, w in PIECES]
         except (ValueError, OSError):
             self._pool = None
 
-    def result(self) -> list[tuple[HullData, HullData]]:
-        """(hull 1, hull 2) of each model."""
+    def result(self, reporter: Reporter) -> list[tuple[HullData, HullData]]:
+        """(hull 1, hull 2) of each model, as step "hulls" of `reporter` (one unit a piece;
+        a cancel stops the wait)."""
         global _JOB
+        reporter.begin("hulls", len(PIECES))
+        done = False
         try:
             if self._futures is not None:
-                h1, h2 = (f.result() for f in self._futures)
+                pending = set(self._futures)
+                while pending:
+                    finished, pending = wait(pending, timeout=0.1)
+                    for _ in finished:
+                        reporter.advance()
+                    reporter.check_cancel()
+                pieces = [f.result() for f in self._futures]
             else:
-                h1, h2 = _hull_job(1), _hull_job(2)
+                pieces = []
+                for h, w in PIECES:
+                    pieces.append(_hull_job(h, w, reporter.part()))
+                    reporter.advance()
+            done = True
         finally:
             if self._pool is not None:
-                self._pool.shutdown()
+                self._pool.shutdown(wait=done, cancel_futures=not done)
             _JOB = None
+        reporter.end()
+        h1 = pieces[0] + pieces[1]
+        h2 = pieces[2] + pieces[3]
         return list(zip(h1, h2))
 
     def cancel(self) -> None:

@@ -11,6 +11,7 @@ needs no separate step, and hidden faces fall out later from the portals.
 from __future__ import annotations
 
 import sys
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -178,9 +179,13 @@ def split_fragment(frag: Fragment, pn: int, planes: PlaneTable,
 class TreeBuilder:
     """Builds the tree of one model's brushes."""
 
-    def __init__(self, planes: PlaneTable, reporter: Reporter) -> None:
+    def __init__(self, planes: PlaneTable, reporter: Reporter,
+                 exposed: Collection[tuple[int, int, int]] = ()) -> None:
         self.planes = planes
         self.reporter = reporter
+        self.exposed = exposed
+        self._work = 0.0      # share of the step's total done (see `build`)
+        self._shown = 0
         self.node_count = 0
         self.splits = 0
         self.leaves: list[Node] = []
@@ -189,6 +194,7 @@ class TreeBuilder:
     # candidate planes ------------------------------------------------------------------------
     def choose_plane(self, frags: list[Fragment]) -> int:
         """The splitting plane for a node, or -1 when every side has been used (a leaf)."""
+        seen = self.exposed
         hint: dict[int, int] = {}
         exposed: dict[int, int] = {}
         structural: dict[int, int] = {}
@@ -204,7 +210,8 @@ class TreeBuilder:
             target = hint if b.hint else (detail if b.detail else structural)
             for p, o, s in zip(f.planes, f.onnode, f.sides):
                 if not o:
-                    if s >= 0 and target is structural and b.sides[s].exposed:
+                    if (s >= 0 and seen and target is structural
+                            and (b.entity, b.number, s) in seen):
                         exposed[p] = exposed.get(p, 0) + 1
                     target[p] = target.get(p, 0) + 1
         # hints first; then the sides that faces were made from in a first pass, whose
@@ -272,14 +279,18 @@ class TreeBuilder:
 
     # building --------------------------------------------------------------------------------
     def build(self, frags: list[Fragment]) -> Node:
+        """The tree over `frags`. Progress: the step's total (the pieces' sides) is shared
+        out down the tree, each node's share split between its children by their sides, and
+        a leaf reports its share; so the count ends at the total and never passes it."""
         head = Node()
         self.node_count += 1
-        stack = [(head, frags)]
+        stack = [(head, frags, float(sum(len(f.planes) for f in frags)))]
         while stack:
-            node, frags = stack.pop()
+            node, frags, share = stack.pop()
             pn = self.choose_plane(frags)
             if pn < 0:
                 self._make_leaf(node, frags)
+                self._progress(share)
                 continue
             node.planenum = pn
             node.detail_split = self.chose_detail
@@ -308,9 +319,19 @@ class TreeBuilder:
                 c.parent = node
             node.children = children
             node.fragments = []
-            stack.append((children[1], back))
-            stack.append((children[0], front))
+            nf = sum(len(f.planes) for f in front)
+            nb = sum(len(f.planes) for f in back)
+            front_share = share * nf / (nf + nb) if nf + nb else share / 2
+            stack.append((children[1], back, share - front_share))
+            stack.append((children[0], front, front_share))
         return head
+
+    def _progress(self, share: float) -> None:
+        self._work += share
+        whole = int(self._work + 1e-6)
+        if self.reporter is not None and whole > self._shown:
+            self.reporter.advance(whole - self._shown)
+            self._shown = whole
 
     def _make_leaf(self, node: Node, frags: list[Fragment]) -> None:
         node.planenum = -1
@@ -326,21 +347,21 @@ class TreeBuilder:
         node.contents = best
         node.detail = best == C.SOLID and not structural_solid
         self.leaves.append(node)
-        used = sum(len(f.planes) for f in frags)
-        if self.reporter is not None and used:
-            self.reporter.advance(used)
 
 
 def build_tree(brushes: list[Brush], planes: PlaneTable, reporter: Reporter,
-               step: str = "tree", include_clip: bool = False) -> Tree:
+               step: str = "tree", include_clip: bool = False,
+               exposed: Collection[tuple[int, int, int]] = ()) -> Tree:
     """The brush BSP of one model. Leaves keep the brush pieces they lie inside.
 
-    Clip brushes only stop movement: they are left out unless `include_clip` (the hulls)."""
+    Clip brushes only stop movement: they are left out unless `include_clip` (the hulls).
+    `exposed` names the brush sides (entity, brush number, side) that a first pass made
+    faces from (`FaceSet.exposed`): their planes are split on first."""
     sys.setrecursionlimit(max(sys.getrecursionlimit(), 10000))
     frags = [Fragment.from_brush(b) for b in brushes if include_clip or not b.clip]
     total = sum(len(f.planes) for f in frags)
     reporter.begin(step, total)
-    builder = TreeBuilder(planes, reporter)
+    builder = TreeBuilder(planes, reporter, exposed)
     head = builder.build(frags)
     reporter.end()
     if frags:

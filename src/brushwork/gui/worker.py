@@ -17,7 +17,7 @@ from PySide6.QtCore import QObject, QThread, Signal
 
 from brushwork.errors import BrushworkError, Cancelled
 from brushwork.gui.outputs import OutputGuard
-from brushwork.pipeline import CompileOptions, CompileResult, compile_level
+from brushwork.pipeline import CompileOptions, CompileResult, compile_level, compile_summary
 from brushwork.progress import Reporter, Summary
 
 PROGRESS_INTERVAL = 0.04  # seconds between two progress signals of one step
@@ -45,30 +45,25 @@ class QtReporter(Reporter):
         self.signals = ReporterSignals()
         self.stage = ""
         self._total = 0
-        self._done = 0
         self._shown_full = False
         self._last_emit = 0.0
 
     def begin(self, step: str, total: int | None = None) -> None:
         super().begin(step, total)
         self._total = int(total) if total else 0
-        self._done = 0
         self._shown_full = False
         self._last_emit = time.perf_counter()
         self.signals.stepBegun.emit(self.stage, step, self._total if total else -1)
 
     def advance(self, n: int = 1) -> None:
         super().advance(n)
-        self._done += int(n)
         now = time.perf_counter()
-        # steps may advance past their total (the tree counts nodes against brushes): the
-        # bar shows it full once, then only as often as any other step
-        full = bool(self._total) and self._done >= self._total and not self._shown_full
+        # the bar shows full once, at once; otherwise no more often than PROGRESS_INTERVAL
+        full = bool(self._total) and self.done >= self._total and not self._shown_full
         if full or now - self._last_emit >= PROGRESS_INTERVAL:
             self._last_emit = now
             self._shown_full = self._shown_full or full
-            done = min(self._done, self._total) if self._total else self._done
-            self.signals.progress.emit(self.stage, done, self._total)
+            self.signals.progress.emit(self.stage, self.done, self._total)
 
     def end(self) -> None:
         step, t0 = self._step, self._t0
@@ -87,10 +82,11 @@ class QtReporter(Reporter):
         self.signals.message.emit("warning", message)
 
     def error(self, message: str) -> None:
-        self.messages.append(("error", message))
+        super().error(message)
         self.signals.message.emit("error", message)
 
     def summary(self, summary: Summary) -> None:
+        super().summary(summary)
         self.signals.summary.emit(summary)
 
 
@@ -152,14 +148,10 @@ class CompileWorker(QThread):
             self.done.emit(Outcome("failed", error=str(exc)))
             return
         guard.discard()
-        total = Summary("compile")
-        for name, t in result.stage_times.items():
-            total.add(f"time {name}", f"{t:.2f} s")
-        total.add("time total", f"{sum(result.stage_times.values()):.2f} s")
-        self.reporter.summary(total)
+        self.reporter.summary(compile_summary(result))
         self.done.emit(Outcome("done", result=result))
         if self.preview_size:
-            self.preview.emit(render_preview(self.bsp_path, self.preview_size))
+            self.preview.emit(render_preview(self.bsp_path, self.preview_size, self.reporter))
 
     def _on_stage(self, name: str) -> None:
         self._finish_stage()
@@ -201,14 +193,15 @@ def load_tree(bsp_path: Path):
     return BspTree(bsp, prt, pvs_counts(bsp))
 
 
-def render_preview(bsp_path: Path, size: tuple[int, int]):
-    """One frame of the level from its start, or a sentence saying why it cannot be drawn."""
+def render_preview(bsp_path: Path, size: tuple[int, int], reporter: Reporter | None = None):
+    """One frame of the level from its start, or a sentence saying why it cannot be drawn.
+    `reporter` gets the viewer's warnings (pass the compile's `part()`)."""
     try:
         from brushwork.viewer.camera import Camera
         from brushwork.viewer.headless import Offscreen
         from brushwork.viewer.level import load_level
 
-        level = load_level(bsp_path, reporter=Reporter())
+        level = load_level(bsp_path, reporter=reporter.part() if reporter else None)
         scene = level.scene
         camera = Camera(pos=scene.camera_pos.copy(), pitch=0.0, yaw=float(scene.camera_yaw),
                         fov_x=90.0, aspect=size[0] / size[1])

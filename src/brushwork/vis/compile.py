@@ -415,9 +415,10 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     reporter = reporter or Reporter()
     bsp_path = Path(bsp_path)
     prt_path = bsp_path.with_suffix(".prt")
-    reporter.begin("read")
+    reporter.begin("read", 3)  # the level, its portal file, the portal graph
     # both files are validated before anything uses them: the kernels trust every index
     bsp = load_checked(bsp_path, ignore=(Part.VISIBILITY,))
+    reporter.advance()
     if not prt_path.exists():
         raise missing_file(prt_path, "the bsp stage writes the portal file beside the level; "
                                      "a leaked level has none")
@@ -426,11 +427,13 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     problems = check_prt(prt, bsp)
     if problems:
         raise BrushworkError(str(problems[0]), str(prt_path))
+    reporter.advance()
     visleafs = int(bsp.models[0]["visleafs"])
     try:
         g = build_graph(prt)
     except BrushworkError as exc:   # a portal vis cannot take: say which file holds it
         raise BrushworkError(exc.message, exc.path or str(prt_path)) from None
+    reporter.advance()
     reporter.end()
     if g.skipped:
         reporter.warning(f"{g.skipped} degenerate portals left out")
