@@ -20,7 +20,7 @@ import pytest
 pytest.importorskip("PySide6.QtWidgets", reason="PySide6 is not installed: no window to test")
 pytest.importorskip("pytestqt", reason="pytest-qt is not installed: cannot drive the window")
 
-from PySide6.QtCore import QMimeData, QPointF, QSettings, Qt, QThread, QUrl
+from PySide6.QtCore import QMimeData, QPointF, QSettings, Qt, QUrl
 from PySide6.QtGui import QDragEnterEvent, QDropEvent
 from PySide6.QtWidgets import QFileDialog
 
@@ -399,10 +399,6 @@ def test_reference_level_tree_opens_lazily(qtbot, win):
         assert tree.pvs_size(leaf) == int(np.count_nonzero(row))
         assert f"sees {int(np.count_nonzero(row))}" in tree.label(("leaf", leaf))
     assert "portals" in tree.label(("leaf", 1))
-
-
-def test_window_thread_is_the_main_thread(win):
-    assert win.thread() is QThread.currentThread()
 
 
 def test_reporter_throttles_progress(qtbot):

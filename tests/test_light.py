@@ -549,12 +549,12 @@ def test_minlight_and_extra(tmp_path):
                                    "light": "200"}])
     bsp.entities = bsp.entities.replace('"worldspawn"', '"worldspawn"\n"light" "40"', 1)
     path = write_level(tmp_path, bsp)
-    light_bsp(path, bounce=0)
+    plain = light_bsp(path, bounce=0)
     _p, vals, _ = floor_luxels(read_bsp(path), 64.0)
     assert vals.min() == 20                  # 40 x range 0.5
     r = light_bsp(path, bounce=0, extra=True)
     _p, vals_x, _ = floor_luxels(read_bsp(path), 64.0)
-    assert r.luxels == len(_p) or r.luxels > 0
+    assert r.luxels == plain.luxels > 0      # four samples a luxel, the same luxels
     assert vals_x.min() == 20
     assert np.corrcoef(vals, vals_x)[0, 1] > 0.99
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from brushwork.errors import BrushworkError
-from brushwork.formats.mapfile import MapFile, parse_map, read_map, write_map
+from brushwork.formats.mapfile import parse_map, read_map, write_map
 
 CORPUS = (Path(__file__).parents[1] / "../shared/corpus").resolve()
 
@@ -242,7 +242,7 @@ def test_ericw_testmaps_parse_or_fail_cleanly() -> None:
         except BrushworkError as err:
             assert err.path == str(f)
             continue
-        assert isinstance(m, MapFile)
+        assert m.entities[0].keys.get("classname") == "worldspawn", f
         parsed += 1
     assert parsed >= len(files) * 0.9
 

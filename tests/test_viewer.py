@@ -301,6 +301,8 @@ def test_reference_pvs_cuts_faces(name):
 # With OpenGL (EGL) ------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def gl():
+    pytest.importorskip("moderngl", reason="moderngl is not installed (pip install -e '.[view]'):"
+                        " no OpenGL to draw with")
     from brushwork.viewer.headless import NoGLContext, create_context
 
     try:
@@ -608,6 +610,9 @@ def test_command_without_display_writes_a_screenshot_instead(gl, tmp_path):
 
 
 def test_locked_pvs_stays_while_the_camera_moves_on(rooms):
+    for module in ("moderngl", "pyglet"):
+        pytest.importorskip(module, reason=f"{module} is not installed (pip install -e "
+                            "'.[view]'): the window cannot be made")
     from brushwork.viewer.window import Viewer
 
     unlit, _ = rooms

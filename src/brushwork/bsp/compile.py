@@ -18,7 +18,7 @@ from brushwork.bsp.brushes import WORLD_CLASSES, BrushSet, load_brushes
 from brushwork.bsp.external import expand_external_maps
 from brushwork.bsp.faces import make_faces
 from brushwork.bsp.hulls import HullBuilder
-from brushwork.bsp.merge import Face, merge_faces, subdivide_faces
+from brushwork.bsp.merge import Face, merge_faces, merge_windings, plane_normals, subdivide_faces
 from brushwork.bsp.options import QbspOptions, add_options, options_from
 from brushwork.bsp.outside import flood_outside, prune_tree
 from brushwork.bsp.portals import all_portals, make_portals
@@ -330,17 +330,16 @@ def _portal_file(tree: Tree, portals, leaf_number: dict[int, int],
 def _merge_portals(portals: list, planes) -> list:
     """Join coplanar portals between the same two leaves (or clusters) where their union
     is convex: the same openings in fewer pieces, so vis follows fewer chains."""
-    groups: dict[tuple[int, int], int] = {}
-    faces = []
-    for a, b, w in portals:
-        n, d = winding_plane(w)
-        key = (a, b)
-        g = groups.setdefault(key, len(groups))
-        faces.append(Face(planenum=planes.find(n, d), texinfo=0, winding=w, node=g,
-                          leaves=[a, b]))
-    pair = {g: k for k, g in groups.items()}
-    return [(pair[f.node][0], pair[f.node][1], f.winding)
-            for f in merge_faces(faces, planes)]
+    if not portals:
+        return []
+    groups: dict[tuple[int, int, int], int] = {}   # (leaf a, leaf b, plane) -> group
+    group = np.empty(len(portals), np.int64)
+    pnums = np.empty(len(portals), np.int64)
+    for i, (a, b, w) in enumerate(portals):
+        pnums[i] = planes.find(*winding_plane(w))
+        group[i] = groups.setdefault((a, b, int(pnums[i])), len(groups))
+    merged = merge_windings([w for _a, _b, w in portals], group, plane_normals(planes, pnums))
+    return [(portals[m.pieces[0]][0], portals[m.pieces[0]][1], m.winding) for m in merged]
 
 
 def _clusters(tree: Tree, leaf_number: dict[int, int]) -> dict[int, int] | None:

@@ -34,17 +34,17 @@ class Face:
     contents: int = 0      # contents on its front side; faces with different contents never merge
 
 
-def _flatten(faces: list[Face]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    counts = np.fromiter((len(f.winding) for f in faces), dtype=np.int64, count=len(faces))
-    starts = np.zeros(len(faces), dtype=np.int64)
-    if len(faces) > 1:
+def _flatten(windings: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    counts = np.fromiter((len(w) for w in windings), dtype=np.int64, count=len(windings))
+    starts = np.zeros(len(windings), dtype=np.int64)
+    if len(windings) > 1:
         np.cumsum(counts[:-1], out=starts[1:])
-    pts = (np.concatenate([f.winding for f in faces]).astype(np.float64, copy=False)
-           if faces else np.zeros((0, 3)))
+    pts = (np.concatenate(windings).astype(np.float64, copy=False)
+           if windings else np.zeros((0, 3)))
     return pts, starts, counts
 
 
-def _plane_normals(planes, pnums: np.ndarray) -> np.ndarray:
+def plane_normals(planes, pnums: np.ndarray) -> np.ndarray:
     """The front normal of each face's plane, as one (F, 3) array."""
     arr = getattr(planes, "normal_array", None)
     if arr is not None:
@@ -54,53 +54,77 @@ def _plane_normals(planes, pnums: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(table[inv])
 
 
-def merge_faces(faces: list[Face], planes) -> list[Face]:
-    """Join faces of one node, plane, texture and contents that share an edge, as long as
-    the joined polygon stays convex; repeat until nothing more joins.
+@dataclass
+class Merged:
+    """One polygon out of `merge_windings`: the input pieces it is made of (in input order;
+    a piece that joined nothing is alone) and its winding (that piece's own array then)."""
 
-    The result keeps the input's order: a merged face stands where the earliest of its
-    pieces stood, so faces that were grouped by node stay grouped. Faces that merge with
-    nothing are returned as they came.
-    """
-    if not faces:
+    pieces: list[int]
+    winding: np.ndarray
+
+
+def merge_windings(windings: list[np.ndarray], group: np.ndarray,
+                   normals: np.ndarray) -> list[Merged]:
+    """Join polygons of one group (same plane, whose front normal is the piece's row of
+    `normals`) that share an edge, as long as the joined polygon stays convex; repeat until
+    nothing more joins. The result is in input order: a merged polygon stands where the
+    earliest of its pieces stood."""
+    n = len(windings)
+    if n == 0:
         return []
-    nf = len(faces)
-    pts, starts, counts = _flatten(faces)
+    pts, starts, counts = _flatten(windings)
     pids, _reps = weld_points(pts, np.zeros(len(pts), dtype=np.int64), POINT_EPSILON)
-    keys: dict[tuple, int] = {}
-    group = np.fromiter((keys.setdefault((f.node, f.planenum, f.texinfo, f.contents), len(keys))
-                         for f in faces), dtype=np.int64, count=nf)
-    pnums = np.fromiter((f.planenum for f in faces), dtype=np.int64, count=nf)
-    normals = _plane_normals(planes, pnums)
     order = np.argsort(group, kind="stable")
     mpts, mstart, mlen, _alive, parent = merge_all(pts, pids, starts, counts, group, order,
                                                   normals, CONTINUOUS_EPSILON)
-    if len(parent) == nf:
-        return list(faces)
-    # the face each input face ended up in
+    if len(parent) == n:
+        return [Merged([i], w) for i, w in enumerate(windings)]
+    # the polygon each input piece ended up in
     root = parent.copy()
     while True:
         nxt = root[root]
         if np.array_equal(nxt, root):
             break
         root = nxt
-    root = root[:nf]
-    out: list[tuple[int, Face]] = []
-    firsts: dict[int, int] = {}
+    root = root[:n]
+    out: list[Merged] = []
     members: dict[int, list[int]] = {}
-    for i in np.flatnonzero(root != np.arange(nf)).tolist():
-        r = int(root[i])
-        members.setdefault(r, []).append(i)
-        firsts.setdefault(r, i)
-    for i in np.flatnonzero(root == np.arange(nf)).tolist():
-        out.append((i, faces[i]))
+    for i in np.flatnonzero(root != np.arange(n)).tolist():
+        members.setdefault(int(root[i]), []).append(i)
+    for i in np.flatnonzero(root == np.arange(n)).tolist():
+        out.append(Merged([i], windings[i]))
     for r, idx in members.items():
-        leaves = sorted({leaf for i in idx for leaf in faces[i].leaves})
         s, c = mstart[r], mlen[r]
-        out.append((firsts[r], replace(faces[idx[0]], winding=mpts[s:s + c].copy(),
-                                       leaves=leaves)))
-    out.sort(key=lambda r: r[0])
-    return [f for _r, f in out]
+        out.append(Merged(idx, mpts[s:s + c].copy()))
+    out.sort(key=lambda m: m.pieces[0])
+    return out
+
+
+def merge_faces(faces: list[Face], planes) -> list[Face]:
+    """Join faces of one node, plane, texture and contents that share an edge, as long as
+    the joined polygon stays convex (`merge_windings`). Faces that merge with nothing are
+    returned as they came; a merged face keeps its first piece's fields and the union of
+    the pieces' leaves.
+    """
+    if not faces:
+        return []
+    nf = len(faces)
+    keys: dict[tuple, int] = {}
+    group = np.fromiter((keys.setdefault((f.node, f.planenum, f.texinfo, f.contents), len(keys))
+                         for f in faces), dtype=np.int64, count=nf)
+    pnums = np.fromiter((f.planenum for f in faces), dtype=np.int64, count=nf)
+    merged = merge_windings([f.winding for f in faces], group, plane_normals(planes, pnums))
+    if len(merged) == nf:
+        return list(faces)
+    out: list[Face] = []
+    for m in merged:
+        first = faces[m.pieces[0]]
+        if len(m.pieces) == 1:
+            out.append(first)
+        else:
+            leaves = sorted({leaf for i in m.pieces for leaf in faces[i].leaves})
+            out.append(replace(first, winding=m.winding, leaves=leaves))
+    return out
 
 
 def subdivide_faces(faces: list[Face], planes, texinfo, max_luxels: int = 16) -> list[Face]:
@@ -125,7 +149,7 @@ def subdivide_faces(faces: list[Face], planes, texinfo, max_luxels: int = 16) ->
     used_vecs = np.array([texinfo.vecs[i] for i in used.tolist()],
                          dtype=np.float64).reshape(len(used), 2, 4)
     used_flags = np.array([texinfo.flags[i] for i in used.tolist()], dtype=np.int64)
-    pts, starts, counts = _flatten(faces)
+    pts, starts, counts = _flatten([f.winding for f in faces])
     vecs = np.ascontiguousarray(used_vecs[inv])
     widths = lightmap_widths(pts, starts, counts, vecs, LUXEL_TOLERANCE)
     lit = (used_flags[inv] & C.TEX_SPECIAL) == 0

@@ -13,6 +13,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from brushwork.formats.contents import SKY, SOLID
 from brushwork.geometry.bsputil import decode_row, leaf_at, luxel_span
 from brushwork.geometry.raytrace import STACK_DEPTH, first_hit
 
@@ -217,7 +218,7 @@ def sample_points(faces, first, texmins, extents, mid, inv, fdist, normal, tex_v
         my = midp[0, 1]
         mz = midp[0, 2]
         mid_leaf = leaf_at(tree, head, mx, my, mz)
-        mid_ok = tree[4][mid_leaf] != -2
+        mid_ok = tree[4][mid_leaf] != SOLID
         sn = np.empty(STACK_DEPTH, np.int32)
         sf = np.empty(2 * STACK_DEPTH, np.float64)
         base = first[j]
@@ -450,20 +451,20 @@ def _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
 
 @njit(cache=True, nogil=True)
 def occluder(tree, head, shadow_heads, self_head, sx, sy, sz, ex, ey, ez, sn, sf):
-    """What stops the segment: the world's first solid or sky (as `first_hit`), else -2 when
-    a shadow-casting brush model (or the face's own model, `self_head` >= 0) is in the
+    """What stops the segment: the world's first solid or sky (as `first_hit`), else SOLID
+    when a shadow-casting brush model (or the face's own model, `self_head` >= 0) is in the
     way, else 0."""
     c, fr = first_hit(tree, head, sx, sy, sz, ex, ey, ez, sn, sf)
-    if c != 0 and c != -6:
+    if c != 0 and c != SKY:
         return c, fr
     for k in range(shadow_heads.shape[0]):
         c2, f2 = first_hit(tree, shadow_heads[k], sx, sy, sz, ex, ey, ez, sn, sf)
-        if c2 == -2 and f2 < fr:
-            return -2, f2
+        if c2 == SOLID and f2 < fr:
+            return SOLID, f2
     if self_head >= 0:
         c2, f2 = first_hit(tree, self_head, sx, sy, sz, ex, ey, ez, sn, sf)
-        if c2 == -2 and f2 < fr:
-            return -2, f2
+        if c2 == SOLID and f2 < fr:
+            return SOLID, f2
     return c, fr
 
 
@@ -639,7 +640,7 @@ def gather_sun(order, g_first, g_count, g_face, normal, pos, suns, skydist, tree
                 c, _fr = occluder(tree, head, shadow_heads, self_head[j], px, py, pz,
                                   px + vx * skydist, py + vy * skydist, pz + vz * skydist,
                                   sn, sf)
-                if c != -6:
+                if c != SKY:
                     continue
                 add = add0
                 if sdirt:
@@ -691,7 +692,7 @@ def dirt_occlusion(order, g_first, g_count, g_face, normal, pos, vectors, depth,
                 dz = rz * a + uz * b + nz * c
                 hit, fr = occluder(tree, head, shadow_heads, self_head[j], px, py, pz,
                                    px + dx * depth, py + dy * depth, pz + dz * depth, sn, sf)
-                if hit == -2:
+                if hit == SOLID:
                     total += fr * depth
                 else:
                     total += depth
