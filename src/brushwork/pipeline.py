@@ -63,9 +63,6 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
     if opts.cluster is not None:
         parse_address(opts.cluster)  # a bad address fails before any work
     reporter = reporter or Reporter()
-    if Path(map_path).is_file():  # a missing file is reported at once, not after compiling
-        ensure_compiled([s for s, skip in zip(STAGES, (False, opts.novis, opts.nolight))
-                         if not skip], reporter, opts.threads)
     summaries: list[Summary] = []
     times: dict[str, float] = {}
     results: dict[str, object] = {}
@@ -84,6 +81,10 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
             on_stage_done(name, result.summary)
 
     t = stage("bsp")
+    if Path(map_path).is_file():  # a missing file is reported at once, not after compiling
+        # inside the bsp stage, so a window shows the step under a stage
+        ensure_compiled([s for s, skip in zip(STAGES, (False, opts.novis, opts.nolight))
+                         if not skip], reporter, opts.threads)
     bsp_result = compile_map(map_path, reporter=reporter, options=opts.bsp)
     finished("bsp", bsp_result, t)
     bsp_path = bsp_result.bsp_path

@@ -17,12 +17,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from brushwork.formats.bspfile import Bsp
+from brushwork.geometry.bsputil import lightmap_extents
 
 
 def lightmap_sizes(bsp: Bsp) -> np.ndarray:
     """(faces, 2) luxels along s and t of every face's lightmap, as engines size them."""
     nf = len(bsp.faces)
     out = np.zeros((nf, 2), np.int64)
+    origin = np.zeros((1, 2), np.int64)
+    extents = np.zeros((1, 2), np.int64)
     vecs = bsp.texinfo["vecs"].astype(np.float64)
     pts = bsp.vertices["point"].astype(np.float64)
     for f in range(nf):
@@ -32,9 +35,8 @@ def lightmap_sizes(bsp: Bsp) -> np.ndarray:
         vi = np.where(se >= 0, bsp.edges["v"][np.abs(se), 0], bsp.edges["v"][np.abs(se), 1])
         tv = vecs[int(face["texinfo"])]
         st = pts[vi] @ tv[:, :3].T + tv[:, 3]
-        lo = np.floor(st.min(axis=0) / 16.0)
-        hi = np.ceil(st.max(axis=0) / 16.0)
-        out[f] = (hi - lo + 1).astype(np.int64)
+        lightmap_extents(st.min(axis=0)[None], st.max(axis=0)[None], origin, extents)
+        out[f] = extents[0] + 1
     return out
 
 
