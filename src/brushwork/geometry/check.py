@@ -3,8 +3,9 @@
 `check_data` and `check_file` return a `Report` whose `problems` list says everything found
 wrong, as typed `Problem` records; `brushwork check` prints them, and vis, light and the viewer
 call `load_checked` before any kernel sees a file: kernels trust indices, so every index,
-count and number that reaches one is checked here first. Everything is vectorised numpy: it
-runs before every stage.
+count and number that reaches one is checked here first. It runs before every stage, so it
+is vectorised numpy throughout (PVS rows go through bsputil's decoder, one call per distinct
+row): d8_lq_e1m1 takes about 60 ms of CPU (bench/bench_check.py).
 
 Tolerances are meant for real files: other compilers round vertices to float32, weld them and
 add T-junction points, so a face may sit a fraction of a unit off its plane or bend a little
