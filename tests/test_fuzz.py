@@ -112,6 +112,7 @@ def corrupt_bsp(data: bytes, rng: np.random.Generator, lumps=None) -> bytes:
         op = int(rng.integers(0, 6)) if lumps is None else int(rng.integers(0, 2))
         lump = int(rng.integers(15)) if lumps is None else int(rng.choice(lumps))
         ofs, length = (int(v) for v in header[lump])
+        length = max(0, min(length, len(buf) - ofs))  # a truncated file ends sooner
         if op == 0 and length >= 4:  # random bytes inside one lump
             for _ in range(int(rng.integers(1, 9))):
                 i = ofs + int(rng.integers(length))

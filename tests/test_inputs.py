@@ -85,3 +85,13 @@ def _room() -> str:
 
     return level(hollow(-64, -64, 0, 64, 64, 96, "wall"),
                  [{"classname": "info_player_start", "origin": "0 0 32"}])
+
+
+def test_a_brace_in_a_value_is_a_value(tmp_path, capsys):
+    """`"message" "}"` is a key and its value to an engine; the level it compiles to is sound."""
+    text = _room().replace('"classname" "worldspawn"\n',
+                           '"message" "}"\n"classname" "worldspawn"\n', 1)
+    path = tmp_path / "brace.map"
+    path.write_text(text)
+    assert cli_main(["bsp", str(path)]) == 0
+    assert cli_main(["check", str(tmp_path / "brace.bsp")]) == 0

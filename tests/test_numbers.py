@@ -152,3 +152,19 @@ def test_worldspawn_bounce_is_bounded(tmp_path, capsys, lit_room):
     bspfile.write_bsp(path, bsp)
     code, err = run(capsys, "light", str(path))
     assert code == 2 and "_bounce" in err and err.startswith(f"{path}: error: entity 0")
+
+
+@pytest.mark.parametrize("scale", ["0.001 0.001", "1 0.01", "-0.0005 1"])
+def test_tiny_texture_scale_is_an_error_at_the_face(tmp_path, capsys, scale):
+    """A scale that puts thousands of texels in a unit would cut a wall into millions of faces
+    (each lightmap at most 16 luxels wide): refused at the face instead of running for ever."""
+    text = room_map()
+    rows = text.splitlines()
+    line = next(i for i, row in enumerate(rows, 1) if row.endswith("wall 0 0 0 1 1"))
+    rows[line - 1] = rows[line - 1][:-len("1 1")] + scale
+    path = tmp_path / "scaled.map"
+    path.write_text("\n".join(rows) + "\n")
+    code, err = run(capsys, "bsp", str(path))
+    assert code == 2
+    assert err.startswith(f"{path}:{line}:1: error: the texture scale")
+    assert not (tmp_path / "scaled.bsp").exists()

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from brushwork.errors import BrushworkError
 from brushwork.formats import contents as C
 from brushwork.formats.contents import KIND_CONTENTS
 from brushwork.formats.keyvalues import key_vector
@@ -25,6 +26,10 @@ from brushwork.progress import Reporter
 NORMAL_EPSILON = 1e-5
 DIST_EPSILON = 0.01
 BRUSH_EPSILON = 0.01
+# Texels per world unit a visible face may have (1 / its texture scale). Lightmaps follow the
+# texture, and a face is cut so no lightmap is more than 16 luxels wide: at a scale of 0.001 a
+# wall would be cut into millions of faces. Released levels stay under 10.
+MAX_TEXELS_PER_UNIT = 16
 
 # Plane types as the BSP file stores them
 PLANE_X, PLANE_Y, PLANE_Z, PLANE_ANYX, PLANE_ANYY, PLANE_ANYZ = range(6)
@@ -385,8 +390,13 @@ def make_brush(mb: MapBrush, ent_index: int, number: int, planes: PlaneTable,
             vecs[:, 3] += vecs[:, :3] @ origin
         mt = texinfo.texture_index(f.texture, texture_set)
         flags = C.TEX_SPECIAL if kind in ("sky", "water", "slime", "lava") else 0
-        ti = texinfo.find(vecs, mt, flags)
         visible = kind not in ("skip", "hint", "clip", "origin") and not _is_liquid_skip(f.texture)
+        density = float(np.abs(vecs[:, :3]).max())
+        if visible and density > MAX_TEXELS_PER_UNIT:
+            raise BrushworkError(f"the texture scale ({f.scale[0]:g} {f.scale[1]:g}) puts "
+                                 f"{density:g} texels in a unit; at most {MAX_TEXELS_PER_UNIT} "
+                                 "(a scale of 1/16)", path, f.line, f.column)
+        ti = texinfo.find(vecs, mt, flags)
         sides.append(Side(planenum=pn, texinfo=ti, winding=w, kind=kind, visible=visible))
     # check that the sides close: the points bound a volume
     mins = points.min(axis=0)

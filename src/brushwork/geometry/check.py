@@ -248,7 +248,8 @@ def check_entities(text: str, problems: _Problems) -> None:
                      f"line {line}: control character {bad.group(0)!r} in the text")
         return
     m = _WORLD_FIRST.match(text)
-    end = text.find("}")
+    # the first entity ends at its first '}' outside a quoted value ("}" may be a value)
+    end = next((t.start(2) for t in _ENTITY_TOKEN.finditer(text) if t.group(2)), len(text))
     if m is None or m.end() > end or m.group(1) != "worldspawn":
         name = m.group(1) if m is not None and m.end() <= end else "without a classname"
         problems.add(Part.ENTITIES, Kind.ENTITIES, f"the first entity is {name}, not worldspawn")
