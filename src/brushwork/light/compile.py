@@ -52,8 +52,11 @@ from brushwork.light.lights import (
     MAX_BOUNCES,
     LevelLights,
     Light,
+    SurfaceTemplate,
+    first_color,
     light_table,
     nudge_out_of_walls,
+    number,
     parse_lights,
     sun_table,
     surface_lights,
@@ -116,7 +119,7 @@ class ModelKeys:
 
 
 def model_keys(bsp: Bsp, ents: list[dict[str, str]]) -> ModelKeys:
-    from brushwork.light.lights import first_color, number
+    """The light keys of the brush-model entities (`"model" "*N"`)."""
     n = len(bsp.models)
     mk = ModelKeys(np.full(n, -1.0), np.ones((n, 3)), np.zeros(n, bool), np.zeros(n, bool),
                    np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, np.int64))
@@ -550,7 +553,6 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     # surface lights: `_surface` templates, and the glowing textures in "points" mode
     templates = list(lv.templates)
     if glow_mode == "points":
-        from brushwork.light.lights import SurfaceTemplate
         for name, g in glow.items():
             if g.intensity > 0:
                 templates.append(SurfaceTemplate(name, Light(origin=np.zeros(3),

@@ -12,7 +12,7 @@ lays the records out in the kernels' columns.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -100,7 +100,6 @@ class LevelLights:
     world: World
     entities_changed: bool
     dirt_used: bool = False
-    notes: list[str] = field(default_factory=list)
 
 
 # Entity keys -----------------------------------------------------------------------------------
