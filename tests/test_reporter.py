@@ -45,7 +45,7 @@ def test_no_step_passes_its_total_and_the_slow_ones_have_bars(tmp_path):
     for step, total, _ in rec.steps:
         names.setdefault(step, total)   # the first "write" and "read" are the bsp stage's
     # the steps that take seconds on a real level all count their units
-    for step in ("brushes", "tree", "tree 2", "portals", "faces", "models", "hulls", "merge",
+    for step in ("map", "brushes", "tree", "tree 2", "portals", "faces", "models", "hulls", "merge",
                  "write", "read", "might see", "full vis", "direct light"):
         assert names.get(step), f"step {step!r} has no total: {sorted(names)}"
 

@@ -75,8 +75,11 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
     if not bsp_path.parent.is_dir():
         raise BrushworkError("the output folder does not exist", str(bsp_path.parent))
 
-    reporter.begin("map")
-    mapfile = expand_external_maps(read_map(map_path), reporter)
+    reporter.begin("map", 2)  # the file parsed, the external maps it names put in
+    parsed = read_map(map_path)
+    reporter.advance()
+    mapfile = expand_external_maps(parsed, reporter)
+    reporter.advance()
     reporter.end()
     world = mapfile.entities[0]
 

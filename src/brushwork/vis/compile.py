@@ -571,7 +571,7 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
             shutil.rmtree(folder, ignore_errors=True)
 
     # leaf rows, compression, the BSP ----------------------------------------------------
-    reporter.begin("write")
+    reporter.begin("write", 3)  # the rows compressed, the ambient sounds, the file
     final = full_rows if full_rows is not None else fast_rows
     if prt.num_clusters is not None:
         assert prt.leaf_clusters is not None
@@ -581,15 +581,18 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
         fast_leaf, final_leaf = fast_rows, final
     lump, offsets = compress_pvs(final_leaf, visleafs)
     _store(bsp, lump, offsets, visleafs)
+    reporter.advance()
     ents = bsp.entity_list()
     if ents and ents[0].get("_noambient", "0").strip() == "1":
         ambient_off = frozenset(KINDS)
     leaves = bsp.leaves.copy()
     leaves["ambient"] = ambient_levels(bsp, ambient_off)
     bsp.leaves = leaves
+    reporter.advance()
     write_bsp(bsp_path, bsp)
     if spath.exists():
         spath.unlink()
+    reporter.advance()
     reporter.end()
 
     avg_fast = _average(fast_leaf, visleafs)
