@@ -105,6 +105,10 @@ class Cluster:
         place."""
         return self.client.scatter(value, broadcast=broadcast, hash=False)
 
+    def share_each(self, values: list) -> list:
+        """Send each value to one worker (the one that will likely use it); handles in order."""
+        return self.client.scatter(values, hash=False)
+
     def map(self, fn: Callable, tasks: list[tuple], shared: tuple = ()) -> Iterator[Any]:
         """Run `fn(*shared, *task)` for every task; yield results as they complete.
 

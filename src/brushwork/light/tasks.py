@@ -12,6 +12,8 @@ arrays (the tree, the light table) go to every worker once per run.
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
 from brushwork.cluster import Cluster
@@ -78,11 +80,12 @@ class RemoteLight:
         """Whole arrays (and tuples of them) go to the workers once; scalars ride along."""
         if not isinstance(value, (np.ndarray, tuple)):
             return value
+        stamp = _fingerprint(value)   # an array changed in place since is sent again
         held = self._shared.get(id(value))
-        if held is None or held[0] is not value:
-            held = (value, self.cluster.share(value))   # held: keeps the id from reuse
+        if held is None or held[0] is not value or held[1] != stamp:
+            held = (value, stamp, self.cluster.share(value))  # value: keeps the id from reuse
             self._shared[id(value)] = held
-        return held[1]
+        return held[2]
 
     def run(self, reporter, step: str, kernel, parts: list[np.ndarray], first: np.ndarray,
             count: np.ndarray, args: list) -> None:
@@ -91,7 +94,10 @@ class RemoteLight:
         try:
             if not parts:
                 return
-            common = [("v", self._share(a[1])) if a[0] == "same" else None for a in args]
+            # whole arrays once; sample arrays too (a task takes its samples out on the worker)
+            common = [("v", self._share(a[1])) if a[0] == "same" else
+                      ("take", self._share(a[1])) if a[0] == "sample" and len(a[1]) else None
+                      for a in args]
             tasks = []
             for part in parts:
                 sel = sample_index(first, count, part)
@@ -100,6 +106,13 @@ class RemoteLight:
                     spec.append(held if held is not None else _cut(role, part, sel, first,
                                                                    count))
                 tasks.append((part, sel, spec))
+            # the current values go as data of their own, not inside the task graph
+            slots = [(t, i) for t, (_, _, spec) in enumerate(tasks)
+                     for i, (kind, _) in enumerate(spec) if kind == "out"]
+            if slots:
+                sent = self.cluster.share_each([tasks[t][2][i][1] for t, i in slots])
+                for (t, i), future in zip(slots, sent):
+                    tasks[t][2][i] = ("out", future)
             self.tasks += len(tasks)
             for part, sel, outputs in self.cluster.map(_kernel_task, tasks, (kernel.__name__,)):
                 for i, value in outputs:
@@ -130,13 +143,25 @@ def _cut(role: tuple, part: np.ndarray, sel: np.ndarray, first: np.ndarray,
         return ("v", np.ascontiguousarray(a[part]))
     if kind == "sample":
         return ("v", np.ascontiguousarray(a[sel]) if len(a) else a)
-    if kind == "out1":
-        return ("out", np.ascontiguousarray(a[:, sel]))
-    if kind == "out0":
-        return ("out", np.ascontiguousarray(a[sel]))
+    if kind in ("out1", "out0"):
+        cut = np.ascontiguousarray(a[:, sel] if kind == "out1" else a[sel])
+        if not cut.any():  # a pass into zeros (the first one) sends no values out
+            return ("zeros", (cut.shape, cut.dtype.str))
+        return ("out", cut)
     if kind == "rays":
         return ("out", np.zeros(len(part), a.dtype))
     raise ValueError(f"unknown argument role {kind}")
+
+
+def _fingerprint(value) -> str:
+    h = hashlib.blake2b(digest_size=16)
+    for a in (value if isinstance(value, tuple) else (value,)):
+        if isinstance(a, np.ndarray):
+            h.update(str((a.shape, a.dtype.str)).encode())
+            h.update(np.ascontiguousarray(a).view(np.uint8).reshape(-1).data)
+        else:
+            h.update(repr(a).encode())
+    return h.hexdigest()
 
 
 def _writable(value):
@@ -153,7 +178,14 @@ def _writable(value):
 def _kernel_task(name: str, part: np.ndarray, sel: np.ndarray, spec: list):
     from brushwork.light import kernels as K
 
-    values = [_writable(v) for _, v in spec]
+    values = []
+    for kind, v in spec:
+        if kind == "take":
+            values.append(np.ascontiguousarray(v[sel]))
+        elif kind == "zeros":
+            values.append(np.zeros(v[0], np.dtype(v[1])))
+        else:
+            values.append(_writable(v))
     getattr(K, name)(*values)
-    outputs = [(i, values[i]) for i, (kind, _) in enumerate(spec) if kind == "out"]
+    outputs = [(i, values[i]) for i, (kind, _) in enumerate(spec) if kind in ("out", "zeros")]
     return part, sel, outputs
