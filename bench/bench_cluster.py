@@ -116,4 +116,9 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from brushwork.errors import BrushworkError
+
+    try:
+        raise SystemExit(main())
+    except BrushworkError as exc:
+        raise SystemExit(f"bench_cluster: {exc}") from None
