@@ -25,7 +25,7 @@ HELP = ("WASD move  E/Q up/down  Shift fast  Ctrl slow  mouse/arrows look  C cul
 SPEED = 320.0  # units per second, Quake's running speed
 TURN = 120.0  # degrees per second with the arrow keys
 MOUSE = 0.15  # degrees per pixel
-IDLE = 1 / 15  # seconds between frames while nothing moves (sky and water still flow)
+IDLE = 1 / 15  # seconds between frames while only the sky and the water move
 
 _TEXT_VS = """
 #version 330
@@ -168,6 +168,7 @@ class ViewerWindow:
         self.last_draw = 0.0
         self.reloads = 0
         self.dirty = True  # something changed: draw at the next tick, not at the idle pace
+        self.animated = _animated(level)
         self.reload_error: str | None = None
         self.on_reloaded = None  # called with the time the new level's first frame was drawn
         self._reloaded_at: float | None = None
@@ -287,7 +288,7 @@ class ViewerWindow:
             return
         # Frames are drawn when something changed, else at the idle pace: a software
         # renderer drawing 120 frames a second would take the cores a compile needs.
-        if self.dirty or time.perf_counter() - self.last_draw >= IDLE:
+        if self.dirty or (self.animated and time.perf_counter() - self.last_draw >= IDLE):
             self.dirty = False
             self.window.draw(dt)
 
@@ -324,6 +325,7 @@ class ViewerWindow:
         self.renderer = Renderer(self.ctx, level.scene, level.culler, level.portals, level.leak)
         old.release()
         self.viewer.level = level
+        self.animated = _animated(level)
         self.viewer.locked_leaf = None
         self.reloads += 1
         self.reload_error = None
@@ -340,6 +342,14 @@ class ViewerWindow:
         # with max_frames (tests, headless runs) every tick draws; else update() decides
         self.pyglet.app.run(interval=0 if self.max_frames is not None else None)
         return self.viewer
+
+
+def _animated(level: Level) -> bool:
+    """Whether the level has surfaces that move by themselves (sky, liquids) and so need
+    frames while nothing else changes."""
+    from brushwork.viewer.scene import KIND_LIQUID, KIND_SKY
+
+    return any(t.kind in (KIND_SKY, KIND_LIQUID) for t in level.scene.textures)
 
 
 def _file_stamp(path) -> tuple[int, int, int] | None:
