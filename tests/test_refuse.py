@@ -127,3 +127,24 @@ def test_command_line_one_line_exit_2(room, tmp_path):
         assert out.stderr.count("\n") == 1 and "Traceback" not in out.stderr
         assert out.stderr.startswith(f"{bsp}: error: surfedges: ")
     assert snapshot(tmp_path) == before
+
+
+def test_vis_refuses_a_lit_file_of_another_compile(room, tmp_path):
+    from brushwork.vis.compile import vis_bsp
+
+    bsp = lay_out(tmp_path, (room[0], room[1], room[2][:-3]))
+    before = snapshot(tmp_path)
+    with pytest.raises(BrushworkError) as exc:
+        vis_bsp(bsp, threads=1)
+    assert str(exc.value).startswith(f"{bsp.with_suffix('.lit')}: error: lit: ")
+    assert snapshot(tmp_path) == before
+
+
+def test_bsp_removes_the_lit_file_of_the_last_compile(tmp_path):
+    from brushwork.bsp.compile import compile_map
+
+    src = tmp_path / "room.map"
+    src.write_bytes((DATA / "check_room.map").read_bytes())
+    (tmp_path / "room.lit").write_bytes(b"QLIT\1\0\0\0" + bytes(30))
+    compile_map(src)
+    assert not (tmp_path / "room.lit").exists()

@@ -227,6 +227,11 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
     bspfile.atomic_write(bsp_path, data)
     if not flood.leaked:
         write_prt(prt_path, prt)
+    lit_path = bsp_path.with_suffix(".lit")
+    if lit_path.exists():
+        # the new level has no lighting yet: an old .lit is another compile's, and engines,
+        # vis and the viewer would read it against this one
+        lit_path.unlink()
     reporter.advance()
     reporter.end()
 
