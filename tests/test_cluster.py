@@ -73,15 +73,23 @@ def test_light_on_the_cluster_gives_the_local_bytes(cluster, level, tmp_path):
 
 
 class _KillOneWorker(Reporter):
-    """Kills a worker process as the first full-vis task comes back."""
+    """Kills a worker process once half the full vis is done (when the workers hold the
+    finished waves' rows too)."""
 
     def __init__(self, pids: list[int]) -> None:
         super().__init__()
         self.pids = pids
         self.killed = False
+        self.total = 0
+        self.done = 0
+
+    def begin(self, step: str, total: int | None = None) -> None:
+        super().begin(step, total)
+        self.total, self.done = total or 0, 0
 
     def advance(self, n: int = 1) -> None:
-        if self._step == "full vis" and not self.killed:
+        self.done += n
+        if self._step == "full vis" and not self.killed and 2 * self.done >= self.total:
             os.kill(self.pids[0], signal.SIGKILL)
             self.killed = True
         super().advance(n)

@@ -105,15 +105,12 @@ class Cluster:
         place."""
         return self.client.scatter(value, broadcast=broadcast, hash=False)
 
-    def share_each(self, values: list) -> list:
-        """Send each value to one worker (the one that will likely use it); handles in order."""
-        return self.client.scatter(values, hash=False)
-
     def map(self, fn: Callable, tasks: list[tuple], shared: tuple = ()) -> Iterator[Any]:
         """Run `fn(*shared, *task)` for every task; yield results as they complete.
 
         A worker that dies has its tasks run again elsewhere (Dask reschedules them); a task
         that fails for any other reason stops the run with its error."""
+        import dask
         import distributed
 
         if not tasks:
@@ -121,9 +118,10 @@ class Cluster:
         columns = [[value] * len(tasks) for value in (fn, *shared)]
         columns += [list(c) for c in zip(*tasks)]
         run = uuid.uuid4().hex
-        futures = self.client.map(_run_task, *columns, pure=False,
-                                  key=[f"brushwork-{fn.__name__}-{run}-{i}"
-                                       for i in range(len(tasks))])
+        with dask.config.set({"distributed.admin.large-graph-warning-threshold": "1GB"}):
+            futures = self.client.map(_run_task, *columns, pure=False,
+                                      key=[f"brushwork-{fn.__name__}-{run}-{i}"
+                                           for i in range(len(tasks))])
         try:
             for future in distributed.as_completed(futures):
                 try:

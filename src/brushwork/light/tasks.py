@@ -106,13 +106,8 @@ class RemoteLight:
                     spec.append(held if held is not None else _cut(role, part, sel, first,
                                                                    count))
                 tasks.append((part, sel, spec))
-            # the current values go as data of their own, not inside the task graph
-            slots = [(t, i) for t, (_, _, spec) in enumerate(tasks)
-                     for i, (kind, _) in enumerate(spec) if kind == "out"]
-            if slots:
-                sent = self.cluster.share_each([tasks[t][2][i][1] for t, i in slots])
-                for (t, i), future in zip(slots, sent):
-                    tasks[t][2][i] = ("out", future)
+            # the current values ride inside the tasks (the scheduler keeps them, so a task
+            # whose worker died can be run again elsewhere)
             self.tasks += len(tasks)
             for part, sel, outputs in self.cluster.map(_kernel_task, tasks, (kernel.__name__,)):
                 for i, value in outputs:

@@ -63,10 +63,9 @@ class RemoteFlow:
             yield len(part), over
 
     def wave_done(self, portals: np.ndarray, rows: np.ndarray) -> None:
-        # to one worker: the others fetch it from there with their next task, which costs the
-        # client one send per wave instead of one per worker
+        # to every worker: a copy on one only would be lost with it, and no task can remake it
         self.waves.append(self.cluster.share((len(self.waves), np.array(portals),
-                                              np.array(rows)), broadcast=False))
+                                              np.array(rows))))
 
     def close(self) -> None:
         self.cluster.forget(self.token)
