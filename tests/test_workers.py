@@ -99,3 +99,14 @@ def test_kill_during_vis_leaves_no_worker(tmp_path):
                                         settle=1.0)
     assert len(workers) >= 2
     assert survivors(workers) == set()
+
+
+def test_kill_during_vis_on_a_local_cluster_leaves_no_worker(tmp_path):
+    pytest.importorskip("distributed")
+    path = pillars_map(tmp_path / "pillars.map")
+    subprocess.run([sys.executable, "-m", "brushwork", "bsp", path.name], cwd=tmp_path,
+                   check=True, capture_output=True)
+    workers = kill_with_workers_running(["vis", "pillars.bsp", "--cluster", "local:2"],
+                                        tmp_path, settle=5.0)
+    assert len(workers) >= 2
+    assert survivors(workers, wait=20.0) == set()
