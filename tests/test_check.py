@@ -386,6 +386,7 @@ def test_command_exit_statuses(room, tmp_path):
                               env={"PYTHONPATH": str(ROOT / "src"), "PATH": "/usr/bin:/bin"})
     good = run(room)
     assert good.returncode == 0 and good.stdout.strip().endswith("sound"), good.stderr
+    assert run(room.with_suffix("")).returncode == 0   # the .bsp may be left out
     b = decode_bsp(room.read_bytes())
     b.faces["planenum"][0] = len(b.planes) + 1
     b.vertices["point"][0] = np.nan

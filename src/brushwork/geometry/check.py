@@ -858,10 +858,11 @@ def add_arguments(parser) -> None:
 
 def run(args, reporter) -> int:
     """Print a summary and every problem; exit 0 when sound, 1 when not."""
+    from brushwork.cli import find_input
     from brushwork.formats.prtfile import read_prt
     from brushwork.progress import Summary
 
-    path = Path(args.level)
+    path = find_input(Path(args.level), ".bsp")   # the .bsp may be left out, as elsewhere
     report = check_file(path, args.lit)
     problems = [(str(path), q) for q in report.problems]
     prt_path = path.with_suffix(".prt")
