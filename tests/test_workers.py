@@ -91,21 +91,32 @@ def test_kill_during_hulls_leaves_no_worker(tmp_path):
     assert survivors(workers) == set()
 
 
-def test_kill_during_vis_leaves_no_worker(tmp_path):
-    path = pillars_map(tmp_path / "pillars.map")
-    subprocess.run([sys.executable, "-m", "brushwork", "bsp", path.name], cwd=tmp_path,
+@pytest.fixture(scope="module")
+def compiled(tmp_path_factory):
+    """The pillar hall's .bsp and .prt, compiled once for the vis cases."""
+    folder = tmp_path_factory.mktemp("pillars")
+    path = pillars_map(folder / "pillars.map")
+    subprocess.run([sys.executable, "-m", "brushwork", "bsp", path.name], cwd=folder,
                    check=True, capture_output=True)
+    return folder
+
+
+def _copy(compiled: Path, tmp_path: Path) -> None:
+    for name in ("pillars.bsp", "pillars.prt"):
+        (tmp_path / name).write_bytes((compiled / name).read_bytes())
+
+
+def test_kill_during_vis_leaves_no_worker(tmp_path, compiled):
+    _copy(compiled, tmp_path)
     workers = kill_with_workers_running(["vis", "pillars.bsp", "--threads", "2"], tmp_path,
                                         settle=1.0)
     assert len(workers) >= 2
     assert survivors(workers) == set()
 
 
-def test_kill_during_vis_on_a_local_cluster_leaves_no_worker(tmp_path):
+def test_kill_during_vis_on_a_local_cluster_leaves_no_worker(tmp_path, compiled):
     pytest.importorskip("distributed")
-    path = pillars_map(tmp_path / "pillars.map")
-    subprocess.run([sys.executable, "-m", "brushwork", "bsp", path.name], cwd=tmp_path,
-                   check=True, capture_output=True)
+    _copy(compiled, tmp_path)
     workers = kill_with_workers_running(["vis", "pillars.bsp", "--cluster", "local:2"],
                                         tmp_path, settle=5.0)
     assert len(workers) >= 2
