@@ -225,3 +225,14 @@ def test_waterskip_surface_is_not_drawn(tmp_path):
     names = {bsp.textures[t].name.lower() for t in bsp.texinfo["miptex"][bsp.faces["texinfo"]]}
     assert "*waterskip" not in names
     assert C.WATER in set(bsp.leaves["contents"].tolist())
+
+
+def test_boxes_nest_where_leaves_have_no_portals(tmp_path):
+    # slivers between these brushes lose every portal; with no entity nothing is filled,
+    # so they are written, and each still needs a box inside its parent's
+    data = Path(__file__).parent / "data" / "cut_off_leaves.map"
+    r = compile_map(data, output=tmp_path / "cave.bsp", noclip=True)
+    bsp = bspfile.read_bsp(r.bsp_path)
+    owners, bad = tree_owners(bsp)
+    assert bad == []
+    assert owners and all(m == [0] for m in owners.values())

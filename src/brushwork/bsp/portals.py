@@ -92,8 +92,33 @@ def make_portals(tree: Tree, reporter: Reporter, step: str = "portals") -> Node:
         _split_node_portals(node, planes)
         stack.append(node.children[1])
         stack.append(node.children[0])
+    _nest_boxes(head)
     reporter.end()
     return outside
+
+
+def _nest_boxes(head: Node) -> None:
+    """Grow each node's box to hold its children's. A node's box comes from its portals,
+    and where the tiny pieces of a sliver's boundary were dropped those fall short of the
+    node's region, while a child's polygon reaches its true edge. A node or leaf that had
+    no portals (its box is all zeros) adds nothing, and takes its parent's box instead."""
+    order = []
+    stack = [head]
+    while stack:
+        node = stack.pop()
+        if not node.is_leaf:
+            order.append(node)
+            stack.extend(node.children)
+    for node in reversed(order):
+        boxes = [(c.mins, c.maxs) for c in (node, *node.children)
+                 if c.mins.any() or c.maxs.any()]  # all zeros: it had no portals
+        if len(boxes) > 1:
+            node.mins = np.min([b[0] for b in boxes], axis=0)
+            node.maxs = np.max([b[1] for b in boxes], axis=0)
+    for node in order:  # parents first: what had no box takes its parent's
+        for c in node.children:
+            if not (c.mins.any() or c.maxs.any()):
+                c.mins, c.maxs = node.mins.copy(), node.maxs.copy()
 
 
 def _make_node_portal(node: Node, planes: PlaneTable, mins: np.ndarray,
