@@ -273,7 +273,9 @@ def warm_up() -> None:
     for p in range(P):
         f.flow(p)
     K.compress_rows(np.zeros((1, 1), np.uint8), np.zeros(4, np.uint8), np.zeros(2, np.int64))
-    decode_row(np.zeros(2, np.uint8), 0, np.zeros(1, np.uint8))
+    # a read-only row buffer, as every real caller passes (np.frombuffer of the lump), so
+    # the warm-up compiles the signature the runs use
+    decode_row(np.frombuffer(bytes(2), np.uint8), 0, np.zeros(1, np.uint8))
 
 
 # ---------------------------------------------------------------------------------------
