@@ -159,6 +159,7 @@ def decompress_row(visibility: bytes, offset: int, num_visleafs: int) -> np.ndar
     runs off the end of the lump gives every leaf visible (see the module's contract)."""
     out = np.zeros(row_bytes(num_visleafs), np.uint8)
     data = np.frombuffer(visibility, dtype=np.uint8)
+    data.flags.writeable = False  # one kernel signature, whether the lump is bytes or not
     if decode_row(data, int(offset), out) < 0:
         return np.ones(num_visleafs, dtype=bool)
     return np.unpackbits(out, bitorder="little")[:num_visleafs].astype(bool)

@@ -712,6 +712,7 @@ def _clip_trees(p: _Problems, bsp: Bsp) -> None:
 def _visibility(p: _Problems, bsp: Bsp, visleafs: int) -> None:
     """Every world leaf's PVS row starts inside the lump and decodes before it ends."""
     vis = np.frombuffer(bsp.visibility, np.uint8)
+    vis.flags.writeable = False  # one kernel signature, whether the lump is bytes or not
     ofs = bsp.leaves["visofs"].astype(np.int64)
     world = np.zeros(len(ofs), bool)
     world[1:visleafs + 1] = True
