@@ -211,3 +211,14 @@ def load_palette(path: str | os.PathLike | None = None) -> np.ndarray:
         data = resources.files("brushwork").joinpath("data/palette.lmp").read_bytes()
         return palette_colors(data, "palette.lmp")
     return palette_colors(read_input(path, "palette"), os.fspath(path))
+
+
+def ranges(first: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """Concatenation of arange(first[i], first[i] + count[i]) for all i, without a loop."""
+    first = np.asarray(first, dtype=np.int64)
+    count = np.asarray(count, dtype=np.int64)
+    total = int(count.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    starts = np.cumsum(count) - count
+    return np.repeat(first - starts, count) + np.arange(total, dtype=np.int64)

@@ -30,7 +30,7 @@ from brushwork.formats.contents import TEX_SPECIAL
 from brushwork.formats.litfile import decode_lit
 from brushwork.formats.miptex import HEADER as MIPTEX_HEADER
 from brushwork.formats.prtfile import PortalFile
-from brushwork.geometry.bsputil import decode_row, lightmap_extents, row_bytes
+from brushwork.geometry.bsputil import decode_row, lightmap_extents, ranges, row_bytes
 
 # Tolerances and bounds -------------------------------------------------------------------------
 MAX_COORD = 1.0e6          # no engine's world reaches this far: beyond it a number is garbage
@@ -139,17 +139,6 @@ class _Problems(list):
         extra = f": {detail(first)}" if detail is not None else f" (first: {first})"
         self.add(part, kind, f"{n} {what}{extra}", n)
         return True
-
-
-def ranges(first: np.ndarray, count: np.ndarray) -> np.ndarray:
-    """Concatenation of arange(first[i], first[i] + count[i]) for all i, without a loop."""
-    first = np.asarray(first, dtype=np.int64)
-    count = np.asarray(count, dtype=np.int64)
-    total = int(count.sum())
-    if total == 0:
-        return np.zeros(0, dtype=np.int64)
-    starts = np.cumsum(count) - count
-    return np.repeat(first - starts, count) + np.arange(total, dtype=np.int64)
 
 
 # Raw bytes: header, lumps, textures ------------------------------------------------------------

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from brushwork.formats.bspfile import Bsp
-from brushwork.geometry.bsputil import decompress_row, point_leaf, tree_arrays
-from brushwork.viewer.scene import Scene, _ranges
+from brushwork.geometry.bsputil import decompress_row, point_leaf, ranges, tree_arrays
+from brushwork.viewer.scene import Scene
 
 
 @dataclass
@@ -37,7 +37,7 @@ class Culler:
         self.visleafs = int(bsp.models[0]["visleafs"]) if len(bsp.models) else 0
         self.visleafs = min(self.visleafs, max(self.num_leaves - 1, 0))
         lv = bsp.leaves
-        ms_index = _ranges(lv["firstmarksurface"], lv["nummarksurfaces"])
+        ms_index = ranges(lv["firstmarksurface"], lv["nummarksurfaces"])
         ms_index = ms_index[ms_index < len(bsp.marksurfaces)]
         counts = lv["nummarksurfaces"].astype(np.int64)
         self.ms_leaf = np.repeat(np.arange(self.num_leaves), counts)[:len(ms_index)]

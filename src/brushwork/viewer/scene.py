@@ -19,7 +19,7 @@ from brushwork.formats.bspfile import Bsp
 from brushwork.formats.contents import TEX_SPECIAL, texture_kind
 from brushwork.formats.keyvalues import key_number, key_vector
 from brushwork.formats.litfile import read_lit
-from brushwork.geometry.bsputil import LUXEL, lightmap_extents, load_palette
+from brushwork.geometry.bsputil import LUXEL, lightmap_extents, load_palette, ranges
 from brushwork.progress import Reporter
 
 FULLBRIGHT = 128  # the lightmap value that leaves a texture exactly as painted
@@ -204,22 +204,11 @@ def build_textures(bsp: Bsp, palette: np.ndarray, level_dir: Path | None = None,
 
 
 # Face geometry -------------------------------------------------------------------------------
-def _ranges(first: np.ndarray, count: np.ndarray) -> np.ndarray:
-    """Concatenation of arange(first[i], first[i] + count[i]) for all i, without a loop."""
-    first = np.asarray(first, dtype=np.int64)
-    count = np.asarray(count, dtype=np.int64)
-    total = int(count.sum())
-    if total == 0:
-        return np.zeros(0, dtype=np.int64)
-    starts = np.cumsum(count) - count
-    return np.repeat(first - starts, count) + np.arange(total, dtype=np.int64)
-
-
 def face_corners(bsp: Bsp) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """All faces' polygons at once: (corner positions float64, corner face ids, first corner
     of each face)."""
     n = bsp.faces["numedges"].astype(np.int64)
-    se_idx = _ranges(bsp.faces["firstedge"], n)
+    se_idx = ranges(bsp.faces["firstedge"], n)
     if len(se_idx) and (se_idx.max() >= len(bsp.surfedges) or se_idx.min() < 0):
         raise BrushworkError("a face's edges lie outside the surfedges lump")
     se = bsp.surfedges[se_idx].astype(np.int64)
@@ -340,7 +329,7 @@ def build_lightmaps(bsp: Bsp, origin: np.ndarray, size: np.ndarray,
     if len(lit_faces):
         fw, fh, fo, fn = w[has], h[has], ofs[has], nstyles[has]
         count = fw * fh
-        local = _ranges(np.zeros(len(count), np.int64), count)
+        local = ranges(np.zeros(len(count), np.int64), count)
         owner = np.repeat(np.arange(len(count)), count)
         ax = xs[2:][owner] + local % fw[owner]
         ay = ys[2:][owner] + local // fw[owner]
@@ -485,7 +474,7 @@ def build_scene(bsp: Bsp, *, palette: np.ndarray | None = None, level_path: Path
     order = np.argsort(np.where(draw, group, 1 << 30), kind="stable")
     order = order[draw[order]]
     tri_face = np.repeat(order, ntri[order])
-    k = _ranges(np.ones(len(order), np.int64), ntri[order])
+    k = ranges(np.ones(len(order), np.int64), ntri[order])
     base = first[tri_face]
     triangles = np.stack([base, base + k, base + k + 1], axis=1).astype(np.uint32)
 
