@@ -18,23 +18,14 @@ import time
 import traceback
 from pathlib import Path
 
+from procs import parents
+
 CASE_SECONDS = 60  # a case still running after this is reported as hanging
 
 
 def _children() -> list[int]:
     me = os.getpid()
-    out = []
-    for name in os.listdir("/proc"):
-        if not name.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{name}/stat").read_text()
-        except OSError:
-            continue
-        fields = stat[stat.rindex(")") + 2:].split()
-        if fields[0] != "Z" and int(fields[1]) == me:
-            out.append(int(name))
-    return out
+    return [pid for pid, parent in parents().items() if parent == me]
 
 
 class Hang(BaseException):

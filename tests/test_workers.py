@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -10,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+from procs import descendants, parents
 
 from brushwork.formats.mapbuild import box, hollow, level
 
@@ -27,33 +27,6 @@ def pillars_map(path: Path, n: int = 14) -> Path:
                              64 + 8 * ((i + j) % 20), "rock"))
     path.write_text(level(world, [{"classname": "info_player_start", "origin": "8 8 300"}]))
     return path
-
-
-def _parents() -> dict[int, int]:
-    out = {}
-    for name in os.listdir("/proc"):
-        if not name.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{name}/stat").read_text()
-        except OSError:
-            continue
-        fields = stat[stat.rindex(")") + 2:].split()
-        if fields[0] != "Z":
-            out[int(name)] = int(fields[1])
-    return out
-
-
-def descendants(pid: int) -> set[int]:
-    parents = _parents()
-    found, todo = set(), [pid]
-    while todo:
-        p = todo.pop()
-        for child, parent in parents.items():
-            if parent == p and child not in found:
-                found.add(child)
-                todo.append(child)
-    return found
 
 
 def kill_with_workers_running(argv: list[str], cwd: Path, settle: float = 0.5) -> set[int]:
@@ -79,7 +52,7 @@ def kill_with_workers_running(argv: list[str], cwd: Path, settle: float = 0.5) -
 def survivors(workers: set[int], wait: float = 10.0) -> set[int]:
     deadline = time.monotonic() + wait
     while True:
-        alive = workers & set(_parents())
+        alive = workers & set(parents())
         if not alive or time.monotonic() > deadline:
             return alive
         time.sleep(0.1)
