@@ -8,6 +8,7 @@ import shutil
 import signal
 
 import pytest
+from stopping import StopAfter
 
 from brushwork.cluster import Cluster, parse_address
 from brushwork.errors import BrushworkError, Cancelled
@@ -107,24 +108,11 @@ def test_a_worker_killed_mid_vis_changes_nothing(cluster, level, tmp_path):
     assert pids[0] not in cluster.client.run(os.getpid).values()
 
 
-class _StopAfter(Reporter):
-    def __init__(self, n: int) -> None:
-        super().__init__()
-        self.n = n
-
-    def advance(self, n: int = 1) -> None:
-        if self._step == "full vis":
-            self.n -= n
-            if self.n < 0:
-                self.cancel_requested = True
-        super().advance(n)
-
-
 def test_a_stopped_cluster_run_resumes_where_it_stopped(cluster, level, tmp_path):
     _wait_for_two(cluster)
     path = _fresh(level, tmp_path)
     with pytest.raises(Cancelled):
-        vis.vis_bsp(path, cluster=cluster, resume=False, reporter=_StopAfter(60))
+        vis.vis_bsp(path, cluster=cluster, resume=False, reporter=StopAfter(60))
     assert vis.state_path(path).exists()
     result = vis.vis_bsp(path, cluster=cluster)
     assert result.resumed_portals >= 60

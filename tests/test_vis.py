@@ -7,12 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from stopping import StopAfter
 
 from brushwork.errors import BrushworkError
 from brushwork.formats.bspfile import Bsp, empty, read_bsp, write_bsp
 from brushwork.formats.prtfile import PortalFile, read_prt, write_prt
 from brushwork.geometry.bsputil import decompress_row
-from brushwork.progress import Reporter
 from brushwork.vis import compile as vis
 from brushwork.vis.compile import compress_pvs, vis_bsp
 
@@ -168,19 +168,6 @@ def test_pool_gives_the_same_answer(tmp_path, monkeypatch):
     assert (pvs_of(path) == one).all()
 
 
-class _StopAfter(Reporter):
-    def __init__(self, n: int) -> None:
-        super().__init__()
-        self.n = n
-
-    def advance(self, n: int = 1) -> None:
-        if self._step == "full vis":
-            self.n -= n
-            if self.n < 0:
-                self.cancel_requested = True
-        super().advance(n)
-
-
 def test_stopped_run_resumes(tmp_path, monkeypatch):
     from brushwork.errors import Cancelled
 
@@ -189,7 +176,7 @@ def test_stopped_run_resumes(tmp_path, monkeypatch):
     vis_bsp(path, threads=1, resume=False)
     expected = pvs_of(path)
     with pytest.raises(Cancelled):
-        vis_bsp(path, threads=1, reporter=_StopAfter(10))
+        vis_bsp(path, threads=1, reporter=StopAfter(10))
     state = vis.state_path(path)
     assert state.exists()
     result = vis_bsp(path, threads=1)
@@ -198,7 +185,7 @@ def test_stopped_run_resumes(tmp_path, monkeypatch):
     assert (pvs_of(path) == expected).all()
     # --no-resume ignores (and removes) a state file
     with pytest.raises(Cancelled):
-        vis_bsp(path, threads=1, reporter=_StopAfter(5))
+        vis_bsp(path, threads=1, reporter=StopAfter(5))
     assert vis_bsp(path, threads=1, resume=False).resumed_portals == 0
 
 
