@@ -126,6 +126,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if command in STAGES:
         _skip_blas_probe()
+    if command in (*STAGES, "check"):
+        from brushwork.kernelload import lean_cache_loads
+
+        lean_cache_loads()
     try:
         module = importlib.import_module(COMMANDS[command][0])
     except ImportError as exc:

@@ -1,0 +1,56 @@
+"""Loading cached kernels without numba's registry refresh: the start-up of every stage.
+
+Before its first cache load numba refreshes its whole typing and lowering registry: it
+imports every numba extension (linear algebra, random numbers, typed containers, ...) and
+installs their definitions, some 0.4 s of CPU at every start of every stage. A kernel that
+comes from the cache needs none of that, only numba's runtime (NRT) and the symbols its
+machine code calls; a kernel that has to be compiled still gets the refresh, from numba's
+compiler itself. `lean_cache_loads()` makes cache loads take that short way. Of the
+modules the refresh imports, only `numba.cpython.hashing` gives machine code a symbol (the
+hash secret); it is imported when a cached kernel names it.
+"""
+
+from __future__ import annotations
+
+HASH_SECRET = b"_numba_hashsecret_"
+
+
+def _mentions(obj, needle: bytes, depth: int = 3) -> bool:
+    """Whether any bytes inside these nested tuples hold `needle`."""
+    if isinstance(obj, (bytes, bytearray)):
+        return needle in obj
+    if depth and isinstance(obj, (tuple, list)):
+        return any(_mentions(x, needle, depth - 1) for x in obj)
+    return False
+
+
+def lean_cache_loads() -> bool:
+    """Make numba's cache loads skip the registry refresh (for the command line, whose
+    process runs one stage). Returns False, leaving numba as it is, when its cache is not
+    built the way this expects."""
+    from numba.core import caching
+    from numba.core.runtime import rtsys
+
+    cache = caching.Cache
+    if getattr(cache.load_overload, "lean", False):
+        return True
+    if not all(hasattr(cache, n) for n in ("_load_overload", "_index_key",
+                                           "_guard_against_spurious_io_errors")):
+        return False
+
+    def load_overload(self, sig, target_context):
+        if not self._enabled:
+            return None
+        rtsys.initialize(target_context)
+        with self._guard_against_spurious_io_errors():
+            data = self._cache_file.load(self._index_key(sig, target_context.codegen()))
+            if data is None:
+                return None
+            if _mentions(data, HASH_SECRET):
+                import numba.cpython.hashing  # noqa: F401  (puts the secret's symbol in place)
+            return self._impl.rebuild(target_context, data)
+        return None  # an I/O error the guard swallowed: numba compiles instead
+
+    load_overload.lean = True
+    cache.load_overload = load_overload
+    return True
