@@ -8,21 +8,10 @@ that place (`level.map:12: warning: bsp: ...`), so that tools can parse them.
 
 from __future__ import annotations
 
+import os
 import re
 import sys
 import time
-
-from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
-from rich.table import Table
-from rich.text import Text
 
 from brushwork.progress import Reporter, Summary
 
@@ -38,10 +27,19 @@ class ConsoleReporter(Reporter):
                  color: bool = True, stats: bool = True, stage: str = "",
                  terminal: bool | None = None) -> None:
         super().__init__()
-        self.console = Console(stderr=True, highlight=False, soft_wrap=True,
+        if terminal is None and not _may_be_terminal(sys.stderr):
+            terminal = False
+        if terminal is False:
+            # plain lines: no need of rich, whose import costs 40 ms of CPU
+            self.console = _Plain(sys.stderr)
+            self.out = _Plain(sys.stdout)
+        else:
+            from rich.console import Console
+
+            self.console = Console(stderr=True, highlight=False, soft_wrap=True,
+                                   no_color=not color, force_terminal=terminal)
+            self.out = Console(file=sys.stdout, highlight=False, soft_wrap=True,
                                no_color=not color, force_terminal=terminal)
-        self.out = Console(file=sys.stdout, highlight=False, soft_wrap=True,
-                           no_color=not color, force_terminal=terminal)
         self.terminal = self.console.is_terminal
         self.quiet = quiet
         self.verbose = verbose
@@ -49,19 +47,33 @@ class ConsoleReporter(Reporter):
         self.stats = stats
         self.stage = stage
         self.log_lines: list[str] = []
-        self._progress: Progress | None = None
+        self._progress = None
         self._task = None
 
     def _named(self, text: str) -> str:
         return f"{self.stage}: {text}" if self.stage else text
 
-    def _print(self, console: Console, text: str, style: str | None = None) -> None:
+    def _print(self, console, text: str, style: str | None = None) -> None:
+        if isinstance(console, _Plain):
+            console.print(text)
+            return
+        from rich.text import Text
+
         console.print(Text(text, style=style or ""), soft_wrap=True)
 
     # steps -----------------------------------------------------------------------------
     def begin(self, step: str, total: int | None = None) -> None:
         super().begin(step, total)
         if self.bars and total is not None and total > 1:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
             self._progress = Progress(TextColumn("{task.description:<20}"), BarColumn(),
                                       MofNCompleteColumn(), TimeElapsedColumn(),
                                       TextColumn("left"), TimeRemainingColumn(),
@@ -127,6 +139,8 @@ class ConsoleReporter(Reporter):
         if self.quiet or not self.stats:
             return
         if self.terminal:
+            from rich.table import Table
+
             table = Table(title=summary.title, show_header=False, title_justify="left")
             table.add_column("what")
             table.add_column("value", justify="right")
@@ -136,3 +150,29 @@ class ConsoleReporter(Reporter):
         else:
             for line in lines:
                 self._print(self.out, line)
+
+
+def _may_be_terminal(stream) -> bool:
+    """False where rich would surely find no terminal: not a tty, and no environment
+    variable that tells rich otherwise."""
+    if any(v in os.environ for v in ("FORCE_COLOR", "TTY_COMPATIBLE", "TTY_INTERACTIVE")):
+        return True
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):
+        return False
+
+
+class _Plain:
+    """What the reporter needs of a rich Console, off a terminal: whole lines, unchanged,
+    to the stream that is current when each is written (tests swap them)."""
+
+    is_terminal = False
+
+    def __init__(self, stream) -> None:
+        self._stderr = stream is sys.stderr
+
+    def print(self, text: str) -> None:
+        stream = sys.stderr if self._stderr else sys.stdout
+        stream.write(text + "\n")
+        stream.flush()
