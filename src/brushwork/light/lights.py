@@ -516,18 +516,28 @@ def surface_lights(bsp: Bsp, templates: list[SurfaceTemplate], names: list[str],
     return out, emits
 
 
-def _in_solid(bsp: Bsp, node: int, p: np.ndarray) -> bool:
-    """Whether the point is in world solid or sky, counting a point within 0.1 of a plane
-    as on both of its sides."""
-    while node >= 0:
-        nd = bsp.nodes[node]
-        pl = bsp.planes[nd["planenum"]]
-        d = float(np.dot(pl["normal"], p) - pl["dist"])
-        if -0.1 <= d <= 0.1:
-            return (_in_solid(bsp, int(nd["children"][0]), p)
-                    or _in_solid(bsp, int(nd["children"][1]), p))
-        node = int(nd["children"][0] if d > 0 else nd["children"][1])
-    return int(bsp.leaves["contents"][-(node + 1)]) in (-2, -6)
+class _SolidTest:
+    """Whether a point is in world solid or sky, counting a point within 0.1 of a plane as
+    on both of its sides. The tree is read into lists once: a numpy record per node
+    visited costs more than the test itself."""
+
+    def __init__(self, bsp: Bsp) -> None:
+        pl = bsp.planes[bsp.nodes["planenum"]]
+        self.normal = pl["normal"].astype(np.float64).tolist()
+        self.dist = pl["dist"].astype(np.float64).tolist()
+        self.children = bsp.nodes["children"].astype(np.int64).tolist()
+        self.solid = np.isin(bsp.leaves["contents"], (-2, -6)).tolist()
+
+    def __call__(self, node: int, p: np.ndarray) -> bool:
+        x, y, z = (float(v) for v in p)
+        while node >= 0:
+            n = self.normal[node]
+            d = n[0] * x + n[1] * y + n[2] * z - self.dist[node]
+            front, back = self.children[node]
+            if -0.1 <= d <= 0.1:
+                return self(front, p) or self(back, p)
+            node = front if d > 0 else back
+        return self.solid[-(node + 1)]
 
 
 def nudge_out_of_walls(bsp: Bsp, lights: list[Light]) -> list[Light]:
@@ -536,15 +546,16 @@ def nudge_out_of_walls(bsp: Bsp, lights: list[Light]) -> list[Light]:
     if not len(bsp.models) or not len(bsp.nodes):
         return lights
     head = int(bsp.models[0]["headnode"][0])
+    in_solid = _SolidTest(bsp)
     out = []
     for lt in lights:
-        if lt.value != 0 and _in_solid(bsp, head, lt.origin):
+        if lt.value != 0 and in_solid(head, lt.origin):
             for axis in range(3):
                 moved = None
                 for sign in (-1.0, 1.0):
                     p = lt.origin.copy()
                     p[axis] += 2.0 * sign
-                    if not _in_solid(bsp, head, p):
+                    if not in_solid(head, p):
                         moved = p
                         break
                 if moved is not None:

@@ -126,21 +126,23 @@ def texture_names(bsp: Bsp) -> list[str]:
 def shared_edges(geo: FaceGeometry, planes: np.ndarray) -> np.ndarray:
     """Per surfedge: 1 where another face on the same plane (and side) has the same edge."""
     out = np.zeros(len(geo.surfedges), np.uint8)
-    if not len(geo.surfedges):
+    n = geo.f_numedges
+    if not len(geo.surfedges) or not int(n.sum()):
         return out
-    count: dict[tuple, int] = {}
-    keys = []
-    for f in range(len(geo.f_firstedge)):
-        first, n = int(geo.f_firstedge[f]), int(geo.f_numedges[f])
-        for k in range(n):
-            e = int(geo.surfedges[first + k])
-            a, b = geo.edge_v[abs(e)]
-            key = (int(planes[f, 0]), int(planes[f, 1]), min(int(a), int(b)), max(int(a), int(b)))
-            keys.append((first + k, key))
-            count[key] = count.get(key, 0) + 1
-    for i, key in keys:
-        if count[key] > 1:
-            out[i] = 1
+    # every face's surfedges, in face order: (plane, side, lower vertex, higher vertex)
+    face = np.repeat(np.arange(len(n)), n)
+    se = np.repeat(geo.f_firstedge - (np.cumsum(n) - n), n) + np.arange(int(n.sum()))
+    ends = geo.edge_v[np.abs(geo.surfedges[se])]
+    key = np.stack([planes[face, 0], planes[face, 1], ends.min(axis=1), ends.max(axis=1)],
+                   axis=1).astype(np.int64)
+    radix = [int(key[:, c].max()) + 1 for c in range(4)]
+    if radix[0] * radix[1] * radix[2] * radix[3] < 2 ** 63:   # one number per key: faster
+        key = ((key[:, 0] * radix[1] + key[:, 1]) * radix[2] + key[:, 2]) * radix[3] \
+            + key[:, 3]
+        _, inverse, count = np.unique(key, return_inverse=True, return_counts=True)
+    else:
+        _, inverse, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    out[se[count[inverse.ravel()] > 1]] = 1
     return out
 
 
