@@ -22,6 +22,7 @@ from brushwork.bsp.merge import Face, merge_faces, merge_windings, plane_normals
 from brushwork.bsp.options import QbspOptions, add_options, options_from
 from brushwork.bsp.outside import flood_outside, prune_tree
 from brushwork.bsp.portals import all_portals, make_portals
+from brushwork.bsp.spawn import leave_out_spawn_errors
 from brushwork.bsp.tjunc import build_edges
 from brushwork.bsp.tree import Tree, build_tree, iter_nodes
 from brushwork.bsp.writebsp import ModelData, assemble
@@ -81,6 +82,7 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
     mapfile = expand_external_maps(parsed, reporter)
     reporter.advance()
     reporter.end()
+    mapfile = leave_out_spawn_errors(mapfile, reporter, keep=opts.keepspawnerrors)
     world = mapfile.entities[0]
 
     reporter.begin("textures")

@@ -19,6 +19,7 @@ class QbspOptions:
     bsp2: bool = False               # write BSP2 even when BSP29 would do
     onepass: bool = False            # build the tree once (faster, more leaves)
     leaktest: bool = False           # a leak is a failure: exit 1, no .bsp written
+    keepspawnerrors: bool = False    # keep entities the stock game code deletes at spawn
 
 
 def add_options(parser) -> None:
@@ -34,6 +35,9 @@ def add_options(parser) -> None:
                         help="build the tree once, not twice: faster, but more leaves")
     parser.add_argument("-leaktest", "--leaktest", action="store_true",
                         help="make a leak a failure: write the point file, no .bsp, exit 1")
+    parser.add_argument("-keepspawnerrors", "--keepspawnerrors", action="store_true",
+                        help="keep the entities that Quake's own game code deletes at spawn "
+                        "(a path_corner without a targetname, ...), for a mod that uses them")
 
 
 def options_from(args: argparse.Namespace) -> QbspOptions:
