@@ -31,10 +31,10 @@ import argparse
 import math
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from brushwork.cluster import add_argument as add_cluster_argument
@@ -186,7 +186,7 @@ class _Lighter:
 
     def __init__(self, bsp: Bsp, tree: tuple, geo: FaceGeometry, sm: Samples,
                  vis: Visibility, shadow_heads: np.ndarray, self_head: np.ndarray,
-                 reporter: Reporter) -> None:
+                 reporter: Reporter, threads: int = 1) -> None:
         self.bsp = bsp
         self.tree = tree
         self.head = int(bsp.models[0]["headnode"][0]) if len(bsp.models) else 0
@@ -196,6 +196,7 @@ class _Lighter:
         self.shadow_heads = shadow_heads
         self.self_head = self_head
         self.reporter = reporter
+        self.threads = threads
         self.rays = 0
         self.rng = np.random.default_rng(1)
         self.remote = None   # a light.tasks.RemoteLight when the passes run on a cluster
@@ -259,17 +260,6 @@ class _Lighter:
         return [np.ascontiguousarray(p, dtype=np.int64)
                 for p in np.array_split(order, nchunks)] if len(order) else []
 
-    def _chunks(self, step: str, work: np.ndarray):
-        """Yield shuffled chunks of group indices, with a progress bar over them."""
-        parts = self._parts(work)
-        self.reporter.begin(step, total=len(parts))
-        try:
-            for part in parts:
-                yield np.ascontiguousarray(part, dtype=np.int64)
-                self.reporter.advance(1)
-        finally:
-            self.reporter.end()
-
     def run(self, step: str, kernel, work: np.ndarray, first: np.ndarray, count: np.ndarray,
             args: list) -> None:
         """A per-face kernel over the groups with work, in chunks, here or on the cluster;
@@ -278,8 +268,25 @@ class _Lighter:
             self.remote.run(self.reporter, step, kernel, self._parts(work, self.remote.chunks),
                             first, count, args)
             return
-        for part in self._chunks(step, work):
-            kernel(*T.local_args(part, first, count, args))
+        # the kernels release the interpreter: chunks run in threads, each writing only its
+        # own groups' samples, so the bytes are the same at any thread count
+        parts = self._parts(work)
+        self.reporter.begin(step, total=len(parts))
+        pool = ThreadPoolExecutor(self.threads) if self.threads > 1 and len(parts) > 1 else None
+        try:
+            if pool is None:
+                for part in parts:
+                    kernel(*T.local_args(part, first, count, args))
+                    self.reporter.advance(1)
+            else:
+                for done in [pool.submit(kernel, *T.local_args(part, first, count, args))
+                             for part in parts]:
+                    done.result()
+                    self.reporter.advance(1)
+        finally:
+            if pool is not None:
+                pool.shutdown(cancel_futures=True)
+            self.reporter.end()
 
     def gather(self, step: str, L: np.ndarray, first: np.ndarray, count: np.ndarray,
                pos: np.ndarray, out: np.ndarray, mode: int, gate: float,
@@ -466,9 +473,6 @@ def light_bsp(bsp_path: str | os.PathLike, *, bounce: int | None = None, extra: 
         soft = {1: 1, 2: 2, 4: 3}[os_]
     if soft is not None and not 0 <= soft <= 8:
         raise BrushworkError(f"-soft must be 0 to 8, not {soft}")
-    before = numba.get_num_threads()
-    if threads is not None:
-        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     opened = False
     try:
         if cluster is not None:
@@ -476,9 +480,9 @@ def light_bsp(bsp_path: str | os.PathLike, *, bounce: int | None = None, extra: 
 
             cluster, opened = open_cluster(cluster)
         return _light(bsp, bsp_path, glow, bounce, os_, radiosity, glow_mode, soft, reporter,
-                      t_start, worldspawn or {}, cluster)
+                      t_start, worldspawn or {}, cluster,
+                      threads if threads is not None else (os.cpu_count() or 1))
     finally:
-        numba.set_num_threads(before)
         if opened:
             cluster.close()
 
@@ -495,7 +499,7 @@ def _style_slots(lv: LevelLights, extra: list[Light]) -> tuple[list[int], dict[i
 def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int | None,
            oversample: int, radiosity: bool, glow_mode: str, soft: int | None,
            reporter: Reporter, t_start: float, worldspawn: dict[str, str],
-           cluster=None) -> LightResult:
+           cluster=None, threads: int = 1) -> LightResult:
     ents = bsp.entity_list(bsp_path)
     world_keys = dict(ents[0]) if ents else {}
     if ents and worldspawn:
@@ -536,7 +540,7 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     fmodel = geo.model[sm.faces]
     self_head = np.where(mk.shadowself[fmodel] & ~mk.shadow[fmodel],
                          bsp.models["headnode"][fmodel, 0], -1).astype(np.int64)
-    lt = _Lighter(bsp, tree, geo, sm, vis, shadow_heads, self_head, reporter)
+    lt = _Lighter(bsp, tree, geo, sm, vis, shadow_heads, self_head, reporter, threads)
     # lit liquids (lightmapped `*` faces): light from either side, no dirt, as the reference
     star = np.array([n.startswith("*") for n in names] + [False], bool)
     fmt = bsp.texinfo["miptex"][geo.f_texinfo[sm.faces]]

@@ -2,8 +2,10 @@
 
 Everything here works on flat numpy arrays that `brushwork.light.compile` prepares: faces are groups
 of samples (`first`, `count` into a (n, 3) array of points), lights are rows of a float
-array whose columns are named by the L_* constants. Parallel kernels loop over faces with
-`prange`, in an order the caller shuffles so both cores get a fair share of the work.
+array whose columns are named by the L_* constants. The kernels are serial and release the
+interpreter: the costly passes run on chunks of faces in threads (`brushwork.light.compile`).
+numba's `parallel=True` would double each kernel's first compile for passes that take a
+fraction of a second.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from brushwork.formats.contents import SKY, SOLID
 from brushwork.geometry.bsputil import decode_row, leaf_at, luxel_span
@@ -191,7 +193,7 @@ def _tex_to_world(inv, f, s0, t0, dist, s, t, out, k):
     out[k, 2] = inv[f, 2, 0] * a + inv[f, 2, 1] * b + inv[f, 2, 2] * dist
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True, nogil=True)
 def sample_points(faces, first, texmins, extents, mid, inv, fdist, normal, tex_vecs,
                   f_texinfo, oversample, tree, head, out_pos, out_fixed):
     """World points of every sample of the given faces, one unit in front of the face.
@@ -202,7 +204,7 @@ def sample_points(faces, first, texmins, extents, mid, inv, fdist, normal, tex_v
     sample never sits in solid and never sees through a wall. `out_fixed` counts them.
     """
     step = 16.0 / oversample
-    for j in prange(faces.shape[0]):
+    for j in range(faces.shape[0]):
         f = faces[j]
         ti = f_texinfo[f]
         s0 = tex_vecs[ti, 0, 3]
@@ -291,13 +293,13 @@ def inside_face(faces, first, texmins, extents, f_firstedge, f_numedges, f_texin
 
 
 # Visibility -----------------------------------------------------------------------------------
-@njit(parallel=True, cache=True)
+@njit(cache=True, nogil=True)
 def sample_leaves(pos, tree, head, out_leaf):
-    for i in prange(pos.shape[0]):
+    for i in range(pos.shape[0]):
         out_leaf[i] = leaf_at(tree, head, pos[i, 0], pos[i, 1], pos[i, 2])
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True, nogil=True)
 def face_visibility(first, count, sleaf, vis, visofs, nvis, out_bits, out_all):
     """For each face, the leaves that any of its samples' leaves can see (bit per leaf).
 
@@ -305,7 +307,7 @@ def face_visibility(first, count, sleaf, vis, visofs, nvis, out_bits, out_all):
     as does one in a leaf whose row does not decode (`bsputil.decode_row`).
     """
     rowbytes = (nvis + 7) // 8
-    for j in prange(first.shape[0]):
+    for j in range(first.shape[0]):
         row = np.empty(rowbytes, np.uint8)
         seen = np.empty(count[j], np.int32)
         nseen = 0
@@ -344,7 +346,7 @@ def _sees(bits, allvis, j, leaf, nvis):
     return (bits[j, leaf >> 3] >> (leaf & 7)) & 1 == 1
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True, nogil=True)
 def light_lists(bmin, bmax, normal, fdist, bits, allvis, nvis, L, gorg, csize, dims,
                 cell_start, cell_items, rmax, start, out_count, out_idx, fill):
     """Which lights may reach each face: counts (fill=False) or the lists (fill=True).
@@ -353,7 +355,7 @@ def light_lists(bmin, bmax, normal, fdist, bits, allvis, nvis, L, gorg, csize, d
     within `rmax` (the longest reach of any light) of its samples, then tests each light's
     plane side, range, facing and the PVS.
     """
-    for j in prange(bmin.shape[0]):
+    for j in range(bmin.shape[0]):
         lo0 = min(max(math.floor((bmin[j, 0] - rmax - gorg[0]) / csize), 0), dims[0] - 1)
         lo1 = min(max(math.floor((bmin[j, 1] - rmax - gorg[1]) / csize), 0), dims[1] - 1)
         lo2 = min(max(math.floor((bmin[j, 2] - rmax - gorg[2]) / csize), 0), dims[2] - 1)
@@ -376,7 +378,7 @@ def light_lists(bmin, bmax, normal, fdist, bits, allvis, nvis, L, gorg, csize, d
             out_count[j] = c
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True, nogil=True)
 def light_lists_pvs(bmin, bmax, normal, fdist, bits, allvis, nvis, L, leaf_start, leaf_items,
                     always, start, out_count, out_idx, fill):
     """Like `light_lists`, but a face only looks at the lights in the leaves it can see.
@@ -385,7 +387,7 @@ def light_lists_pvs(bmin, bmax, normal, fdist, bits, allvis, nvis, L, leaf_start
     the vis leaves, which every face considers. Faces that see everything look at all.
     """
     nl = L.shape[0]
-    for j in prange(bmin.shape[0]):
+    for j in range(bmin.shape[0]):
         c = start[j] if fill else 0
         if allvis[j]:
             for li in range(nl):
@@ -495,7 +497,7 @@ def light_value(formula, value, dist):
     return value * (LF_SCALE * LF_SCALE) / (d * d)
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True, nogil=True)
 def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx, L,
            tree, head, shadow_heads, self_head, twosided, mode, gate, occlusion, out,
            out_rays):
@@ -508,7 +510,7 @@ def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx
     with `twosided[j]` (liquid surfaces), lit from either side.
     """
     use_dirt = occlusion.shape[0] > 0
-    for oi in prange(order.shape[0]):
+    for oi in range(order.shape[0]):
         j = order[oi]
         f = g_face[j]
         nx = normal[f, 0]
@@ -600,7 +602,7 @@ def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx
         out_rays[j] += rays
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True, nogil=True)
 def gather_sun(order, g_first, g_count, g_face, normal, pos, suns, skydist, tree, head,
                shadow_heads, self_head, twosided, occlusion, dirt_scale, dirt_gain, out,
                out_rays):
@@ -610,7 +612,7 @@ def gather_sun(order, g_first, g_count, g_face, normal, pos, suns, skydist, tree
     empty) with worldspawn's dirt scale and gain.
     """
     use_dirt = occlusion.shape[0] > 0
-    for oi in prange(order.shape[0]):
+    for oi in range(order.shape[0]):
         j = order[oi]
         f = g_face[j]
         nx = normal[f, 0]
@@ -651,14 +653,14 @@ def gather_sun(order, g_first, g_count, g_face, normal, pos, suns, skydist, tree
         out_rays[j] += rays
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True, nogil=True)
 def dirt_occlusion(order, g_first, g_count, g_face, normal, pos, vectors, depth, tree, head,
                    shadow_heads, self_head, out):
     """Ambient occlusion of each sample: rays of length `depth` over a cone about the
     face's normal (`vectors` in tangent space, z along the normal); solid met at distance d
     counts d, open space or sky counts `depth`; 1 - mean/depth is stored (0 in the open)."""
     nv = vectors.shape[0]
-    for oi in prange(order.shape[0]):
+    for oi in range(order.shape[0]):
         j = order[oi]
         f = g_face[j]
         nx = normal[f, 0]
@@ -700,11 +702,11 @@ def dirt_occlusion(order, g_first, g_count, g_face, normal, pos, vectors, depth,
 
 
 # Resampling -----------------------------------------------------------------------------------
-@njit(parallel=True, cache=True)
+@njit(cache=True, nogil=True)
 def downsample(faces, s_first, l_first, extents, oversample, src, dst):
     """Average each oversample x oversample block of samples into its luxel."""
     o2 = oversample * oversample
-    for j in prange(faces.shape[0]):
+    for j in range(faces.shape[0]):
         f = faces[j]
         w = extents[f, 0] + 1
         h = extents[f, 1] + 1
@@ -746,10 +748,10 @@ def coarse_size(n):
     return (n - 1) // 2 + 1 + (1 if (n - 1) % 2 == 1 else 0)
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True, nogil=True)
 def pick_coarse(faces, l_first, c_first, extents, lpos, out_pos):
     """The points of the coarse grid (half resolution) on which bounced light is gathered."""
-    for j in prange(faces.shape[0]):
+    for j in range(faces.shape[0]):
         f = faces[j]
         w = extents[f, 0] + 1
         h = extents[f, 1] + 1
@@ -776,10 +778,10 @@ def _axis_weights(i, n):
     return i // 2, i // 2 + 1, 0.5
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True, nogil=True)
 def upsample(faces, l_first, c_first, extents, src, dst):
     """Spread the coarse grid's values back over every luxel (bilinear), adding to dst."""
-    for j in prange(faces.shape[0]):
+    for j in range(faces.shape[0]):
         f = faces[j]
         w = extents[f, 0] + 1
         h = extents[f, 1] + 1
@@ -867,13 +869,13 @@ def make_patches(faces, l_first, extents, lpos, inside, light, face_area, centro
     return npatch
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True, nogil=True)
 def light_at_points(points, L, suns, skydist, tree, head, shadow_heads, out):
     """Light arriving at free points from every direction (no surface, so no angle term):
     what a brush model's luxels buried in the world get (`_autominlight`). out (slots,
     points, 3) is added to."""
     no_self = -1
-    for pi in prange(points.shape[0]):
+    for pi in range(points.shape[0]):
         px = points[pi, 0]
         py = points[pi, 1]
         pz = points[pi, 2]
@@ -1008,7 +1010,7 @@ def in_solid(tree, head, x, y, z, stack):
     return False
 
 
-@njit(parallel=True, cache=True)
+@njit(cache=True, nogil=True)
 def place_samples(faces, first, texmins, extents, inv, fdist, tex_vecs, f_texinfo,
                   f_firstedge, f_numedges, surfedges, edge_v, verts, edge_shared, oversample,
                   tree, head, out_pos, out_buried):
@@ -1020,7 +1022,7 @@ def place_samples(faces, first, texmins, extents, inv, fdist, tex_vecs, f_texinf
     wall tries the eight corners of a unit cube about it, else it is buried. Buried samples
     (`out_buried` 1) take their neighbours' light later."""
     step = 16.0 / oversample
-    for j in prange(faces.shape[0]):
+    for j in range(faces.shape[0]):
         f = faces[j]
         ti = f_texinfo[f]
         s0 = tex_vecs[ti, 0, 3]
