@@ -13,7 +13,11 @@ resident memory, and the ratio ours / reference. `light` is timed twice: direct 
 Without --ref-bin only our figures are printed. The reference's tools are looked up in DIR
 as `qbsp`, `vis` and `light` (ericw-tools' names). vis and light of both sides run on our
 own .bsp/.prt so that both do the same work; `--ref-input` makes them run on the
-reference's qbsp output instead.
+reference's qbsp output instead. After `vis`, both PVS are decoded and compared leaf by leaf:
+the mean visible leaves per leaf of each, and the (leaf, leaf) pairs only one side marks
+visible (on the same .prt, a pair only the reference sees is one our vis wrongly culls).
+`--no-warmup` skips the untimed first run, which repeats the whole first stage (on a large
+level that is a full vis) to fill numba's cache; use it when the cache is already warm.
 """
 
 from __future__ import annotations
@@ -30,6 +34,8 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = ROOT.parent / "shared" / "corpus"
@@ -70,6 +76,41 @@ def measure(cmd: list[str], cwd: Path, env: dict) -> Run:
     return Run(wall, cpu, peak, proc.returncode)
 
 
+def pvs_rows(bsp_path: Path) -> np.ndarray:
+    """Every vis leaf's PVS row, packed (bit j of a row: vis leaf j, BSP leaf j + 1); a leaf
+    without a row sees everything, as engines take it."""
+    from brushwork.formats.bspfile import read_bsp
+    from brushwork.geometry.bsputil import decode_row, row_bytes
+
+    bsp = read_bsp(bsp_path)
+    visleafs = int(bsp.models[0]["visleafs"])
+    rows = np.zeros((visleafs, row_bytes(visleafs)), np.uint8)
+    data = np.frombuffer(bsp.visibility, np.uint8)
+    offsets = bsp.leaves["visofs"]
+    for j in range(visleafs):
+        if decode_row(data, int(offsets[j + 1]), rows[j]) < 0:
+            rows[j] = 0xFF
+    tail = visleafs % 8
+    if tail:
+        rows[:, -1] &= (1 << tail) - 1
+    return rows
+
+
+def bits(packed: np.ndarray) -> int:
+    return int(sum(np.unpackbits(packed[i:i + 512]).sum() for i in range(0, len(packed), 512)))
+
+
+def compare_pvs(ours: Path, ref: Path) -> str:
+    a, b = pvs_rows(ours), pvs_rows(ref)
+    if a.shape != b.shape:
+        return f"PVS: not comparable ({a.shape[0]} vis leaves ours, {b.shape[0]} the reference's)"
+    n = a.shape[0]
+    same = int(np.all(a == b, axis=1).sum())
+    return (f"PVS of {n} vis leaves: mean visible ours {bits(a) / n:.1f}, reference "
+            f"{bits(b) / n:.1f}; rows identical {same}; pairs only the reference sees "
+            f"{bits(b & ~a)}, only ours {bits(a & ~b)}")
+
+
 def stage_commands(ours: list[str], ref_bin: Path | None, level: str, wadpath: list[Path],
                    threads: int) -> dict[str, tuple[list[str], list[str] | None]]:
     """stage -> (our command, the reference's command or None)."""
@@ -104,6 +145,8 @@ def main() -> int:
     ap.add_argument("--wadpath", type=Path, action="append", default=[])
     ap.add_argument("--ref-input", action="store_true",
                     help="vis and light of the reference run on its own qbsp output")
+    ap.add_argument("--no-warmup", action="store_true",
+                    help="no untimed first run (numba's cache is already warm)")
     args = ap.parse_args()
 
     level = args.level
@@ -144,9 +187,11 @@ def main() -> int:
                 if p.exists():
                     pristine[p] = p.read_bytes()
         # warm-up run of ours (numba's kernel cache) before any timing
-        measure(cmds[args.stages[0]][0], ours_dir, env)
+        if not args.no_warmup:
+            measure(cmds[args.stages[0]][0], ours_dir, env)
 
         rows = []
+        pvs_line = ""
         for stage in args.stages:
             ours_cmd, ref_cmd = cmds[stage]
             runs: dict[str, list[Run]] = {"ours": [], "ref": []}
@@ -160,6 +205,8 @@ def main() -> int:
                                 p.write_bytes(data)
                     runs[side].append(measure(cmd, d, env))
             rows.append((stage, runs))
+            if stage == "vis" and ref_bin and all(r.code == 0 for r in runs["ours"] + runs["ref"]):
+                pvs_line = compare_pvs(ours_dir / f"{name}.bsp", ref_dir / f"{name}.bsp")
 
     def med(rs: list[Run], attr: str) -> float:
         return statistics.median(getattr(r, attr) for r in rs)
@@ -182,6 +229,8 @@ def main() -> int:
         if failed:
             line += f"   ({len(failed)} run(s) failed)"
         print(line)
+    if pvs_line:
+        print(pvs_line)
     return 0
 
 
