@@ -84,6 +84,8 @@ BOUNCE_GREY = 127.0 / 255.0   # the reference's bounce: the share of light a fac
 DIRT_ANGLE_STEPS = 16
 DIRT_ELEVATION_STEPS = 3
 CHUNKS = 24           # progress-bar steps per pass
+HITS_BYTES = 1 << 24  # a light list's (face, light) bits: at most this many bytes per block
+LIST_BLOCKS = 16      # blocks of faces the light lists are made in (the threads share them)
 
 
 @dataclass
@@ -170,14 +172,31 @@ def dirt_vectors(angle: float) -> np.ndarray:
 
 
 # The stage -------------------------------------------------------------------------------------
-def _csr_lists(kernel, args: tuple, ng: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Run a list kernel twice, counting then filling, into CSR (start, count, items)."""
+def _csr_lists(kernel, args: tuple, ng: int, seq: np.ndarray, plain: np.ndarray,
+               threads: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run a list kernel into CSR (start, count, items): one test of each (face, light),
+    kept as bits (light.kernels.hits_to_lists), on blocks of faces in `threads` threads."""
     count = np.zeros(ng, np.int64)
-    kernel(*args, np.zeros(ng, np.int64), count, np.zeros(0, np.int64), False)
-    start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
-    idx = np.zeros(int(count.sum()), np.int64)
-    kernel(*args, start, count, idx, True)
-    return start, count, idx
+    width = max((len(seq) + 7) // 8, 1)
+    block = max(1, min(HITS_BYTES // width, -(-ng // LIST_BLOCKS)))
+
+    def one(lo: int) -> np.ndarray:
+        hi = min(lo + block, ng)
+        hits = np.zeros((hi - lo, width), np.uint8)
+        kernel(*args, lo, hits, count)
+        n = count[lo:hi]
+        idx = np.zeros(int(n.sum()), np.int64)
+        K.hits_to_lists(hits, seq, plain[lo:hi], (np.cumsum(n) - n).astype(np.int64), idx)
+        return idx
+
+    blocks = range(0, ng, block)
+    if threads > 1 and len(blocks) > 1:
+        with ThreadPoolExecutor(min(threads, len(blocks))) as pool:
+            parts = list(pool.map(one, blocks))
+    else:
+        parts = [one(lo) for lo in blocks]
+    start = (np.cumsum(count) - count).astype(np.int64)
+    return start, count, np.concatenate(parts) if parts else np.zeros(0, np.int64)
 
 
 class _Lighter:
@@ -236,7 +255,8 @@ class _Lighter:
             leaf_start = np.searchsorted(leaf[items], np.arange(vis.nvis + 2)).astype(np.int64)
             args = (sm.bmin, sm.bmax, sm.normal, sm.dist, vis.bits, vis.sees_all, vis.nvis, L,
                     leaf_start, items, always)
-            return _csr_lists(K.light_lists_pvs, args, ng)
+            return _csr_lists(K.light_lists_pvs, args, ng, np.concatenate([always, items]),
+                              vis.sees_all, self.threads)
         pos = L[:, 0:3]
         rmax = float(min(L[:, K.L_FADEDIST].max(), 1e7))
         lo = pos.min(axis=0) - 1.0
@@ -250,7 +270,8 @@ class _Lighter:
         cell_start = np.searchsorted(cid[items], np.arange(int(dims.prod()) + 1)).astype(np.int64)
         args = (sm.bmin, sm.bmax, sm.normal, sm.dist, vis.bits, vis.sees_all, vis.nvis, L, lo,
                 csize, dims, cell_start, items, rmax)
-        return _csr_lists(K.light_lists, args, ng)
+        return _csr_lists(K.light_lists, args, ng, items, np.zeros(ng, np.uint8),
+                          self.threads)
 
     def _parts(self, work: np.ndarray, nchunks: int = CHUNKS) -> list[np.ndarray]:
         order = np.flatnonzero(work > 0)

@@ -348,59 +348,60 @@ def _sees(bits, allvis, j, leaf, nvis):
 
 @njit(cache=True, nogil=True)
 def light_lists(bmin, bmax, normal, fdist, bits, allvis, nvis, L, gorg, csize, dims,
-                cell_start, cell_items, rmax, start, out_count, out_idx, fill):
-    """Which lights may reach each face: counts (fill=False) or the lists (fill=True).
+                cell_start, cell_items, rmax, lo, hits, out_count):
+    """Which lights may reach faces lo, lo + 1, ...: bit q of hits[j - lo] is set when the
+    light cell_items[q] may reach face j, and out_count[j] counts them (`hits_to_lists`
+    turns the bits into lists).
 
     Lights are bucketed in a grid of cubes of side `csize`; a face only looks at the cubes
     within `rmax` (the longest reach of any light) of its samples, then tests each light's
     plane side, range, facing and the PVS.
     """
-    for j in range(bmin.shape[0]):
+    for jj in range(hits.shape[0]):
+        j = lo + jj
         lo0 = min(max(math.floor((bmin[j, 0] - rmax - gorg[0]) / csize), 0), dims[0] - 1)
         lo1 = min(max(math.floor((bmin[j, 1] - rmax - gorg[1]) / csize), 0), dims[1] - 1)
         lo2 = min(max(math.floor((bmin[j, 2] - rmax - gorg[2]) / csize), 0), dims[2] - 1)
         hi0 = min(max(math.floor((bmax[j, 0] + rmax - gorg[0]) / csize), 0), dims[0] - 1)
         hi1 = min(max(math.floor((bmax[j, 1] + rmax - gorg[1]) / csize), 0), dims[1] - 1)
         hi2 = min(max(math.floor((bmax[j, 2] + rmax - gorg[2]) / csize), 0), dims[2] - 1)
-        c = start[j] if fill else 0
+        c = 0
         for c0 in range(lo0, hi0 + 1):
             for c1 in range(lo1, hi1 + 1):
                 for c2 in range(lo2, hi2 + 1):
                     cid = (c0 * dims[1] + c1) * dims[2] + c2
                     for q in range(cell_start[cid], cell_start[cid + 1]):
-                        li = cell_items[q]
                         if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L,
-                                            j, li):
-                            if fill:
-                                out_idx[c] = li
+                                            j, cell_items[q]):
+                            hits[jj, q >> 3] |= np.uint8(1 << (q & 7))
                             c += 1
-        if not fill:
-            out_count[j] = c
+        out_count[j] = c
 
 
 @njit(cache=True, nogil=True)
 def light_lists_pvs(bmin, bmax, normal, fdist, bits, allvis, nvis, L, leaf_start, leaf_items,
-                    always, start, out_count, out_idx, fill):
+                    always, lo, hits, out_count):
     """Like `light_lists`, but a face only looks at the lights in the leaves it can see.
 
     Lights are bucketed by leaf (`leaf_start`/`leaf_items`); `always` holds lights outside
-    the vis leaves, which every face considers. Faces that see everything look at all.
+    the vis leaves, which every face considers. Faces that see everything look at all, and
+    their bit q stands for light q; the others' for light q of always, then leaf_items.
     """
     nl = L.shape[0]
-    for j in range(bmin.shape[0]):
-        c = start[j] if fill else 0
+    na = always.shape[0]
+    for jj in range(hits.shape[0]):
+        j = lo + jj
+        c = 0
         if allvis[j]:
             for li in range(nl):
                 if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
-                    if fill:
-                        out_idx[c] = li
+                    hits[jj, li >> 3] |= np.uint8(1 << (li & 7))
                     c += 1
         else:
-            for q in range(always.shape[0]):
-                li = always[q]
-                if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
-                    if fill:
-                        out_idx[c] = li
+            for q in range(na):
+                if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j,
+                                    always[q]):
+                    hits[jj, q >> 3] |= np.uint8(1 << (q & 7))
                     c += 1
             for byte in range(bits.shape[1]):
                 b = bits[j, byte]
@@ -413,14 +414,29 @@ def light_lists_pvs(bmin, bmax, normal, fdist, bits, allvis, nvis, L, leaf_start
                     if leaf + 1 >= leaf_start.shape[0]:
                         continue
                     for q in range(leaf_start[leaf], leaf_start[leaf + 1]):
-                        li = leaf_items[q]
                         if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L,
-                                            j, li):
-                            if fill:
-                                out_idx[c] = li
+                                            j, leaf_items[q]):
+                            p = na + q
+                            hits[jj, p >> 3] |= np.uint8(1 << (p & 7))
                             c += 1
-        if not fill:
-            out_count[j] = c
+        out_count[j] = c
+
+
+@njit(cache=True, nogil=True)
+def hits_to_lists(hits, seq, plain, start, out_idx):
+    """The lights whose bits are set, in bit order: face j's go to out_idx from start[j];
+    bit q stands for light q where plain[j], else for light seq[q]."""
+    for j in range(hits.shape[0]):
+        c = start[j]
+        for byte in range(hits.shape[1]):
+            b = hits[j, byte]
+            if b == 0:
+                continue
+            for bit in range(8):
+                if (b >> bit) & 1:
+                    q = byte * 8 + bit
+                    out_idx[c] = q if plain[j] else seq[q]
+                    c += 1
 
 
 @njit(cache=True, nogil=True)
