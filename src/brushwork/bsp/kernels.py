@@ -445,7 +445,7 @@ def mend_tjunctions(verts: np.ndarray, vgroup: np.ndarray, ids: np.ndarray,
             ez = verts[b, 2] - verts[a, 2]
             length = np.sqrt(ex * ex + ey * ey + ez * ez)
             steps = np.int64(length * inv) + 1
-            nc = 0
+            nc = np.int64(0)  # not the literal 0: each literal type is a compile of its own
             if box <= 27 * (steps + 1):
                 # the cells of the edge's box (few for the usual axial edge)
                 for cx in range(c0x, c1x + 1):
@@ -581,7 +581,7 @@ def pair_edges(use_a: np.ndarray, use_b: np.ndarray, order: np.ndarray, same: np
 @njit(cache=True, nogil=True)
 def _edge_slot(tk, tused, a: int, b: int, g: int, create: bool) -> int:
     mask = tused.shape[0] - 1
-    s = _hash(a, b, g, 1) & mask
+    s = _hash(a, b, g, np.int64(1)) & mask
     while tused[s]:
         if tk[s, 0] == a and tk[s, 1] == b and tk[s, 2] == g:
             return s
@@ -639,7 +639,7 @@ def merge_all(pts: np.ndarray, pids: np.ndarray, starts: np.ndarray, counts: np.
         total += counts[f]
     P = np.empty((total + 1024, 3))
     I = np.empty(total + 1024, dtype=np.int64)
-    npts = 0
+    npts = np.int64(0)
     for f in range(nf0):
         fstart[f] = npts
         flen[f] = counts[f]
@@ -664,7 +664,7 @@ def merge_all(pts: np.ndarray, pids: np.ndarray, starts: np.ndarray, counts: np.
         n = flen[f]
         s0 = fstart[f]
         for k in range(n):
-            s = _edge_slot(tk, tused, I[s0 + k], I[s0 + (k + 1) % n], group[f], True)
+            s = _edge_slot(tk, tused, I[s0 + k], I[s0 + (k + 1) % n], group[f], np.bool_(True))
             ent_face[nent] = f
             ent_next[nent] = thead[s]
             thead[s] = nent
@@ -693,7 +693,7 @@ def merge_all(pts: np.ndarray, pids: np.ndarray, starts: np.ndarray, counts: np.
                 for k in range(n):
                     a = I[s0 + k]
                     b = I[s0 + (k + 1) % n]
-                    slot = _edge_slot(tk, tused, b, a, g, False)
+                    slot = _edge_slot(tk, tused, b, a, g, np.bool_(False))
                     if slot < 0:
                         continue
                     e = thead[slot]
@@ -721,7 +721,7 @@ def merge_all(pts: np.ndarray, pids: np.ndarray, starts: np.ndarray, counts: np.
                         ent_next = _grow_int(ent_next, nent + m)
                         for q in range(m):
                             s = _edge_slot(tk, tused, I[npts - m + q],
-                                           I[npts - m + (q + 1) % m], g, True)
+                                           I[npts - m + (q + 1) % m], g, np.bool_(True))
                             ent_face[nent] = nid
                             ent_next[nent] = thead[s]
                             thead[s] = nent

@@ -890,7 +890,7 @@ def light_at_points(points, L, suns, skydist, tree, head, shadow_heads, out):
     """Light arriving at free points from every direction (no surface, so no angle term):
     what a brush model's luxels buried in the world get (`_autominlight`). out (slots,
     points, 3) is added to."""
-    no_self = -1
+    no_self = np.int64(-1)  # not the literal: that would compile occluder once more
     for pi in range(points.shape[0]):
         px = points[pi, 0]
         py = points[pi, 1]

@@ -304,6 +304,9 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
     portal by the separating planes in both directions; 3 and 4 also clip the source by
     them (tighter, fewer chains)."""
     eps = ON_EPSILON
+    # typed bool, not the literals True and False: each literal is a compile of its own
+    flip = np.bool_(True)
+    no_flip = np.bool_(False)
     nwords = vis.shape[0]
     depth = fns.shape[0]
     PASS = depth             # slot of frame k's pass winding: PASS + k
@@ -390,9 +393,9 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
             # of a larger source still hold every line from the smaller one.
             if fnsep[prev, 0] < 0:
                 stats[2] += 1
-                fnsep[prev, 0] = _separators(W, prev, fns[prev], ppass, npass, False, PL,
+                fnsep[prev, 0] = _separators(W, prev, fns[prev], ppass, npass, no_flip, PL,
                                              2 * prev, eps)
-                fnsep[prev, 1] = _separators(W, ppass, npass, prev, fns[prev], True, PL,
+                fnsep[prev, 1] = _separators(W, ppass, npass, prev, fns[prev], flip, PL,
                                              2 * prev + 1, eps)
             hidden = False
             for direction in range(2):
@@ -462,12 +465,12 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
                     W[TSRC, i, 2] = W[sslot, i, 2]
                 sslot = TSRC
             if level > 2:
-                c = _separators(W, TGT, nt, ppass, npass, False, PL, SCR, eps)
+                c = _separators(W, TGT, nt, ppass, npass, no_flip, PL, SCR, eps)
                 ns = _clip_by_planes(W, TSRC, ns, PL, SCR, c, scx, scy, scz, sr, TMP, d, eps)
                 if ns == 0:
                     continue
             if level > 3:
-                c = _separators(W, ppass, npass, TGT, nt, True, PL, SCR, eps)
+                c = _separators(W, ppass, npass, TGT, nt, flip, PL, SCR, eps)
                 ns = _clip_by_planes(W, TSRC, ns, PL, SCR, c, scx, scy, scz, sr, TMP, d, eps)
                 if ns == 0:
                     continue
