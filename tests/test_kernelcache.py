@@ -57,3 +57,25 @@ def test_a_cold_run_says_it_compiles(tmp_path):
     again = subprocess.run([sys.executable, "-m", "brushwork", "bsp", "check_room.map"],
                            cwd=tmp_path, env=env, capture_output=True, text=True, check=False)
     assert "compiling kernels" not in again.stdout + again.stderr
+
+
+@pytest.mark.slow
+def test_a_cold_compile_gives_the_bytes_of_a_warm_one(tmp_path):
+    """`compile` starts bsp while other processes compile the vis and light kernels: it says
+    so once, and the level it writes is the one a run with every kernel cached writes."""
+    shutil.copy(ROOT / "tests" / "data" / "check_room.map", tmp_path)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"),
+               PYTHONPATH=str(ROOT / "src"))
+    outputs = []
+    for _ in range(2):
+        res = subprocess.run([sys.executable, "-m", "brushwork", "compile", "check_room.map"],
+                             cwd=tmp_path, env=env, capture_output=True, text=True,
+                             check=False)
+        assert res.returncode == 0, res.stderr
+        outputs.append((res.stdout + res.stderr,
+                        (tmp_path / "check_room.bsp").read_bytes(),
+                        (tmp_path / "check_room.lit").read_bytes()))
+    (cold, *cold_files), (warm, *warm_files) = outputs
+    assert cold.count("compiling kernels (first run only)") >= 1
+    assert "compiling kernels" not in warm
+    assert cold_files == warm_files

@@ -2,10 +2,11 @@
 
 numba compiles a kernel at its first call and keeps the machine code in its disk cache; with
 an empty cache the first compile of a level spends most of its time in LLVM, one kernel
-after another, on one core, in silence. `ensure_compiled` looks up the kernels a run will
-call (the table in `data/kernel_signatures.tsv`: stage, kernel, compile cost, argument
-types), and when some are not in the cache yet it says so and compiles them up front, the
-costliest first, in this process and in worker processes at once. Each worker's results
+after another, on one core, in silence. `Compiling` looks up the kernels a run will call
+(the table in `data/kernel_signatures.tsv`: stage, kernel, compile cost, argument types),
+and when some are not in the cache yet it says so and compiles them up front, in this
+process and in worker processes at once: the first stage's kernels first, so that stage
+can start while the workers go on with the later stages' kernels. Each worker's results
 reach this process through the disk cache, as any later run's would.
 
 The table is written by `python -m brushwork.kernelcache record` (it runs the example level
@@ -113,18 +114,21 @@ def _compile(e: Entry, ns: dict) -> str | None:
     return None
 
 
-def _worker(entries: list[Entry], next_index, lock, parent: int) -> None:
+def _take(next_index, lock) -> int:
+    with lock:
+        i = next_index.value
+        next_index.value += 1
+    return i
+
+
+def _worker(entries: list[Entry], next_index, lock, done, parent: int) -> None:
     from brushwork.workers import die_with_parent
 
     die_with_parent(parent)
     ns = _types_namespace()
-    while True:
-        with lock:
-            i = next_index.value
-            next_index.value += 1
-        if i >= len(entries):
-            return
+    while (i := _take(next_index, lock)) < len(entries):
         _compile(entries[i], ns)
+        done[i] = 1
 
 
 def _warm_compiler() -> None:
@@ -142,60 +146,124 @@ def _start_method() -> str:
     return "spawn"
 
 
+STEP = "compiling kernels"
+
+
+class Compiling:
+    """The up-front compile of one run, stage by stage.
+
+    The kernels go in one shared list, the first stage's first and each stage's costliest
+    first; this process and the worker processes take them in turn. `wait(stage)` returns
+    once that stage's kernels are compiled, this process helping with the list meanwhile,
+    so the first stage starts while the workers go on with the later stages' kernels.
+    """
+
+    def __init__(self, stages, reporter=None, threads: int | None = None) -> None:
+        self.stages = list(stages)
+        self.reporter = reporter
+        rank = {s: i for i, s in enumerate(self.stages)}
+        todo = missing(self.stages)
+        todo.sort(key=lambda e: (min(rank[s] for s in e.stages if s in rank), -e.cost))
+        self.todo = todo
+        self.procs: list = []
+        self._ns = None
+        self._waited = False
+        if not todo:
+            return
+        procs_wanted = threads if threads is not None else (os.cpu_count() or 1)
+        workers = max(0, min(procs_wanted - 1, len(todo) - 1))
+        self._say(f"{STEP} (first run only): {len(todo)} kernels in {workers + 1} "
+                  f"process{'es' if workers else ''}...")
+        method = _start_method()
+        if method == "fork" and workers:
+            _warm_compiler()  # once here, inherited by every worker instead of paid in each
+        ctx = multiprocessing.get_context(method)
+        self.next_index = ctx.Value("i", 0, lock=False)
+        self.lock = ctx.Lock()
+        self.done = ctx.Array("b", len(todo), lock=False)
+        self.procs = [ctx.Process(target=_worker, daemon=True,
+                                  args=(todo, self.next_index, self.lock, self.done,
+                                        os.getpid()))
+                      for _ in range(workers)]
+        for p in self.procs:
+            p.start()
+
+    def _say(self, msg: str) -> None:
+        if self.reporter is None:
+            print(msg, file=sys.stderr)
+        else:
+            self.reporter.info(msg)
+
+    def wait(self, stage: str) -> None:
+        """Return once this stage's kernels are compiled (here or by a worker)."""
+        mine = [i for i, e in enumerate(self.todo) if stage in e.stages]
+        if not mine or all(self.done[i] for i in mine):
+            return
+        if self._waited:
+            self._say(f"{STEP} (first run only): {sum(not self.done[i] for i in mine)} more "
+                      f"for {stage}...")
+        self._waited = True
+        rep = self.reporter
+        if rep is not None:
+            rep.begin(STEP, total=len(mine))
+        shown = 0
+        try:
+            while True:
+                ready = sum(1 for i in mine if self.done[i])
+                if rep is not None and ready > shown:
+                    rep.advance(ready - shown)
+                    shown = ready
+                if ready == len(mine):
+                    break
+                if self.next_index.value < len(self.todo):
+                    # help with the list rather than wait: the next kernel is this stage's
+                    # while any of them is left, and a later stage's needs compiling anyway
+                    i = _take(self.next_index, self.lock)
+                    if i < len(self.todo):
+                        self._ns = self._ns or _types_namespace()
+                        _compile(self.todo[i], self._ns)
+                        self.done[i] = 1
+                    continue
+                if not any(p.is_alive() for p in self.procs):
+                    break  # a worker died: its kernel compiles at its first call
+                time.sleep(0.01)
+        finally:
+            if rep is not None:
+                rep.end()
+                # a one-off wait, not a step of the stage: keep it out of the stage's times
+                rep.step_times.pop(STEP, None)
+
+    def close(self, finished: bool = True) -> None:
+        """Stop the workers: after their kernel when the run went through, at once when it
+        failed (numba writes a cache entry to a temporary file first, so a stopped compile
+        leaves no half-written entry)."""
+        if not self.procs:
+            return
+        with self.lock:
+            self.next_index.value = len(self.todo)
+        for p in self.procs:
+            if not finished:
+                p.terminate()
+            p.join()
+        self.procs = []
+
+    def __enter__(self) -> Compiling:
+        return self
+
+    def __exit__(self, kind, exc, tb) -> None:
+        self.close(finished=kind is None)
+
+
 def ensure_compiled(stages, reporter=None, threads: int | None = None) -> int:
     """Compile up front the kernels these stages will call that the cache lacks.
 
     Kernels are taken costliest first from one shared list by this process and by worker
     processes (one per other core, or `threads` - 1). Returns how many were missing.
     """
-    todo = missing(stages)
-    if not todo:
-        return 0
-    procs_wanted = threads if threads is not None else (os.cpu_count() or 1)
-    workers = max(0, min(procs_wanted - 1, len(todo) - 1))
-    step = "compiling kernels"
-    msg = (f"{step} (first run only): {len(todo)} kernels in {workers + 1} "
-           f"process{'es' if workers else ''}...")
-    if reporter is None:
-        print(msg, file=sys.stderr)
-    else:
-        reporter.info(msg)
-        reporter.begin(step, total=len(todo))
-    method = _start_method()
-    if method == "fork" and workers:
-        _warm_compiler()  # once here, inherited by every worker instead of paid in each
-    ctx = multiprocessing.get_context(method)
-    next_index = ctx.Value("i", 0, lock=False)
-    lock = ctx.Lock()
-    procs = [ctx.Process(target=_worker, args=(todo, next_index, lock, os.getpid()),
-                         daemon=True)
-             for _ in range(workers)]
-    for p in procs:
-        p.start()
-    ns = _types_namespace()
-    shown = 0
-    try:
-        while True:
-            with lock:
-                i = next_index.value
-                next_index.value += 1
-            if reporter is not None and min(i, len(todo)) > shown:
-                reporter.advance(min(i, len(todo)) - shown)
-                shown = min(i, len(todo))
-            if i >= len(todo):
-                break
-            _compile(todo[i], ns)
-    finally:
-        with lock:
-            next_index.value = len(todo)  # on cancel: workers stop after their kernel
-        for p in procs:
-            p.join()
-        if reporter is not None:
-            reporter.advance(len(todo) - shown)
-            reporter.end()
-            # a one-off wait, not a step of the stage: keep it out of the stage's times
-            reporter.step_times.pop(step, None)
-    return len(todo)
+    with Compiling(stages, reporter, threads) as run:
+        for stage in run.stages:
+            run.wait(stage)
+    return len(run.todo)
 
 
 # ---------------------------------------------------------------------------------------

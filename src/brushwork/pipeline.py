@@ -55,7 +55,7 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
     """Run the stages in order. `on_stage(name)` is called as each stage starts and
     `on_stage_done(name, summary)` as it ends, so a window can show each table at once."""
     from brushwork.bsp.compile import compile_map
-    from brushwork.kernelcache import ensure_compiled
+    from brushwork.kernelcache import Compiling
     from brushwork.light.compile import light_bsp
     from brushwork.vis.compile import vis_bsp
 
@@ -81,41 +81,46 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
             on_stage_done(name, result.summary)
 
     t = stage("bsp")
-    if Path(map_path).is_file():  # a missing file is reported at once, not after compiling
-        # inside the bsp stage, so a window shows the step under a stage
-        ensure_compiled([s for s, skip in zip(STAGES, (False, opts.novis, opts.nolight))
-                         if not skip], reporter, opts.threads)
-    bsp_result = compile_map(map_path, reporter=reporter, options=opts.bsp)
-    finished("bsp", bsp_result, t)
-    bsp_path = bsp_result.bsp_path
-    # one cluster connection (or local cluster) for both stages
-    cluster = None
-    if opts.cluster is not None and not (opts.novis and opts.nolight):
-        from brushwork.cluster import Cluster
+    # a missing file is reported at once, not after compiling; the later stages' kernels
+    # go on compiling in other processes while the first stage runs
+    wanted = [s for s, skip in zip(STAGES, (False, opts.novis, opts.nolight)) if not skip]
+    with Compiling(wanted if Path(map_path).is_file() else [], reporter,
+                   opts.threads) as kernels:
+        kernels.wait("bsp")  # inside the bsp stage, so a window shows the step under a stage
+        bsp_result = compile_map(map_path, reporter=reporter, options=opts.bsp)
+        finished("bsp", bsp_result, t)
+        bsp_path = bsp_result.bsp_path
+        # one cluster connection (or local cluster) for both stages
+        cluster = None
+        if opts.cluster is not None and not (opts.novis and opts.nolight):
+            from brushwork.cluster import Cluster
 
-        cluster = Cluster(opts.cluster)
-    try:
-        if bsp_result.leaked and not opts.novis:
-            # no portal file on a leak: vis would only see the void
-            reporter.warning("vis skipped: the level leaks (seal the leak that "
-                             f"{bsp_path.with_suffix('.pts').name} traces, then compile again)")
-        elif not opts.novis:
-            t = stage("vis")
-            vis_result = vis_bsp(bsp_path, fast=opts.fast_vis, threads=opts.threads,
-                                 level=opts.vis_level, ambient_off=opts.ambient_off,
-                                 reporter=reporter, cluster=cluster)
-            finished("vis", vis_result, t)
-        if not opts.nolight:
-            t = stage("light")
-            light_result = light_bsp(bsp_path, bounce=opts.bounce, extra=opts.extra,
-                                     extra4=opts.extra4, lights_file=opts.lights_file,
-                                     threads=opts.threads, worldspawn=opts.worldspawn,
-                                     radiosity=opts.radiosity, glow_mode=opts.glow_mode,
-                                     soft=opts.soft, reporter=reporter, cluster=cluster)
-            finished("light", light_result, t)
-    finally:
-        if cluster is not None:
-            cluster.close()
+            cluster = Cluster(opts.cluster)
+        try:
+            if bsp_result.leaked and not opts.novis:
+                # no portal file on a leak: vis would only see the void
+                reporter.warning("vis skipped: the level leaks (seal the leak that "
+                                 f"{bsp_path.with_suffix('.pts').name} traces, then compile "
+                                 "again)")
+            elif not opts.novis:
+                t = stage("vis")
+                kernels.wait("vis")
+                vis_result = vis_bsp(bsp_path, fast=opts.fast_vis, threads=opts.threads,
+                                     level=opts.vis_level, ambient_off=opts.ambient_off,
+                                     reporter=reporter, cluster=cluster)
+                finished("vis", vis_result, t)
+            if not opts.nolight:
+                t = stage("light")
+                kernels.wait("light")
+                light_result = light_bsp(bsp_path, bounce=opts.bounce, extra=opts.extra,
+                                         extra4=opts.extra4, lights_file=opts.lights_file,
+                                         threads=opts.threads, worldspawn=opts.worldspawn,
+                                         radiosity=opts.radiosity, glow_mode=opts.glow_mode,
+                                         soft=opts.soft, reporter=reporter, cluster=cluster)
+                finished("light", light_result, t)
+        finally:
+            if cluster is not None:
+                cluster.close()
     return CompileResult(bsp_path=bsp_path, leaked=bsp_result.leaked, summaries=summaries,
                          stage_times=times, results=results)
 
