@@ -17,9 +17,10 @@ import numpy as np
 from brushwork.errors import BrushworkError
 from brushwork.formats import contents as C
 from brushwork.formats.contents import KIND_CONTENTS
-from brushwork.formats.keyvalues import key_vector
+from brushwork.formats.keyvalues import key_number, key_vector
 from brushwork.formats.mapfile import MapBrush, MapEntity, MapFace, MapFile
 from brushwork.formats.miptex import MipTexture
+from brushwork.formats.texinfoflags import DEFAULT_PHONG_ANGLE, NO_PHONG, Phong
 from brushwork.geometry.winding import brush_windings, split_sides
 from brushwork.progress import Reporter
 
@@ -139,6 +140,7 @@ class TexInfoTable:
     vecs: list[tuple[float, ...]] = field(default_factory=list)
     miptex: list[int] = field(default_factory=list)
     flags: list[int] = field(default_factory=list)
+    phong: list[Phong] = field(default_factory=list)   # light's smoothing (texinfoflags)
     names: list[str] = field(default_factory=list)
     textures: list[MipTexture] = field(default_factory=list)
     _lookup: dict = field(default_factory=dict)
@@ -228,9 +230,11 @@ class TexInfoTable:
             self.names[idx] = name
             self.textures[idx] = dataclasses.replace(self.textures[idx], name=name)
 
-    def find(self, vecs: np.ndarray, miptex: int, flags: int) -> int:
+    def find(self, vecs: np.ndarray, miptex: int, flags: int, phong: Phong = NO_PHONG) -> int:
+        """The texinfo of a projection; faces that light smooths differently get texinfos
+        of their own, which is how their settings reach light (formats/texinfoflags)."""
         flat = tuple(round(float(v), 6) + 0.0 for v in vecs.reshape(-1))
-        key = (flat, miptex, flags)
+        key = (flat, miptex, flags, phong)
         idx = self._lookup.get(key)
         if idx is None:
             idx = len(self.vecs)
@@ -238,6 +242,7 @@ class TexInfoTable:
             self.vecs.append(flat)
             self.miptex.append(miptex)
             self.flags.append(flags)
+            self.phong.append(phong)
         return idx
 
     def vec_array(self, i: int) -> np.ndarray:
@@ -352,7 +357,8 @@ def _is_liquid_skip(name: str) -> bool:
 
 def make_brush(mb: MapBrush, ent_index: int, number: int, planes: PlaneTable,
                texinfo: TexInfoTable, texture_set, reporter: Reporter, path: str,
-               classname: str, origin: np.ndarray | None = None) -> Brush | None:
+               classname: str, origin: np.ndarray | None = None,
+               phong: Phong = NO_PHONG) -> Brush | None:
     """One map brush to a Brush, or None (with a warning) when it is not a closed solid."""
     where = f"entity {ent_index} ({classname}), brush {number}"
     if len(mb.faces) < 4:
@@ -396,7 +402,7 @@ def make_brush(mb: MapBrush, ent_index: int, number: int, planes: PlaneTable,
             raise BrushworkError(f"the texture scale ({f.scale[0]:g} {f.scale[1]:g}) puts "
                                  f"{density:g} texels in a unit; at most {MAX_TEXELS_PER_UNIT} "
                                  "(a scale of 1/16)", path, f.line, f.column)
-        ti = texinfo.find(vecs, mt, flags)
+        ti = texinfo.find(vecs, mt, flags, phong)
         sides.append(Side(planenum=pn, texinfo=ti, winding=w, kind=kind, visible=visible))
     # check that the sides close: the points bound a volume
     mins = points.min(axis=0)
@@ -441,13 +447,14 @@ def load_brushes(mapfile: MapFile, texture_set, reporter: Reporter) -> BrushSet:
             if origin is None:
                 value = key_vector(ent.keys, "origin", path=mapfile.path)
                 origin = None if value is None else np.array(value)
+        phong = entity_phong(ent.keys, mapfile.entities[0].keys, mapfile.path, reporter)
         brushes: list[Brush] = []
         for bi, mb in enumerate(ent.brushes):
             reporter.advance()
             if any(C.texture_kind(f.texture) == "origin" for f in mb.faces):
                 continue  # it only marks the entity's origin
             b = make_brush(mb, ei, bi, planes, texinfo, texture_set, reporter, mapfile.path,
-                           classname, origin)
+                           classname, origin, phong)
             if b is None:
                 dropped += 1
                 continue
@@ -464,6 +471,34 @@ def load_brushes(mapfile: MapFile, texture_set, reporter: Reporter) -> BrushSet:
     return BrushSet(planes=planes, texinfo=texinfo, models=models,
                     model_entities=model_entities, model_origins=model_origins,
                     entities=mapfile.entities, brush_count=count, dropped=dropped)
+
+
+def _whole_number(keys, key: str, path: str, reporter: Reporter) -> float:
+    """A smoothing key as a number; text that is none reads as 0, as qbsp's atoi reads it
+    (a released level has `"_phong" "a"`), with a warning at the value."""
+    try:
+        return key_number(keys, key, 0.0, path=path)
+    except BrushworkError as e:
+        reporter.warning(f"{str(e).replace(': error: ', ': ', 1)}; taken as 0")
+        return 0.0
+
+
+def entity_phong(keys, world, path: str, reporter: Reporter) -> Phong:
+    """What `_phong`, `_phong_angle`, `_phong_angle_concave` and `_phong_group` ask of an
+    entity's faces, as ericw-tools' qbsp reads them: `_phong 1` smooths up to 89 degrees
+    unless `_phong_angle` says otherwise; an entity without `_phong` or `_phong_angle`
+    takes worldspawn's; angles are held to 0-360."""
+    def get(key: str) -> float:
+        src = keys if keys.get(key, "").strip() or not world.get(key, "").strip() else world
+        return _whole_number(src, key, path, reporter)
+
+    phong = int(get("_phong"))
+    angle = get("_phong_angle")
+    if phong and angle == 0:
+        angle = DEFAULT_PHONG_ANGLE
+    concave = _whole_number(keys, "_phong_angle_concave", path, reporter)
+    group = int(_whole_number(keys, "_phong_group", path, reporter))
+    return Phong(min(max(angle, 0.0), 360.0), min(max(concave, 0.0), 360.0), group)
 
 
 def origin_brush_center(ent: MapEntity) -> np.ndarray | None:

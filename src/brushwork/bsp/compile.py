@@ -32,6 +32,7 @@ from brushwork.formats import contents as C
 from brushwork.formats.mapfile import read_map
 from brushwork.formats.prtfile import PortalFile, write_prt
 from brushwork.formats.ptsfile import write_pts
+from brushwork.formats.texinfoflags import write_flags
 from brushwork.formats.wad import TextureSet, find_wads
 from brushwork.geometry.winding import is_tiny, winding_plane
 from brushwork.progress import Reporter, Summary
@@ -229,6 +230,8 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
     bspfile.atomic_write(bsp_path, data)
     if not flood.leaked:
         write_prt(prt_path, prt)
+    # which faces light smooths (`_phong` on func_group/func_detail, whose entities are gone)
+    write_flags(bsp_path, brushset.texinfo.phong)
     lit_path = bsp_path.with_suffix(".lit")
     if lit_path.exists():
         # the new level has no lighting yet: an old .lit is another compile's, and engines,

@@ -61,6 +61,7 @@ from brushwork.light.lights import (
     sun_table,
     surface_lights,
 )
+from brushwork.light.phong import point_normals, smoothing
 from brushwork.light.surfaces import (
     FaceGeometry,
     Samples,
@@ -219,6 +220,9 @@ class _Lighter:
         self.rays = 0
         self.rng = np.random.default_rng(1)
         self.remote = None   # a light.tasks.RemoteLight when the passes run on a cluster
+        # each sample's and luxel's normal: the face's, or smoothed (light.phong)
+        self.snormal = self.lnormal = self.dirt_normal = np.zeros((0, 3))
+        self.smooth = None
         if len(bsp.models):
             m0 = bsp.models[0]
             size = np.asarray(m0["maxs"], float) - np.asarray(m0["mins"], float)
@@ -310,13 +314,14 @@ class _Lighter:
             self.reporter.end()
 
     def gather(self, step: str, L: np.ndarray, first: np.ndarray, count: np.ndarray,
-               pos: np.ndarray, out: np.ndarray, mode: int, gate: float,
+               pos: np.ndarray, normals: np.ndarray, out: np.ndarray, mode: int, gate: float,
                occlusion: np.ndarray) -> None:
+        """Every light of L at the points `pos` (whose normals are `normals`)."""
         start, lcount, idx = self.light_lists(L)
         rays = np.zeros(len(self.sm.faces), np.int64)
         self.run(step, K.gather, lcount * count if len(L) else lcount, first, count,
-                 [T.ORDER, T.FIRST, T.COUNT, T.group(self.sm.faces), T.same(self.geo.normal),
-                  T.sample(pos), T.group(start), T.group(lcount), T.same(idx), T.same(L),
+                 [T.ORDER, T.FIRST, T.COUNT, T.sample(normals), T.sample(pos), T.group(start),
+                  T.group(lcount), T.same(idx), T.same(L),
                   T.same(self.tree), T.same(self.head), T.same(self.shadow_heads),
                   T.group(self.self_head), T.group(self.twosided), T.same(mode),
                   T.same(gate), T.sample(occlusion),
@@ -328,8 +333,8 @@ class _Lighter:
         sm = self.sm
         rays = np.zeros(len(sm.faces), np.int64)
         self.run(step, K.gather_sun, sm.scount, sm.sfirst, sm.scount,
-                 [T.ORDER, T.FIRST, T.COUNT, T.group(sm.faces), T.same(self.geo.normal),
-                  T.sample(sm.spos), T.same(suns), T.same(self.skydist), T.same(self.tree),
+                 [T.ORDER, T.FIRST, T.COUNT, T.sample(self.snormal), T.sample(sm.spos),
+                  T.same(suns), T.same(self.skydist), T.same(self.tree),
                   T.same(self.head), T.same(self.shadow_heads), T.group(self.self_head),
                   T.group(self.twosided), T.sample(occlusion), T.same(dirt_scale),
                   T.same(dirt_gain),
@@ -342,8 +347,8 @@ class _Lighter:
         out = np.zeros(len(sm.spos))
         work = np.where(nodirt, 0, sm.scount)
         self.run("ambient occlusion", K.dirt_occlusion, work, sm.sfirst, sm.scount,
-                 [T.ORDER, T.FIRST, T.COUNT, T.group(sm.faces), T.same(self.geo.normal),
-                  T.sample(sm.spos), T.same(vectors), T.same(depth), T.same(self.tree),
+                 [T.ORDER, T.FIRST, T.COUNT, T.sample(self.dirt_normal), T.sample(sm.spos),
+                  T.same(vectors), T.same(depth), T.same(self.tree),
                   T.same(self.head), T.same(self.shadow_heads), T.group(self.self_head),
                   T.out_samples(out)])
         self.rays += int(work.sum()) * len(vectors)
@@ -556,12 +561,23 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     sm = sample_grid(geo, tree, head, oversample,
                      np.stack([bsp.faces["planenum"], bsp.faces["side"]], axis=1))
     vis = face_visibility(bsp, sm, tree, head)
+    smooth = smoothing(bsp, bsp_path, ents, geo, reporter)
     shadow_heads = np.array([int(bsp.models[i]["headnode"][0])
                              for i in np.flatnonzero(mk.shadow)], np.int64)
     fmodel = geo.model[sm.faces]
     self_head = np.where(mk.shadowself[fmodel] & ~mk.shadow[fmodel],
                          bsp.models["headnode"][fmodel, 0], -1).astype(np.int64)
     lt = _Lighter(bsp, tree, geo, sm, vis, shadow_heads, self_head, reporter, threads)
+    lt.smooth = smooth
+    lt.snormal = point_normals(sm.faces, sm.sfirst, sm.scount, sm.spos, geo, smooth)
+    lt.lnormal = point_normals(sm.faces, sm.lfirst, sm.lcount, sm.lpos, geo, smooth) \
+        if oversample > 1 else lt.snormal
+    lt.dirt_normal = point_normals(sm.faces, sm.sfirst, sm.scount, sm.spos, geo, smooth,
+                                   unit=True)
+    # a light behind a smoothed face's plane may still reach its bent normals
+    curved = smooth.curved[sm.faces]
+    sm.normal[curved] = 0.0
+    sm.dist[curved] = -1.0
     # lit liquids (lightmapped `*` faces): light from either side, no dirt, as the reference
     star = np.array([n.startswith("*") for n in names] + [False], bool)
     fmt = bsp.texinfo["miptex"][geo.f_texinfo[sm.faces]]
@@ -609,7 +625,7 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
 
     t0 = time.perf_counter()
     lt.gather("direct light", lt.table(positive, slot_of, GATE), sm.sfirst, sm.scount,
-              sm.spos, direct, K.MODE_ADD, GATE, occ)
+              sm.spos, lt.snormal, direct, K.MODE_ADD, GATE, occ)
     if lv.suns:
         lt.gather_sun("sunlight", sun_table(lv.suns, slot_of), direct, occ, world.dirt_scale,
                       world.dirt_gain)
@@ -632,8 +648,8 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
         gpos, glight, garea, gface = lt.glow_patches(gids, grgb)
         G = lt.area_rows(gpos, glight, garea, gface, GLOW_GATE)
         nglow += len(G)
-        lt.gather("glowing surfaces", G, sm.sfirst, sm.scount, sm.spos, direct, K.MODE_ADD,
-                  GLOW_GATE, occ)
+        lt.gather("glowing surfaces", G, sm.sfirst, sm.scount, sm.spos, lt.snormal, direct,
+                  K.MODE_ADD, GLOW_GATE, occ)
     times["direct"] = time.perf_counter() - t0
 
     if oversample > 1:
@@ -673,8 +689,8 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
                                    BOUNCE_GATE)
                 nbounce_patches += len(P)
                 got = np.zeros((1, sm.nlux, 3))
-                lt.gather(f"bounce {b + 1}", P, sm.lfirst, sm.lcount, sm.lpos, got,
-                          K.MODE_ADD, BOUNCE_GATE, occ_lux)
+                lt.gather(f"bounce {b + 1}", P, sm.lfirst, sm.lcount, sm.lpos, lt.lnormal,
+                          got, K.MODE_ADD, BOUNCE_GATE, occ_lux)
                 lux[0] += got[0]
                 incoming = got[0]
                 if len(P) == 0:
@@ -703,10 +719,10 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
                 np.maximum(seg, rgb, out=seg)
     if localmin:
         lt.gather("local minimum light", lt.table(localmin, slot_of, 0.0), sm.lfirst,
-                  sm.lcount, sm.lpos, lux, K.MODE_MAX, 0.0, occ_lux)
+                  sm.lcount, sm.lpos, lt.lnormal, lux, K.MODE_MAX, 0.0, occ_lux)
     if negative:
         lt.gather("negative lights", lt.table(negative, slot_of, GATE), sm.lfirst, sm.lcount,
-                  sm.lpos, lux, K.MODE_ADD, GATE, occ_lux)
+                  sm.lpos, lt.lnormal, lux, K.MODE_ADD, GATE, occ_lux)
 
     # luxels whose sample point stayed in a wall take their neighbours' light (brush-model
     # luxels that took the light at their model's middle above are done)
@@ -796,6 +812,7 @@ def _radiosity(lt: _Lighter, bsp: Bsp, emitted: np.ndarray, lux: np.ndarray, bou
     cfirst = np.concatenate([[0], np.cumsum(ccount)[:-1]]).astype(np.int64)
     cpos = np.zeros((int(ccount.sum()), 3))
     K.pick_coarse(sm.faces, sm.lfirst, cfirst, geo.extents, sm.lpos, cpos)
+    cnormal = point_normals(sm.faces, cfirst, ccount, cpos, geo, lt.smooth)
     incoming = emitted
     count = 0
     for b in range(bounce):
@@ -804,8 +821,8 @@ def _radiosity(lt: _Lighter, bsp: Bsp, emitted: np.ndarray, lux: np.ndarray, bou
         P = lt.area_rows(ppos, rad, parea, pface, 0.5)
         count += len(P)
         coarse = np.zeros((1, len(cpos), 3))
-        lt.gather(f"bounce {b + 1}", P, cfirst, ccount, cpos, coarse, K.MODE_ADD, 0.5,
-                  np.zeros(0))
+        lt.gather(f"bounce {b + 1}", P, cfirst, ccount, cpos, cnormal, coarse, K.MODE_ADD,
+                  0.5, np.zeros(0))
         got = np.zeros((sm.nlux, 3))
         K.upsample(sm.faces, sm.lfirst, cfirst, geo.extents, coarse[0], got)
         lux[0] += got

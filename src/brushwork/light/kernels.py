@@ -514,13 +514,14 @@ def light_value(formula, value, dist):
 
 
 @njit(cache=True, nogil=True)
-def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx, L,
+def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
            tree, head, shadow_heads, self_head, twosided, mode, gate, occlusion, out,
            out_rays):
     """Add (or, in MODE_MAX, raise to) every light's contribution at every sample.
 
     `order` lists the groups (faces) to do; group j's samples are pos[g_first[j]:+g_count[j]]
-    and face g_face[j] gives the normal. out has shape (slots, samples, 3). `occlusion`
+    and normal[i] is sample i's normal: its face's, or the smoothed one of a `_phong` face
+    (light.phong). out has shape (slots, samples, 3). `occlusion`
     (one per sample, or empty) is the ambient occlusion that lights with L_DIRT obey.
     A light behind a sample's face adds nothing, whatever its anglescale, except on faces
     with `twosided[j]` (liquid surfaces), lit from either side.
@@ -528,10 +529,6 @@ def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx
     use_dirt = occlusion.shape[0] > 0
     for oi in range(order.shape[0]):
         j = order[oi]
-        f = g_face[j]
-        nx = normal[f, 0]
-        ny = normal[f, 1]
-        nz = normal[f, 2]
         sn = np.empty(STACK_DEPTH, np.int32)
         sf = np.empty(2 * STACK_DEPTH, np.float64)
         rays = 0
@@ -560,7 +557,7 @@ def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx
                 rx = dx / dist
                 ry = dy / dist
                 rz = dz / dist
-                cos_r = rx * nx + ry * ny + rz * nz
+                cos_r = rx * normal[i, 0] + ry * normal[i, 1] + rz * normal[i, 2]
                 if twosided[j]:
                     cos_r = abs(cos_r)
                 if formula == F_AREA or formula == F_BOUNCE:
@@ -619,21 +616,18 @@ def gather(order, g_first, g_count, g_face, normal, pos, l_start, l_count, l_idx
 
 
 @njit(cache=True, nogil=True)
-def gather_sun(order, g_first, g_count, g_face, normal, pos, suns, skydist, tree, head,
+def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                shadow_heads, self_head, twosided, occlusion, dirt_scale, dirt_gain, out,
                out_rays):
     """Sunlight: a sample is lit when the ray from it toward the sun first meets sky.
 
     suns rows are S_* columns; suns with S_DIRT are darkened by `occlusion` (per sample, or
-    empty) with worldspawn's dirt scale and gain.
+    empty) with worldspawn's dirt scale and gain. normal[i] is sample i's normal (as in
+    `gather`); a sun more than a hair behind it gives nothing there.
     """
     use_dirt = occlusion.shape[0] > 0
     for oi in range(order.shape[0]):
         j = order[oi]
-        f = g_face[j]
-        nx = normal[f, 0]
-        ny = normal[f, 1]
-        nz = normal[f, 2]
         sn = np.empty(STACK_DEPTH, np.int32)
         sf = np.empty(2 * STACK_DEPTH, np.float64)
         rays = 0
@@ -641,16 +635,16 @@ def gather_sun(order, g_first, g_count, g_face, normal, pos, suns, skydist, tree
             vx = suns[si, S_X]
             vy = suns[si, S_Y]
             vz = suns[si, S_Z]
-            cosv = vx * nx + vy * ny + vz * nz
-            if twosided[j]:
-                cosv = abs(cosv)
-            if cosv < -0.001:
-                continue
             a_s = suns[si, S_ANGLESCALE]
-            add0 = suns[si, S_VALUE] * ((1.0 - a_s) + a_s * max(cosv, 0.0))
             slot = int(suns[si, S_SLOT])
             sdirt = use_dirt and suns[si, S_DIRT] != 0.0
             for i in range(g_first[j], g_first[j] + g_count[j]):
+                cosv = vx * normal[i, 0] + vy * normal[i, 1] + vz * normal[i, 2]
+                if twosided[j]:
+                    cosv = abs(cosv)
+                if cosv < -0.001:
+                    continue
+                add0 = suns[si, S_VALUE] * ((1.0 - a_s) + a_s * max(cosv, 0.0))
                 px = pos[i, 0]
                 py = pos[i, 1]
                 pz = pos[i, 2]
@@ -670,33 +664,33 @@ def gather_sun(order, g_first, g_count, g_face, normal, pos, suns, skydist, tree
 
 
 @njit(cache=True, nogil=True)
-def dirt_occlusion(order, g_first, g_count, g_face, normal, pos, vectors, depth, tree, head,
+def dirt_occlusion(order, g_first, g_count, normal, pos, vectors, depth, tree, head,
                    shadow_heads, self_head, out):
     """Ambient occlusion of each sample: rays of length `depth` over a cone about the
-    face's normal (`vectors` in tangent space, z along the normal); solid met at distance d
-    counts d, open space or sky counts `depth`; 1 - mean/depth is stored (0 in the open)."""
+    sample's unit normal (normal[i]; `vectors` in tangent space, z along the normal); solid
+    met at distance d counts d, open space or sky counts `depth`; 1 - mean/depth is stored
+    (0 in the open)."""
     nv = vectors.shape[0]
     for oi in range(order.shape[0]):
         j = order[oi]
-        f = g_face[j]
-        nx = normal[f, 0]
-        ny = normal[f, 1]
-        nz = normal[f, 2]
-        # a tangent frame about the normal
-        if abs(nz) < 0.9:
-            ux, uy, uz = -ny, nx, 0.0
-        else:
-            ux, uy, uz = 0.0, -nz, ny
-        ul = math.sqrt(ux * ux + uy * uy + uz * uz)
-        ux /= ul
-        uy /= ul
-        uz /= ul
-        rx = ny * uz - nz * uy
-        ry = nz * ux - nx * uz
-        rz = nx * uy - ny * ux
         sn = np.empty(STACK_DEPTH, np.int32)
         sf = np.empty(2 * STACK_DEPTH, np.float64)
         for i in range(g_first[j], g_first[j] + g_count[j]):
+            nx = normal[i, 0]
+            ny = normal[i, 1]
+            nz = normal[i, 2]
+            # a tangent frame about the normal
+            if abs(nz) < 0.9:
+                ux, uy, uz = -ny, nx, 0.0
+            else:
+                ux, uy, uz = 0.0, -nz, ny
+            ul = math.sqrt(ux * ux + uy * uy + uz * uz)
+            ux /= ul
+            uy /= ul
+            uz /= ul
+            rx = ny * uz - nz * uy
+            ry = nz * ux - nx * uz
+            rz = nx * uy - ny * ux
             px = pos[i, 0]
             py = pos[i, 1]
             pz = pos[i, 2]
