@@ -223,6 +223,7 @@ class _Lighter:
         # each sample's and luxel's normal: the face's, or smoothed (light.phong)
         self.snormal = self.lnormal = self.dirt_normal = np.zeros((0, 3))
         self.smooth = None
+        self.curved = np.zeros(len(sm.faces), np.uint8)   # groups of smoothed faces
         if len(bsp.models):
             m0 = bsp.models[0]
             size = np.asarray(m0["maxs"], float) - np.asarray(m0["mins"], float)
@@ -336,8 +337,8 @@ class _Lighter:
                  [T.ORDER, T.FIRST, T.COUNT, T.sample(self.snormal), T.sample(sm.spos),
                   T.same(suns), T.same(self.skydist), T.same(self.tree),
                   T.same(self.head), T.same(self.shadow_heads), T.group(self.self_head),
-                  T.group(self.twosided), T.sample(occlusion), T.same(dirt_scale),
-                  T.same(dirt_gain),
+                  T.group(self.twosided), T.group(self.curved), T.sample(occlusion),
+                  T.same(dirt_scale), T.same(dirt_gain),
                   T.out_slots(out), T.rays(rays)])
         self.rays += int(rays.sum())
 
@@ -576,6 +577,7 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
                                    unit=True)
     # a light behind a smoothed face's plane may still reach its bent normals
     curved = smooth.curved[sm.faces]
+    lt.curved = curved.astype(np.uint8)
     sm.normal[curved] = 0.0
     sm.dist[curved] = -1.0
     # lit liquids (lightmapped `*` faces): light from either side, no dirt, as the reference

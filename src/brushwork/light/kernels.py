@@ -617,13 +617,15 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
 
 @njit(cache=True, nogil=True)
 def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
-               shadow_heads, self_head, twosided, occlusion, dirt_scale, dirt_gain, out,
-               out_rays):
+               shadow_heads, self_head, twosided, curved, occlusion, dirt_scale, dirt_gain,
+               out, out_rays):
     """Sunlight: a sample is lit when the ray from it toward the sun first meets sky.
 
     suns rows are S_* columns; suns with S_DIRT are darkened by `occlusion` (per sample, or
     empty) with worldspawn's dirt scale and gain. normal[i] is sample i's normal (as in
-    `gather`); a sun more than a hair behind it gives nothing there.
+    `gather`); a sun more than a hair behind it gives nothing there, except on a smoothed
+    face (`curved[j]`), where it gives what the anglescale leaves at a right angle, as the
+    reference does: bent normals must not put out the sun on a face it reaches.
     """
     use_dirt = occlusion.shape[0] > 0
     for oi in range(order.shape[0]):
@@ -642,7 +644,7 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                 cosv = vx * normal[i, 0] + vy * normal[i, 1] + vz * normal[i, 2]
                 if twosided[j]:
                     cosv = abs(cosv)
-                if cosv < -0.001:
+                if cosv < -0.001 and not curved[j]:
                     continue
                 add0 = suns[si, S_VALUE] * ((1.0 - a_s) + a_s * max(cosv, 0.0))
                 px = pos[i, 0]
