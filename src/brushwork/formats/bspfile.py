@@ -111,11 +111,19 @@ class Bsp:
 
     def face_vertices(self, face_index: int) -> np.ndarray:
         """The face's polygon as an (n, 3) array, in the order the engine draws it."""
-        face = self.faces[face_index]
-        first, count = int(face["firstedge"]), int(face["numedges"])
-        se = self.surfedges[first:first + count]
-        idx = np.where(se >= 0, self.edges["v"][np.abs(se), 0], self.edges["v"][np.abs(se), 1])
-        return self.vertices["point"][idx].astype(np.float64)
+        return self.face_polygons(np.array([face_index]))[0]
+
+    def face_polygons(self, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Several faces' polygons at once: their corners one face after another (each in
+        the order the engine draws it) as (n, 3), and each face's corner count."""
+        fa = self.faces[np.asarray(faces, dtype=np.int64)]
+        count = fa["numedges"].astype(np.int64)
+        first = fa["firstedge"].astype(np.int64)
+        se = self.surfedges[np.repeat(first - (np.cumsum(count) - count), count)
+                            + np.arange(int(count.sum()))].astype(np.int64)
+        v = self.edges["v"][np.abs(se)]
+        idx = np.where(se >= 0, v[:, 0], v[:, 1])
+        return self.vertices["point"][idx].astype(np.float64), count
 
     def entity_list(self, path: str | os.PathLike | None = None) -> list[EntityKeys]:
         """The entities lump parsed into key/value dictionaries; `path`, the file, is what

@@ -68,6 +68,7 @@ from brushwork.light.surfaces import (
     Visibility,
     face_geometry,
     face_visibility,
+    leaf_pvs,
     ray_contents,
     sample_grid,
     sealed_liquids,
@@ -224,6 +225,7 @@ class _Lighter:
         self.snormal = self.lnormal = self.dirt_normal = np.zeros((0, 3))
         self.smooth = None
         self.curved = np.zeros(len(sm.faces), np.uint8)   # groups of smoothed faces
+        self.pvs = None      # surfaces.leaf_pvs, decoded at its first use
         if len(bsp.models):
             m0 = bsp.models[0]
             size = np.asarray(m0["maxs"], float) - np.asarray(m0["mins"], float)
@@ -316,16 +318,24 @@ class _Lighter:
 
     def gather(self, step: str, L: np.ndarray, first: np.ndarray, count: np.ndarray,
                pos: np.ndarray, normals: np.ndarray, out: np.ndarray, mode: int, gate: float,
-               occlusion: np.ndarray) -> None:
-        """Every light of L at the points `pos` (whose normals are `normals`)."""
+               occlusion: np.ndarray, luxel_pvs: bool = False) -> None:
+        """Every light of L at the points `pos` (whose normals are `normals`); `luxel_pvs`
+        (pos being the luxels) also tests each luxel's own PVS row before a ray, which pays
+        for the rows' decoding where lights are many (bounce emitters)."""
         start, lcount, idx = self.light_lists(L)
         rays = np.zeros(len(self.sm.faces), np.int64)
+        s_leaf, pvs = np.zeros(0, np.int64), np.zeros((0, 0), np.uint8)
+        if luxel_pvs and self.vis.has_vis and len(L):
+            if self.pvs is None:
+                self.pvs = leaf_pvs(self.bsp, self.vis.nvis)
+            if len(self.pvs):
+                s_leaf, pvs = self.vis.luxel_leaf, self.pvs
         self.run(step, K.gather, lcount * count if len(L) else lcount, first, count,
                  [T.ORDER, T.FIRST, T.COUNT, T.sample(normals), T.sample(pos), T.group(start),
                   T.group(lcount), T.same(idx), T.same(L),
                   T.same(self.tree), T.same(self.head), T.same(self.shadow_heads),
                   T.group(self.self_head), T.group(self.twosided), T.same(mode),
-                  T.same(gate), T.sample(occlusion),
+                  T.same(gate), T.sample(occlusion), T.sample(s_leaf), T.same(pvs),
                   T.out_slots(out), T.rays(rays)])
         self.rays += int(rays.sum())
 
@@ -440,8 +450,11 @@ class _Lighter:
         col = np.where(intensity[:, None] > 1.0, emit / np.maximum(intensity, 1e-9)[:, None],
                        emit)
         value = scale * 0.5 * intensity * area
-        mids = np.array([bsp.face_vertices(int(f)).mean(axis=0) for f in faces]) \
-            if len(faces) else np.zeros((0, 3))
+        mids = np.zeros((0, 3))
+        if len(faces):
+            # each polygon's corners summed in order, as numpy's mean of one polygon sums them
+            corners, n = bsp.face_polygons(faces)
+            mids = np.add.reduceat(corners, np.cumsum(n) - n, axis=0) / n[:, None]
         L = np.zeros((len(faces), K.L_COLS))
         if len(faces) == 0:
             return L
@@ -692,7 +705,8 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
                 nbounce_patches += len(P)
                 got = np.zeros((1, sm.nlux, 3))
                 lt.gather(f"bounce {b + 1}", P, sm.lfirst, sm.lcount, sm.lpos, lt.lnormal,
-                          got, K.MODE_ADD, BOUNCE_GATE, occ_lux)
+                          got, K.MODE_ADD, BOUNCE_GATE, occ_lux,
+                          luxel_pvs=True)
                 lux[0] += got[0]
                 incoming = got[0]
                 if len(P) == 0:

@@ -514,9 +514,18 @@ def light_value(formula, value, dist):
 
 
 @njit(cache=True, nogil=True)
+def _leaf_sees(pvs, a, b):
+    """Whether leaf a's PVS row (row a of `pvs`, bit k for leaf k + 1) holds leaf b; a leaf
+    outside the rows (solid, or past the vis leaves) sees and is seen by all."""
+    if a <= 0 or b <= 0 or a >= pvs.shape[0] or b >= pvs.shape[0] or a == b:
+        return True
+    return (pvs[a, (b - 1) >> 3] >> ((b - 1) & 7)) & 1 == 1
+
+
+@njit(cache=True, nogil=True)
 def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
-           tree, head, shadow_heads, self_head, twosided, mode, gate, occlusion, out,
-           out_rays):
+           tree, head, shadow_heads, self_head, twosided, mode, gate, occlusion, s_leaf,
+           pvs, out, out_rays):
     """Add (or, in MODE_MAX, raise to) every light's contribution at every sample.
 
     `order` lists the groups (faces) to do; group j's samples are pos[g_first[j]:+g_count[j]]
@@ -524,9 +533,12 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
     (light.phong). out has shape (slots, samples, 3). `occlusion`
     (one per sample, or empty) is the ambient occlusion that lights with L_DIRT obey.
     A light behind a sample's face adds nothing, whatever its anglescale, except on faces
-    with `twosided[j]` (liquid surfaces), lit from either side.
+    with `twosided[j]` (liquid surfaces), lit from either side. With `s_leaf` (each
+    sample's leaf) and `pvs` (rows of `leaf_pvs`; both may be empty) no ray is traced
+    to a light in a leaf the sample's own leaf cannot see: a wall is in the way.
     """
     use_dirt = occlusion.shape[0] > 0
+    use_pvs = pvs.shape[0] > 0
     for oi in range(order.shape[0]):
         j = order[oi]
         sn = np.empty(STACK_DEPTH, np.int32)
@@ -544,6 +556,7 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
             cg = L[li, L_G]
             cb = L[li, L_B]
             cmax = max(abs(cr), abs(cg), abs(cb))
+            lleaf = int(L[li, L_LEAF])
             for i in range(g_first[j], g_first[j] + g_count[j]):
                 px = pos[i, 0]
                 py = pos[i, 1]
@@ -598,6 +611,8 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                 if mode == MODE_MAX and (out[slot, i, 0] >= add * cr
                                          and out[slot, i, 1] >= add * cg
                                          and out[slot, i, 2] >= add * cb):
+                    continue
+                if use_pvs and not _leaf_sees(pvs, s_leaf[i], lleaf):
                     continue
                 rays += 1
                 c, _fr = occluder(tree, head, shadow_heads, self_head[j], px, py, pz, lx, ly,

@@ -13,12 +13,13 @@ Three explicit steps, each a function from plain data to a typed record of array
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from brushwork.formats.bspfile import Bsp
 from brushwork.formats.contents import LAVA, SLIME, TEX_SPECIAL, WATER
+from brushwork.geometry.bsputil import decode_row
 from brushwork.geometry.raytrace import SEALED_LIQUID
 from brushwork.light import kernels as K
 
@@ -82,6 +83,7 @@ class Visibility:
     bits: np.ndarray          # (ng, bytes) uint8
     sees_all: np.ndarray      # (ng,) uint8: 1 when the face considers every light
     liquid_leaf: np.ndarray   # (nleaves,) bool
+    luxel_leaf: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
 def _c(a, dtype) -> np.ndarray:
@@ -205,7 +207,27 @@ def face_visibility(bsp: Bsp, sm: Samples, tree: tuple, head: int) -> Visibility
     liquid = liquid_leaf[sleaf].astype(np.uint8)
     if len(liquid):
         sees_all |= np.maximum.reduceat(liquid, sm.lfirst)
-    return Visibility(True, nvis, bits, sees_all, liquid_leaf)
+    return Visibility(True, nvis, bits, sees_all, liquid_leaf, sleaf)
+
+
+PVS_BYTES = 1 << 25     # leaf_pvs is left out (every leaf seen) past this size
+
+
+def leaf_pvs(bsp: Bsp, nvis: int) -> np.ndarray:
+    """Every vis leaf's decoded PVS row (row l for leaf l, bit k for leaf k + 1; row 0
+    unused), for the per-sample test of `kernels.gather`; a row that does not decode sees
+    everything. Empty (no test) for a level without vis or past PVS_BYTES."""
+    rowbytes = (nvis + 7) // 8
+    if not bsp.visibility or nvis <= 0 or (nvis + 1) * rowbytes > PVS_BYTES:
+        return np.zeros((0, 0), np.uint8)
+    data = np.frombuffer(bsp.visibility, np.uint8)
+    visofs = bsp.leaves["visofs"].astype(np.int64)
+    rows = np.zeros((nvis + 1, rowbytes), np.uint8)
+    for leaf in range(1, min(nvis + 1, len(visofs))):
+        if decode_row(data, int(visofs[leaf]), rows[leaf]) < 0:
+            rows[leaf] = 0xFF
+    rows[len(visofs):] = 0xFF
+    return rows
 
 
 def sealed_liquids(bsp: Bsp, names: list[str]) -> np.ndarray:
