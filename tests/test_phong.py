@@ -173,3 +173,49 @@ def test_bad_side_file_is_one_error(tmp_path):
     with pytest.raises(BrushworkError, match="not a texinfo settings file"):
         light_bsp(bsp_path, bounce=0)
     assert lit_path.exists()
+
+
+def _ledge(keys: str) -> str:
+    """A sky-roofed room and a block hanging in it whose face toward +x meets a chamfer
+    below it at 45 degrees; the sun is straight overhead."""
+    from brushwork.formats.mapbuild import box, hollow
+    world = hollow(0, 0, 0, 512, 512, 512, "wall", skip=("+z",))
+    world.append(box(-16, -16, 512, 528, 528, 528, "sky1"))
+    inside = (256.0, 256.0, 224.0)
+    planes = [((320, 0, 320), (320, 64, 320), (320, 0, 160)),      # +x, vertical
+              ((320, 0, 160), (320, 64, 160), (288, 0, 128)),      # the chamfer
+              ((0, 0, 128), (64, 0, 128), (0, 64, 128)),           # bottom
+              ((192, 0, 0), (192, 64, 0), (192, 0, 64)),           # -x
+              ((0, 192, 0), (64, 192, 0), (0, 192, 64)),           # -y
+              ((0, 320, 0), (64, 320, 0), (0, 320, 64)),           # +y
+              ((0, 0, 320), (64, 0, 320), (0, 64, 320))]           # top
+    lines = ["{"] + [_plane_text(*_outward(p, inside)) for p in planes] + ["}"]
+    text = '{\n"classname" "worldspawn"\n"_sunlight" "200"\n"_sunlight_mangle" "0 -90 0"\n'
+    text += "".join(world) + "}\n"
+    text += f'{{\n"classname" "func_detail"\n{keys}' + "\n".join(lines) + "\n}\n"
+    text += '{\n"classname" "info_player_start"\n"origin" "64 64 32"\n}\n'
+    return text
+
+
+def _vertical_face_rows(path: Path) -> tuple[float, float]:
+    """The mean light of the block's +x face near its top and near the chamfer."""
+    bsp = read_bsp(path)
+    top, low = [], []
+    for f, world, mono, _col in lightmaps(bsp):
+        pts = bsp.face_vertices(f)
+        if not (np.abs(pts[:, 0] - 320) < 0.5).all() or pts[:, 2].min() < 159:
+            continue
+        inside = (world[:, 1] > 200) & (world[:, 1] < 312)
+        top.extend(mono[0][inside & (world[:, 2] > 280) & (world[:, 2] < 316)].tolist())
+        low.extend(mono[0][inside & (world[:, 2] > 162) & (world[:, 2] < 190)].tolist())
+    assert top and low
+    return float(np.mean(top)), float(np.mean(low))
+
+
+def test_bent_normals_do_not_put_out_the_sun(tmp_path):
+    """The sun grazes the vertical face; smoothed with the chamfer below, its normals there
+    turn away from the sun, which the reference then lights as at a right angle."""
+    flat = _vertical_face_rows(_compile(tmp_path, "flat", _ledge("")))
+    smooth = _vertical_face_rows(_compile(tmp_path, "smooth", _ledge('"_phong" "1"\n')))
+    assert flat[0] > 20 and abs(flat[0] - flat[1]) <= 1          # sun at a right angle
+    assert abs(smooth[1] - flat[1]) <= 1 and abs(smooth[0] - flat[0]) <= 1
