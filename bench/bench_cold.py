@@ -14,7 +14,8 @@ process, by the first kernel that calls it; numba's own library code is "impl").
 Runs: the README's example compile in a new directory with only `example.map`, as a new
 user runs it: with an empty kernel cache (cold), then once more with that cache (warm).
 Each prints wall and CPU (user + sys, the compile processes included), peak memory, the
-time of the up-front kernel compile and of each stage (bsp without the kernel compile).
+time spent waiting for kernels (the stages start as their own kernels are ready) and of
+each stage without those waits.
 The load average is printed beside each figure: with other work on the cores, wall times
 stretch and even CPU seconds grow.
 """
@@ -111,7 +112,7 @@ def kernels(extra: list[str]) -> None:
 # the example compile, cold and warm
 
 STAGE_TIME = re.compile(r"^compile:\s+time (\w+)\s+([\d.]+) s", re.M)
-KERNEL_STEP = re.compile(r"^bsp: compiling kernels ([\d.]+) s", re.M)
+KERNEL_STEP = re.compile(r"^(\w+): compiling kernels ([\d.]+) s", re.M)
 
 
 def run_once(workdir: Path, env: dict) -> dict:
@@ -125,10 +126,11 @@ def run_once(workdir: Path, env: dict) -> dict:
     if proc.returncode != 0:
         raise SystemExit(f"the example compile failed:\n{out[-2000:]}")
     stages = {k: float(v) for k, v in STAGE_TIME.findall(out)}
-    m = KERNEL_STEP.search(out)
-    kern = float(m.group(1)) if m else 0.0
-    if "bsp" in stages:
-        stages["bsp"] -= kern
+    kern = 0.0
+    for stage, took in KERNEL_STEP.findall(out):  # the waits for kernels, stage by stage
+        kern += float(took)
+        if stage in stages:
+            stages[stage] -= float(took)
     return {"wall": wall, "cpu": (after.ru_utime - before.ru_utime)
             + (after.ru_stime - before.ru_stime), "rss": after.ru_maxrss,
             "kernels": kern, "stages": stages, "says": "compiling kernels (first run only)"
