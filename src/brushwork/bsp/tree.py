@@ -10,11 +10,11 @@ needs no separate step, and hidden faces fall out later from the portals.
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from brushwork.bsp.brushes import Brush, PlaneTable
 from brushwork.formats import contents as C
@@ -26,36 +26,31 @@ WINDING_EPSILON = 0.001
 MAX_NODE_SIZE = 1024.0  # larger nodes are split at an axial plane near their middle
 MAX_CANDIDATES = 256    # planes scored at one node
 
+# The tree is grown by one kernel over flat tables, as per-node Python cost most of the
+# stage's time. A brush piece is a row of `frags` (brush, first side, side count) whose
+# sides are rows of `sides`:
+_PLANE, _SIDE, _ON, _EXP, _START, _COUNT = range(6)
+# plane, index into brush.sides (-1 for a cut made by a split), already a node above,
+# exposed in a first pass, and the side's polygon as rows of `pts`. A node is a row of
+# `nodes`: plane (-1 for a leaf), front child, back child, split on a detail plane, then
+# for a leaf its pieces (a range of the piece lists), contents and detail flag.
+_N_PLANE, _N_FRONT, _N_BACK, _N_DETAIL_SPLIT, _N_FIRST, _N_COUNT, _N_CONTENTS, _N_DETAIL = range(8)
+# brush attributes: candidate class (0 hint, 2 structural, 3 detail; 1 is "exposed"),
+# structural solid, contents priority, contents, structural solid or sky
+_B_CLASS, _B_SOLID, _B_PRIORITY, _B_CONTENTS, _B_SEALS = range(5)
+_HINT, _EXPOSED, _STRUCTURAL, _DETAIL = range(4)
+
 
 class Fragment:
-    """A convex piece of a brush: the sides left after the splits above it."""
+    """A convex piece of a brush that a leaf lies inside: the planes of its sides, and for
+    each the index into brush.sides (-1 for a cut made by a split)."""
 
-    __slots__ = ("brush", "maxs", "mins", "onnode", "planes", "sides", "verts", "windings")
+    __slots__ = ("brush", "planes", "sides")
 
-    def __init__(self, brush: Brush, planes: list[int], windings: list[np.ndarray],
-                 sides: list[int], onnode: list[bool], verts: np.ndarray | None = None) -> None:
+    def __init__(self, brush: Brush, planes: list[int], sides: list[int]) -> None:
         self.brush = brush
         self.planes = planes
-        self.windings = windings
-        self.sides = sides          # index into brush.sides, or -1 for a cut made by a split
-        self.onnode = onnode        # this side's plane is already a node above
-        self.verts = np.concatenate(windings) if verts is None else verts
-        self.mins = self.verts.min(axis=0)
-        self.maxs = self.verts.max(axis=0)
-
-    @classmethod
-    def from_brush(cls, brush: Brush) -> Fragment:
-        # only the hint sides of a hint brush split; its other sides count as used
-        onnode = [brush.hint and s.kind != "hint" for s in brush.sides]
-        return cls(brush, [s.planenum for s in brush.sides], [s.winding for s in brush.sides],
-                   list(range(len(brush.sides))), onnode)
-
-    def marked(self, pair: int) -> Fragment:
-        """This piece with its sides on the plane pair counted as used."""
-        if not any((p >> 1) == pair and not o for p, o in zip(self.planes, self.onnode)):
-            return self
-        onnode = [o or (p >> 1) == pair for p, o in zip(self.planes, self.onnode)]
-        return Fragment(self.brush, self.planes, self.windings, self.sides, onnode, self.verts)
+        self.sides = sides
 
 
 class Node:
@@ -115,263 +110,511 @@ class Tree:
     splits: int = 0
 
 
-def split_fragment(frag: Fragment, pn: int, planes: PlaneTable,
-                   dv: np.ndarray | None = None) -> tuple[Fragment | None, Fragment | None]:
-    """Cut a brush piece by plane `pn`: (front piece, back piece), either may be None."""
-    n = planes.normal(pn)
-    d = planes.dist(pn)
-    if dv is None:
-        dv = frag.verts @ n - d
-    dmax = float(dv.max())
-    dmin = float(dv.min())
+# the kernel -----------------------------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def _more_f(a: np.ndarray, need: int) -> np.ndarray:
+    if need <= a.shape[0]:
+        return a
+    out = np.empty((max(need, 2 * a.shape[0]), a.shape[1]))
+    out[:a.shape[0]] = a
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _more_i(a: np.ndarray, need: int) -> np.ndarray:
+    if need <= a.shape[0]:
+        return a
+    out = np.empty((max(need, 2 * a.shape[0]), a.shape[1]), np.int64)
+    out[:a.shape[0]] = a
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _piece_box(f: int, frags, sides, pts, box) -> None:
+    for c in range(3):
+        box[f, c] = np.inf
+        box[f, 3 + c] = -np.inf
+    for s in range(frags[f, 1], frags[f, 1] + frags[f, 2]):
+        for q in range(sides[s, _START], sides[s, _START] + sides[s, _COUNT]):
+            for c in range(3):
+                box[f, c] = min(box[f, c], pts[q, c])
+                box[f, 3 + c] = max(box[f, 3 + c], pts[q, c])
+
+
+@njit(cache=True, nogil=True)
+def _piece_range(f: int, frags, sides, pts, nx: float, ny: float, nz: float, d: float):
+    """(lowest, highest) distance of the piece's points from a plane."""
+    lo = np.inf
+    hi = -np.inf
+    for s in range(frags[f, 1], frags[f, 1] + frags[f, 2]):
+        for q in range(sides[s, _START], sides[s, _START] + sides[s, _COUNT]):
+            v = pts[q, 0] * nx + pts[q, 1] * ny + pts[q, 2] * nz - d
+            lo = min(lo, v)
+            hi = max(hi, v)
+    return lo, hi
+
+
+@njit(cache=True, nogil=True)
+def _marked(f: int, pair: int, frags, sides, ns: int, box, nf: int):
+    """The piece with its sides on the plane pair counted as used: (piece, ns, nf). The
+    piece itself when none of them was unused; a new piece sharing its polygons if not."""
+    s0 = frags[f, 1]
+    sc = frags[f, 2]
+    change = False
+    for s in range(s0, s0 + sc):
+        if sides[s, _ON] == 0 and (sides[s, _PLANE] >> 1) == pair:
+            change = True
+    if not change:
+        return f, ns, nf
+    for k in range(sc):
+        for c in range(6):
+            sides[ns + k, c] = sides[s0 + k, c]
+        if (sides[ns + k, _PLANE] >> 1) == pair:
+            sides[ns + k, _ON] = 1
+    frags[nf, 0] = frags[f, 0]
+    frags[nf, 1] = ns
+    frags[nf, 2] = sc
+    for c in range(6):
+        box[nf, c] = box[f, c]
+    return nf, ns + sc, nf + 1
+
+
+@njit(cache=True, nogil=True)
+def _put_points(w: np.ndarray, pts, npts: int, reverse: bool) -> int:
+    m = w.shape[0]
+    for i in range(m):
+        j = m - 1 - i if reverse else i
+        for c in range(3):
+            pts[npts + i, c] = w[j, c]
+    return npts + m
+
+
+@njit(cache=True, nogil=True)
+def _split_piece(f: int, pn: int, normals, dists, pts, npts: int, sides, ns: int, frags,
+                 box, nf: int):
+    """Cut a brush piece by plane `pn`: (front piece, back piece, npts, ns, nf), -1 where a
+    side gets nothing. The tables must have room for the pieces' new rows."""
+    n = normals[pn]
+    d = dists[pn]
+    lo, hi = _piece_range(f, frags, sides, pts, n[0], n[1], n[2], d)
     pair = pn >> 1
-    if dmax < SPLIT_EPSILON:
-        return None, frag.marked(pair)
-    if dmin > -SPLIT_EPSILON:
-        return frag.marked(pair), None
+    if hi < SPLIT_EPSILON:
+        m, ns, nf = _marked(f, pair, frags, sides, ns, box, nf)
+        return -1, m, npts, ns, nf
+    if lo > -SPLIT_EPSILON:
+        m, ns, nf = _marked(f, pair, frags, sides, ns, box, nf)
+        return m, -1, npts, ns, nf
+    s0 = frags[f, 1]
+    sc = frags[f, 2]
     # the new side where the plane cuts through the piece
     mid = base_winding(n, d)
-    for p in frag.planes:
-        mid = clip_winding(mid, planes.normal(p), planes.dist(p), 0.0)
+    for s in range(s0, s0 + sc):
+        p = sides[s, _PLANE]
+        mid = clip_winding(mid, normals[p], dists[p], 0.0)
         if mid.shape[0] < 3:
             break
     if mid.shape[0] < 3:
         # the plane only grazes the piece: it belongs to the side it mostly lies on
-        return (frag.marked(pair), None) if dmax > -dmin else (None, frag.marked(pair))
-    fp: list[int] = []
-    fw: list[np.ndarray] = []
-    fs: list[int] = []
-    fo: list[bool] = []
-    bp: list[int] = []
-    bw: list[np.ndarray] = []
-    bs: list[int] = []
-    bo: list[bool] = []
-    for p, w, s, o in zip(frag.planes, frag.windings, frag.sides, frag.onnode):
-        f, b = split_winding(w, n, d, WINDING_EPSILON)
-        if f.shape[0] >= 3:
-            fp.append(p)
-            fw.append(f)
-            fs.append(s)
-            fo.append(o or (p >> 1) == pair)
-        if b.shape[0] >= 3:
-            bp.append(p)
-            bw.append(b)
-            bs.append(s)
-            bo.append(o or (p >> 1) == pair)
+        m, ns, nf = _marked(f, pair, frags, sides, ns, box, nf)
+        if hi > -lo:
+            return m, -1, npts, ns, nf
+        return -1, m, npts, ns, nf
+    npts0 = npts
+    front0 = ns
+    back = np.empty((sc + 1, 6), np.int64)
+    nb = 0
+    for s in range(s0, s0 + sc):
+        a = sides[s, _START]
+        k = sides[s, _COUNT]
+        fw, bw = split_winding(pts[a:a + k], n, d, WINDING_EPSILON)
+        on = 1 if sides[s, _ON] != 0 or (sides[s, _PLANE] >> 1) == pair else 0
+        if fw.shape[0] >= 3:
+            for c in range(6):
+                sides[ns, c] = sides[s, c]
+            sides[ns, _ON] = on
+            if bw.shape[0] != 0:   # cut: new points; else the whole polygon, shared
+                sides[ns, _START] = npts
+                sides[ns, _COUNT] = fw.shape[0]
+                npts = _put_points(fw, pts, npts, False)
+            ns += 1
+        if bw.shape[0] >= 3:
+            for c in range(6):
+                back[nb, c] = sides[s, c]
+            back[nb, _ON] = on
+            if fw.shape[0] != 0:
+                back[nb, _START] = npts
+                back[nb, _COUNT] = bw.shape[0]
+                npts = _put_points(bw, pts, npts, False)
+            nb += 1
     # Thin pieces are kept: a sliver of solid dropped here would leave a sheet of empty
     # space between two brushes, and the flood would find a leak through it.
-    if len(fw) < 3:
-        return None, frag.marked(pair)
-    if len(bw) < 3:
-        return frag.marked(pair), None
+    if ns - front0 < 3 or nb < 3:
+        to_front = ns - front0 >= 3
+        m, ns, nf = _marked(f, pair, frags, sides, front0, box, nf)
+        if to_front:
+            return m, -1, npts0, ns, nf
+        return -1, m, npts0, ns, nf
     # the cut: the back piece's new side faces along the plane, the front piece's against it
-    fp.append(pn ^ 1)
-    fw.append(mid[::-1].copy())
-    fs.append(-1)
-    fo.append(True)
-    bp.append(pn)
-    bw.append(mid)
-    bs.append(-1)
-    bo.append(True)
-    return Fragment(frag.brush, fp, fw, fs, fo), Fragment(frag.brush, bp, bw, bs, bo)
+    brush = frags[f, 0]
+    back[nb, _PLANE] = pn
+    back[nb, _SIDE] = -1
+    back[nb, _ON] = 1
+    back[nb, _EXP] = 0
+    back[nb, _START] = npts
+    back[nb, _COUNT] = mid.shape[0]
+    npts = _put_points(mid, pts, npts, False)
+    nb += 1
+    sides[ns, _PLANE] = pn ^ 1
+    sides[ns, _SIDE] = -1
+    sides[ns, _ON] = 1
+    sides[ns, _EXP] = 0
+    sides[ns, _START] = npts
+    sides[ns, _COUNT] = mid.shape[0]
+    npts = _put_points(mid, pts, npts, True)
+    ns += 1
+    frags[nf, 0] = brush
+    frags[nf, 1] = front0
+    frags[nf, 2] = ns - front0
+    _piece_box(nf, frags, sides, pts, box)
+    for k in range(nb):
+        for c in range(6):
+            sides[ns + k, c] = back[k, c]
+    frags[nf + 1, 0] = brush
+    frags[nf + 1, 1] = ns
+    frags[nf + 1, 2] = nb
+    _piece_box(nf + 1, frags, sides, pts, box)
+    return nf, nf + 1, npts, ns + nb, nf + 2
 
 
-class TreeBuilder:
-    """Builds the tree of one model's brushes."""
+@njit(cache=True, nogil=True)
+def _best(keys, facing, lst, frags, sides, pts, box, normals, dists, ptypes) -> int:
+    """The pair (of `keys`, sorted) to split on: the one the most sides lie on that cuts the
+    fewest pieces and leaves the sides most even, axial planes preferred; in a node wider
+    than MAX_NODE_SIZE, the axial plane across its widest extent that does that best."""
+    count = lst.shape[0]
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for j in range(count):
+        f = lst[j]
+        for c in range(3):
+            lo[c] = min(lo[c], box[f, c])
+            hi[c] = max(hi[c], box[f, 3 + c])
+    axis = 0
+    for c in range(1, 3):
+        if hi[c] - lo[c] > hi[axis] - lo[axis]:
+            axis = c
+    best = -1
+    best_value = 0
+    if hi[axis] - lo[axis] > MAX_NODE_SIZE:
+        for k in keys:
+            if ptypes[2 * k] != axis:
+                continue
+            d = dists[2 * k]
+            front = 0
+            back = 0
+            for j in range(count):
+                f = lst[j]
+                if box[f, 3 + axis] < d + SPLIT_EPSILON:
+                    back += 1
+                if box[f, axis] > d - SPLIT_EPSILON:
+                    front += 1
+            value = -5 * (count - front - back) - abs(front - back)
+            if best < 0 or value > best_value:
+                best = k
+                best_value = value
+        if best >= 0:
+            return best
+    if keys.shape[0] > MAX_CANDIDATES:
+        # keep the planes that the most sides lie on; a few splits more are cheap
+        top = 0
+        for k in keys:
+            top = max(top, facing[k])
+        big = facing.shape[0]
+        order = np.empty(keys.shape[0], np.int64)
+        for i in range(keys.shape[0]):
+            order[i] = (top - facing[keys[i]]) * big + keys[i]
+        kept = np.sort(order)[:MAX_CANDIDATES]
+        keys = np.sort(kept % big)
+    for k in keys:
+        p = 2 * k
+        nx = normals[p, 0]
+        ny = normals[p, 1]
+        nz = normals[p, 2]
+        d = dists[p]
+        front = 0
+        back = 0
+        for j in range(count):
+            dlo, dhi = _piece_range(lst[j], frags, sides, pts, nx, ny, nz, d)
+            if dlo > -SPLIT_EPSILON:
+                front += 1
+            if dhi < SPLIT_EPSILON:
+                back += 1
+        value = 5 * facing[k] - 5 * (count - front - back) - abs(front - back)
+        if ptypes[p] < 3:
+            value += 5
+        if best < 0 or value > best_value:
+            best = k
+            best_value = value
+    return best
 
-    def __init__(self, planes: PlaneTable, reporter: Reporter,
-                 exposed: Collection[tuple[int, int, int]] = ()) -> None:
-        self.planes = planes
-        self.reporter = reporter
-        self.exposed = exposed
-        self._work = 0.0      # share of the step's total done (see `build`)
-        self._shown = 0
-        self.node_count = 0
-        self.splits = 0
-        self.leaves: list[Node] = []
-        self.chose_detail = False
 
-    # candidate planes ------------------------------------------------------------------------
-    def choose_plane(self, frags: list[Fragment]) -> int:
-        """The splitting plane for a node, or -1 when every side has been used (a leaf)."""
-        seen = self.exposed
-        hint: dict[int, int] = {}
-        exposed: dict[int, int] = {}
-        structural: dict[int, int] = {}
-        detail: dict[int, int] = {}
-        for f in frags:
-            b = f.brush
-            if all(f.onnode) and b.contents == C.SOLID and not b.detail:
+@njit(cache=True, nogil=True)
+def _choose(lst, frags, sides, pts, box, battr, normals, dists, ptypes, cnt, facing,
+            orient):
+    """The splitting plane for a node holding pieces `lst` and whether it is a detail
+    brush's, or -1 when every side has been used (a leaf)."""
+    total = 0
+    for f in lst:
+        s0 = frags[f, 1]
+        sc = frags[f, 2]
+        total += sc
+        if battr[frags[f, 0], _B_SOLID] != 0:
+            used = True
+            for s in range(s0, s0 + sc):
+                if sides[s, _ON] == 0:
+                    used = False
+                    break
+            if used:
                 # the node lies wholly inside a solid brush: splitting it further, on the
                 # sides of brushes buried in this one, could only make more solid leaves
-                return -1
-        for f in frags:
-            b = f.brush
-            target = hint if b.hint else (detail if b.detail else structural)
-            for p, o, s in zip(f.planes, f.onnode, f.sides):
-                if not o:
-                    if (s >= 0 and seen and target is structural
-                            and (b.entity, b.number, s) in seen):
-                        exposed[p] = exposed.get(p, 0) + 1
-                    target[p] = target.get(p, 0) + 1
-        # hints first; then the sides that faces were made from in a first pass, whose
-        # planes divide rooms from walls; then the rest of the structure; detail last
-        for cand in (hint, exposed, structural, detail):
-            if cand:
-                self.chose_detail = cand is detail
-                if len(frags) == 1:
-                    return next(iter(cand))  # nothing else to split: any side will do
-                return self._best(frags, cand)
-        return -1
-
-    def _best(self, frags: list[Fragment], cand: dict[int, int]) -> int:
-        planes = self.planes
-        # the facing count is over both orientations of a plane
-        facing: dict[int, int] = {}
-        orient: dict[int, int] = {}
-        for p, c in cand.items():
-            facing[p >> 1] = facing.get(p >> 1, 0) + c
-            orient.setdefault(p >> 1, p)
-        keys = sorted(facing)
-        mins = np.array([f.mins for f in frags])
-        maxs = np.array([f.maxs for f in frags])
-        size = maxs.max(axis=0) - mins.min(axis=0)
-        axis = int(np.argmax(size))
-        if size[axis] > MAX_NODE_SIZE:
-            axial = [k for k in keys if planes.types[2 * k] == axis]
-            if axial:
-                return self._best_axial(frags, axial, orient, mins, maxs, axis)
-        if len(keys) > MAX_CANDIDATES:
-            # keep the planes that the most sides lie on; a few splits more are cheap
-            keys = sorted(keys, key=lambda k: (-facing[k], k))[:MAX_CANDIDATES]
-            keys.sort()
-        pn = np.array([2 * k for k in keys])
-        normals = planes.normal_array[pn]
-        dists = planes.dist_array[pn]
-        counts = np.array([len(f.verts) for f in frags])
-        starts = np.zeros(len(frags), dtype=np.int64)
-        np.cumsum(counts[:-1], out=starts[1:])
-        verts = np.concatenate([f.verts for f in frags])
-        dv = verts @ normals.T - dists
-        dmin = np.minimum.reduceat(dv, starts, axis=0)
-        dmax = np.maximum.reduceat(dv, starts, axis=0)
-        front = (dmin > -SPLIT_EPSILON).sum(axis=0)
-        back = (dmax < SPLIT_EPSILON).sum(axis=0)
-        split = len(frags) - front - back
-        face = np.array([facing[k] for k in keys])
-        value = 5 * face - 5 * split - np.abs(front - back)
-        axial_bonus = np.array([planes.types[2 * k] < 3 for k in keys])
-        value = value + 5 * axial_bonus
-        best = int(np.argmax(value))
-        return orient[keys[best]]
-
-    def _best_axial(self, frags, keys, orient, mins, maxs, axis) -> int:
-        planes = self.planes
-        d = np.array([planes.dists[2 * k] for k in keys])
-        lo = np.sort(mins[:, axis])
-        hi = np.sort(maxs[:, axis])
-        back = np.searchsorted(hi, d + SPLIT_EPSILON, side="left")
-        front = len(frags) - np.searchsorted(lo, d - SPLIT_EPSILON, side="right")
-        split = len(frags) - front - back
-        value = -5 * split - np.abs(front - back)
-        best = int(np.argmax(value))
-        return orient[keys[best]]
-
-    # building --------------------------------------------------------------------------------
-    def build(self, frags: list[Fragment]) -> Node:
-        """The tree over `frags`. Progress: the step's total (the pieces' sides) is shared
-        out down the tree, each node's share split between its children by their sides, and
-        a leaf reports its share; so the count ends at the total and never passes it."""
-        head = Node()
-        self.node_count += 1
-        stack = [(head, frags, float(sum(len(f.planes) for f in frags)))]
-        while stack:
-            node, frags, share = stack.pop()
-            pn = self.choose_plane(frags)
-            if pn < 0:
-                self._make_leaf(node, frags)
-                self._progress(share)
+                return -1, False
+    # each class's unused planes in the order first met, and how many sides lie on each
+    order = np.empty((4, max(total, 1)), np.int64)
+    found = np.zeros(4, np.int64)
+    for f in lst:
+        cls = battr[frags[f, 0], _B_CLASS]
+        for s in range(frags[f, 1], frags[f, 1] + frags[f, 2]):
+            if sides[s, _ON] != 0:
                 continue
-            node.planenum = pn
-            node.detail_split = self.chose_detail
-            n = self.planes.normal(pn)
-            d = self.planes.dist(pn)
-            front: list[Fragment] = []
-            back: list[Fragment] = []
-            if frags:
-                verts = np.concatenate([f.verts for f in frags])
-                dv_all = verts @ n - d
-                pos = 0
-                for f in frags:
-                    k = len(f.verts)
-                    dv = dv_all[pos:pos + k]
-                    pos += k
-                    fr, bk = split_fragment(f, pn, self.planes, dv)
-                    if fr is not None and bk is not None:
-                        self.splits += 1
-                    if fr is not None:
-                        front.append(fr)
-                    if bk is not None:
-                        back.append(bk)
-            children = [Node(), Node()]
-            self.node_count += 2
-            for c in children:
-                c.parent = node
-            node.children = children
-            node.fragments = []
-            nf = sum(len(f.planes) for f in front)
-            nb = sum(len(f.planes) for f in back)
-            front_share = share * nf / (nf + nb) if nf + nb else share / 2
-            stack.append((children[1], back, share - front_share))
-            stack.append((children[0], front, front_share))
-        return head
-
-    def _progress(self, share: float) -> None:
-        self._work += share
-        whole = int(self._work + 1e-6)
-        if self.reporter is not None and whole > self._shown:
-            self.reporter.advance(whole - self._shown)
-            self._shown = whole
-
-    def _make_leaf(self, node: Node, frags: list[Fragment]) -> None:
-        node.planenum = -1
-        node.fragments = frags
-        best = C.EMPTY
-        structural_solid = False
-        for f in frags:
-            c = f.brush.contents
-            if C.PRIORITY[c] > C.PRIORITY[best]:
-                best = c
-            if c in (C.SOLID, C.SKY) and not f.brush.detail:
-                structural_solid = True
-        node.contents = best
-        node.detail = best == C.SOLID and not structural_solid
-        self.leaves.append(node)
+            p = sides[s, _PLANE]
+            if sides[s, _EXP] != 0:
+                if cnt[_EXPOSED, p] == 0:
+                    order[_EXPOSED, found[_EXPOSED]] = p
+                    found[_EXPOSED] += 1
+                cnt[_EXPOSED, p] += 1
+            if cnt[cls, p] == 0:
+                order[cls, found[cls]] = p
+                found[cls] += 1
+            cnt[cls, p] += 1
+    # hints first; then the sides that faces were made from in a first pass, whose
+    # planes divide rooms from walls; then the rest of the structure; detail last
+    pn = -1
+    cls = 0
+    while cls < 4 and found[cls] == 0:
+        cls += 1
+    if cls < 4:
+        if lst.shape[0] == 1:
+            pn = order[cls, 0]   # nothing else to split: any side will do
+        else:
+            # the facing count is over both orientations of a plane; the orientation is
+            # the one met first
+            keys = np.empty(found[cls], np.int64)
+            nk = 0
+            for i in range(found[cls]):
+                p = order[cls, i]
+                if orient[p >> 1] < 0:
+                    orient[p >> 1] = p
+                    keys[nk] = p >> 1
+                    nk += 1
+                facing[p >> 1] += cnt[cls, p]
+            kept = keys[:nk]
+            pn = orient[_best(np.sort(kept), facing, lst, frags, sides, pts, box, normals,
+                              dists, ptypes)]
+            for k in kept:
+                orient[k] = -1
+                facing[k] = 0
+    for c in range(4):
+        for i in range(found[c]):
+            cnt[c, order[c, i]] = 0
+    return pn, cls == _DETAIL
 
 
+@njit(cache=True, nogil=True)
+def grow_tree(planes, ptypes, pts, sides, frags, battr):
+    """The tree over brush pieces `frags` (see the tables above): returns (nodes, leaf node
+    numbers in the order made, piece lists, pieces, sides, splits)."""
+    normals = np.ascontiguousarray(planes[:, :3])
+    dists = np.ascontiguousarray(planes[:, 3])
+    npts = pts.shape[0]
+    ns = sides.shape[0]
+    nf = frags.shape[0]
+    pts = _more_f(pts, 2 * npts + 64)
+    sides = _more_i(sides, 2 * ns + 64)
+    frags = _more_i(frags, 2 * nf + 64)
+    box = np.empty((frags.shape[0], 6))
+    for f in range(nf):
+        _piece_box(f, frags, sides, pts, box)
+    lists = np.empty(4 * nf + 64, np.int64)   # each node's pieces, one range per node
+    for f in range(nf):
+        lists[f] = f
+    nl = nf
+    nodes = np.zeros((64, 8), np.int64)
+    nn = 1
+    stack = np.empty((64, 3), np.int64)        # node, first of its pieces, count
+    stack[0, 0] = 0
+    stack[0, 1] = 0
+    stack[0, 2] = nf
+    depth = 1
+    leaves = np.empty(64, np.int64)
+    nleaves = 0
+    cnt = np.zeros((4, planes.shape[0]), np.int64)
+    facing = np.zeros(planes.shape[0] // 2 + 1, np.int64)
+    orient = np.full(planes.shape[0] // 2 + 1, -1, np.int64)
+    splits = 0
+    while depth > 0:
+        depth -= 1
+        node = stack[depth, 0]
+        first = stack[depth, 1]
+        count = stack[depth, 2]
+        lst = lists[first:first + count]
+        pn, on_detail = _choose(lst, frags, sides, pts, box, battr, normals, dists, ptypes,
+                                cnt, facing, orient)
+        if pn < 0:
+            best = C.EMPTY
+            best_priority = 0
+            seals = False
+            for f in lst:
+                b = frags[f, 0]
+                if battr[b, _B_PRIORITY] > best_priority:
+                    best_priority = battr[b, _B_PRIORITY]
+                    best = battr[b, _B_CONTENTS]
+                if battr[b, _B_SEALS] != 0:
+                    seals = True
+            nodes[node, _N_PLANE] = -1
+            nodes[node, _N_FIRST] = first
+            nodes[node, _N_COUNT] = count
+            nodes[node, _N_CONTENTS] = best
+            nodes[node, _N_DETAIL] = 1 if best == C.SOLID and not seals else 0
+            if nleaves == leaves.shape[0]:
+                grown = np.empty(2 * nleaves, np.int64)
+                grown[:nleaves] = leaves
+                leaves = grown
+            leaves[nleaves] = node
+            nleaves += 1
+            continue
+        if nl + 2 * count > lists.shape[0]:
+            grown = np.empty(2 * (nl + 2 * count), np.int64)
+            grown[:nl] = lists[:nl]
+            lists = grown
+        nodes = _more_i(nodes, nn + 2)
+        stack = _more_i(stack, depth + 2)
+        nodes[node, _N_PLANE] = pn
+        nodes[node, _N_FRONT] = nn
+        nodes[node, _N_BACK] = nn + 1
+        nodes[node, _N_DETAIL_SPLIT] = 1 if on_detail else 0
+        front0 = nl
+        back0 = nl + count
+        nfront = 0
+        nback = 0
+        for j in range(count):
+            f = lists[first + j]
+            sc = frags[f, 2]
+            k = 0
+            for s in range(frags[f, 1], frags[f, 1] + sc):
+                k += sides[s, _COUNT]
+            pts = _more_f(pts, npts + 2 * k + 10 * sc + 8)
+            sides = _more_i(sides, ns + 3 * sc + 2)
+            if nf + 2 > frags.shape[0]:
+                frags = _more_i(frags, nf + 2)
+                box = _more_f(box, frags.shape[0])
+            fr, bk, npts, ns, nf = _split_piece(f, pn, normals, dists, pts, npts, sides, ns,
+                                                frags, box, nf)
+            if fr >= 0 and bk >= 0:
+                splits += 1
+            if fr >= 0:
+                lists[front0 + nfront] = fr
+                nfront += 1
+            if bk >= 0:
+                lists[back0 + nback] = bk
+                nback += 1
+        nl += 2 * count
+        stack[depth, 0] = nn + 1
+        stack[depth, 1] = back0
+        stack[depth, 2] = nback
+        stack[depth + 1, 0] = nn
+        stack[depth + 1, 1] = front0
+        stack[depth + 1, 2] = nfront
+        depth += 2
+        nn += 2
+    return (nodes[:nn].copy(), leaves[:nleaves].copy(), lists[:nl].copy(), frags[:nf].copy(),
+            sides[:ns, :2].copy(), splits)
+
+
+# building ------------------------------------------------------------------------------------
 def build_tree(brushes: list[Brush], planes: PlaneTable, reporter: Reporter,
                step: str = "tree", include_clip: bool = False,
                exposed: Collection[tuple[int, int, int]] = ()) -> Tree:
     """The brush BSP of one model. Leaves keep the brush pieces they lie inside.
 
-    Clip brushes only stop movement: they are left out unless `include_clip` (the hulls).
-    `exposed` names the brush sides (entity, brush number, side) that a first pass made
-    faces from (`FaceSet.exposed`): their planes are split on first."""
-    sys.setrecursionlimit(max(sys.getrecursionlimit(), 10000))
-    frags = [Fragment.from_brush(b) for b in brushes if include_clip or not b.clip]
-    total = sum(len(f.planes) for f in frags)
+    Each node splits on one of its pieces' side planes: hints first, then the planes of
+    the sides in `exposed`, then the other structural sides, detail last; among those, the
+    plane the most sides lie on that cuts the fewest pieces. Clip brushes only stop
+    movement: they are left out unless `include_clip` (the hulls). `exposed` names the
+    brush sides (entity, brush number, side) that a first pass made faces from
+    (`FaceSet.exposed`)."""
+    used = [b for b in brushes if include_clip or not b.clip]
+    total = sum(len(b.sides) for b in used)
     reporter.begin(step, total)
-    builder = TreeBuilder(planes, reporter, exposed)
-    head = builder.build(frags)
+    battr = np.zeros((len(used), 5), np.int64)
+    side_rows: list[tuple[int, int, int, int, int, int]] = []
+    frag_rows = []
+    windings = []
+    npts = 0
+    for bi, b in enumerate(used):
+        cls = _HINT if b.hint else (_DETAIL if b.detail else _STRUCTURAL)
+        battr[bi] = (cls, b.contents == C.SOLID and not b.detail, C.PRIORITY[b.contents],
+                     b.contents, b.contents in (C.SOLID, C.SKY) and not b.detail)
+        frag_rows.append((bi, len(side_rows), len(b.sides)))
+        for si, s in enumerate(b.sides):
+            # only the hint sides of a hint brush split; its other sides count as used
+            on = b.hint and s.kind != "hint"
+            exp = cls == _STRUCTURAL and (b.entity, b.number, si) in exposed
+            side_rows.append((s.planenum, si, on, exp, npts, len(s.winding)))
+            windings.append(s.winding)
+            npts += len(s.winding)
+    pts = np.concatenate(windings) if windings else np.zeros((0, 3))
+    table = np.ascontiguousarray(planes._arr[:len(planes)])
+    nodes, leaf_order, lists, frags, sides, splits = grow_tree(
+        table, np.array(planes.types, np.int64), np.ascontiguousarray(pts, np.float64),
+        np.array(side_rows, np.int64).reshape(-1, 6), np.array(frag_rows, np.int64).reshape(-1, 3),
+        battr)
+    reporter.advance(total)
     reporter.end()
-    if frags:
-        mins = np.min([f.mins for f in frags], axis=0)
-        maxs = np.max([f.maxs for f in frags], axis=0)
+    tree_nodes = [Node() for _ in range(len(nodes))]
+    side_planes = sides[:, 0].tolist()
+    side_index = sides[:, 1].tolist()
+    frag_brush = frags[:, 0].tolist()
+    frag_first = frags[:, 1].tolist()
+    frag_count = frags[:, 2].tolist()
+    lists = lists.tolist()
+    for node, row in zip(tree_nodes, nodes.tolist()):
+        if row[_N_PLANE] >= 0:
+            node.planenum = row[_N_PLANE]
+            node.detail_split = bool(row[_N_DETAIL_SPLIT])
+            front = tree_nodes[row[_N_FRONT]]
+            back = tree_nodes[row[_N_BACK]]
+            front.parent = node
+            back.parent = node
+            node.children = [front, back]
+            continue
+        node.contents = row[_N_CONTENTS]
+        node.detail = bool(row[_N_DETAIL])
+        pieces = []
+        for f in lists[row[_N_FIRST]:row[_N_FIRST] + row[_N_COUNT]]:
+            a = frag_first[f]
+            k = frag_count[f]
+            pieces.append(Fragment(used[frag_brush[f]], side_planes[a:a + k],
+                                   side_index[a:a + k]))
+        node.fragments = pieces
+    if len(pts):
+        mins = pts.min(axis=0)
+        maxs = pts.max(axis=0)
     else:
         mins = np.zeros(3)
         maxs = np.zeros(3)
-    return Tree(head=head, planes=planes, mins=mins, maxs=maxs, leaves=builder.leaves,
-                node_count=builder.node_count, splits=builder.splits)
+    return Tree(head=tree_nodes[0], planes=planes, mins=mins, maxs=maxs,
+                leaves=[tree_nodes[i] for i in leaf_order.tolist()],
+                node_count=len(tree_nodes), splits=int(splits))
 
 
 def point_leaf(node: Node, point: np.ndarray, planes: PlaneTable) -> Node:
