@@ -61,6 +61,14 @@ class PlaneTable:
     def normal(self, i: int) -> np.ndarray:
         return self._arr[i, :3]
 
+    def rows(self) -> np.ndarray:
+        """Every plane as a row (nx, ny, nz, dist), for the kernels: the distances as
+        `dist` gives them (0.0 where the row store may hold -0.0, which would reach the
+        output through the points of polygons cut on the plane)."""
+        out = self._arr[:len(self.dists)].copy()
+        out[:, 3] = self.dists
+        return out
+
     def dist(self, i: int) -> float:
         return self.dists[i]
 

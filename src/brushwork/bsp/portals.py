@@ -10,9 +10,9 @@ MakeTreePortals, which ericw-tools also uses).
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from brushwork.bsp.brushes import PlaneTable
-from brushwork.bsp.tree import Node, Tree
+from brushwork.bsp.tree import Node, Tree, _more_f, _more_i, _put_points
 from brushwork.geometry.winding import base_winding, clip_winding, is_tiny, split_winding
 from brushwork.progress import Reporter
 
@@ -47,22 +47,16 @@ class Portal:
         return self.nodes[1] if self.nodes[0] is node else self.nodes[0]
 
 
-def _split(w: np.ndarray, n: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray]:
-    front, back = split_winding(w, n, d, PORTAL_EPSILON)
-    if front.shape[0] == 0 and back.shape[0] == 0 and w.shape[0] > 0:
-        back = w  # lies on the plane: Quake 2 puts it behind
-    return front, back
-
-
 def make_portals(tree: Tree, reporter: Reporter, step: str = "portals") -> Node:
     """Portal every leaf of the tree. Returns the outside node."""
     planes = tree.planes
     outside = Node()
     outside.is_outside_node = True
     outside.contents = 0  # neither solid nor empty: the void
-    head = tree.head
     mins = tree.mins - BOX_MARGIN
     maxs = tree.maxs + BOX_MARGIN
+    box_planes = []
+    box_windings = []
     for axis in range(3):
         for value, sign in ((maxs[axis], 1.0), (mins[axis], -1.0)):
             normal = np.zeros(3)
@@ -77,136 +71,344 @@ def make_portals(tree: Tree, reporter: Reporter, step: str = "portals") -> Node:
                     n2 = np.zeros(3)
                     n2[a2] = s2
                     w = clip_winding(w, n2, v2 * s2, 0.0)
-            p = Portal(pn, w, None)
-            p.add(head, outside)
+            box_planes.append(pn)
+            box_windings.append(w)
     count = tree.node_count
     reporter.begin(step, count)
-    stack = [head]
-    while stack:
-        node = stack.pop()
-        reporter.advance()
-        _bounds_from_portals(node)
-        if node.is_leaf:
-            continue
-        _make_node_portal(node, planes, mins, maxs)
-        _split_node_portals(node, planes)
-        stack.append(node.children[1])
-        stack.append(node.children[0])
-    _nest_boxes(head)
+    nodes = tree.nodes
+    rows = np.ascontiguousarray(tree.node_rows[:, :3])
+    table = planes.rows()
+    ports, pts, lists, firsts, counts, boxes = portal_tree(
+        table, rows, np.array(box_planes, np.int64), np.concatenate(box_windings),
+        np.array([len(w) for w in box_windings], np.int64), mins, maxs)
+    reporter.advance(count)
+    everyone = [*nodes, outside]
+    made = []
+    for plane, front, back, onnode, first, k in ports.tolist():
+        p = Portal(plane, pts[first:first + k], None if onnode < 0 else nodes[onnode])
+        p.nodes = [everyone[front], everyone[back]]
+        made.append(p)
+    lists = lists.tolist()
+    for node, first, k in zip(everyone, firsts.tolist(), counts.tolist()):
+        if k:
+            node.portals = dict.fromkeys([made[i] for i in lists[first:first + k]])
+    for node, row in zip(nodes, boxes):
+        node.mins = row[:3]
+        node.maxs = row[3:]
     reporter.end()
     return outside
 
 
-def _nest_boxes(head: Node) -> None:
+# the kernel -----------------------------------------------------------------------------------
+# A portal is a row of `ports`: plane, front node, back node, the node whose plane made it
+# (-1 for the box), its polygon (first row of `pts`, count), and the serial number of the
+# last time it was put between two nodes. Each node keeps a chain of entries (portal,
+# serial) in the order portals reached it; an entry whose portal has since moved is stale,
+# so a chain read in order gives the node's portals in the order Quake 2's lists keep.
+_P_PLANE, _P_FRONT, _P_BACK, _P_ONNODE, _P_START, _P_COUNT, _P_SERIAL = range(7)
+
+
+@njit(cache=True, nogil=True)
+def _node_portals(node: int, head, entries, ports) -> np.ndarray:
+    """The node's portals, in order."""
+    k = 0
+    e = head[node]
+    while e >= 0:
+        k += 1
+        e = entries[e, 2]
+    out = np.empty(k, np.int64)
+    k = 0
+    e = head[node]
+    while e >= 0:
+        q = entries[e, 0]
+        if (ports[q, _P_SERIAL] == entries[e, 1]
+                and (ports[q, _P_FRONT] == node or ports[q, _P_BACK] == node)):
+            out[k] = q
+            k += 1
+        e = entries[e, 2]
+    return out[:k].copy()
+
+
+@njit(cache=True, nogil=True)
+def _move(todo, t: int, q: int, side: int, child: int, other: int) -> None:
+    """Portal q goes between `child` and `other`, `child` on the portal's side `side`."""
+    todo[t, 0] = q
+    todo[t, 1] = child if side == 0 else other
+    todo[t, 2] = other if side == 0 else child
+
+
+@njit(cache=True, nogil=True)
+def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
+    """Portals of the tree whose node k splits on plane rows[k, 0] (-1: a leaf) into
+    rows[k, 1] (front) and rows[k, 2] (back); node len(rows) is the outside, behind the
+    box portals. Returns (portals, their points, the nodes' portal lists as one array,
+    each node's first and count in it, each tree node's box (mins, maxs))."""
+    normals = np.ascontiguousarray(planes[:, :3])
+    dists = np.ascontiguousarray(planes[:, 3])
+    nn = rows.shape[0]
+    outside = nn
+    parent = np.full(nn, -1, np.int64)
+    for i in range(nn):
+        if rows[i, 0] >= 0:
+            parent[rows[i, 1]] = i
+            parent[rows[i, 2]] = i
+    pts = np.empty((max(64, 4 * box_pts.shape[0]), 3))
+    npts = 0
+    ports = np.empty((64, 7), np.int64)
+    nport = 0
+    entries = np.empty((256, 3), np.int64)   # portal, serial, next entry of the node
+    nent = 0
+    head = np.full(nn + 1, -1, np.int64)
+    tail = np.full(nn + 1, -1, np.int64)
+    serial = 0
+    boxes = np.zeros((nn, 6))
+    # the box: its portals lead from the head node to the outside
+    a = 0
+    for i in range(box_planes.shape[0]):
+        for k in range(box_counts[i]):
+            for c in range(3):
+                pts[npts + k, c] = box_pts[a + k, c]
+        ports[nport, _P_PLANE] = box_planes[i]
+        ports[nport, _P_ONNODE] = -1
+        ports[nport, _P_START] = npts
+        ports[nport, _P_COUNT] = box_counts[i]
+        npts += box_counts[i]
+        a += box_counts[i]
+        nport += 1
+    todo = np.empty((nport, 3), np.int64)   # portals to put between nodes: portal, front, back
+    for i in range(nport):
+        todo[i, 0] = i
+        todo[i, 1] = 0
+        todo[i, 2] = outside
+    ntodo = nport
+    stack = np.empty(64, np.int64)
+    stack[0] = 0
+    depth = 1
+    flip = np.empty(3)
+    while True:
+        # put the portals made at the last node between their nodes
+        entries = _more_i(entries, nent + 2 * ntodo)
+        for t in range(ntodo):
+            q = todo[t, 0]
+            ports[q, _P_FRONT] = todo[t, 1]
+            ports[q, _P_BACK] = todo[t, 2]
+            ports[q, _P_SERIAL] = serial
+            for side in range(1, 3):
+                nd = todo[t, side]
+                entries[nent, 0] = q
+                entries[nent, 1] = serial
+                entries[nent, 2] = -1
+                if tail[nd] >= 0:
+                    entries[tail[nd], 2] = nent
+                else:
+                    head[nd] = nent
+                tail[nd] = nent
+                nent += 1
+            serial += 1
+        ntodo = 0
+        if depth == 0:
+            break
+        depth -= 1
+        node = stack[depth]
+        mine = _node_portals(node, head, entries, ports)
+        if mine.shape[0]:
+            for c in range(3):
+                boxes[node, c] = np.inf
+                boxes[node, 3 + c] = -np.inf
+            for q in mine:
+                for r in range(ports[q, _P_START], ports[q, _P_START] + ports[q, _P_COUNT]):
+                    for c in range(3):
+                        boxes[node, c] = min(boxes[node, c], pts[r, c])
+                        boxes[node, 3 + c] = max(boxes[node, 3 + c], pts[r, c])
+        pn = rows[node, 0]
+        if pn < 0:
+            continue
+        front_child = rows[node, 1]
+        back_child = rows[node, 2]
+        todo = _more_i(todo, 2 * mine.shape[0] + 1)
+        ports = _more_i(ports, nport + mine.shape[0] + 1)
+        # the portal between the two children: the node's plane cut by its portals
+        if mine.shape[0]:
+            # (none: every tiny piece of the node's boundary was dropped; it is a sliver
+            # cut off from the rest, and an unclipped polygon would span the whole world)
+            w = base_winding(normals[pn], dists[pn])
+            for q in mine:
+                p = ports[q, _P_PLANE]
+                if ports[q, _P_FRONT] == node:
+                    # keep the part in front of the portal's plane, where this node is
+                    for c in range(3):
+                        flip[c] = -normals[p, c]
+                    w = clip_winding(w, flip, -dists[p], PORTAL_EPSILON)
+                else:
+                    w = clip_winding(w, normals[p], dists[p], PORTAL_EPSILON)
+                if w.shape[0] < 3:
+                    break
+            if w.shape[0] >= 3:
+                loose = False
+                for r in range(w.shape[0]):
+                    for c in range(3):
+                        if w[r, c] < mins[c] - 1.0 or w[r, c] > maxs[c] + 1.0:
+                            loose = True
+                if loose:
+                    # The node's portals do not close around it (pieces too small to keep
+                    # were dropped from a sliver): bound the polygon by the planes above
+                    # the node instead, which is the node's own region.
+                    child = node
+                    up = parent[node]
+                    while up >= 0 and w.shape[0] >= 3:
+                        p = rows[up, 0]
+                        if rows[up, 1] == child:
+                            for c in range(3):
+                                flip[c] = -normals[p, c]
+                            w = clip_winding(w, flip, -dists[p], PORTAL_EPSILON)
+                        else:
+                            w = clip_winding(w, normals[p], dists[p], PORTAL_EPSILON)
+                        child = up
+                        up = parent[up]
+            if w.shape[0] >= 3 and not is_tiny(w, 0.2):
+                pts = _more_f(pts, npts + w.shape[0])
+                ports[nport, _P_PLANE] = pn
+                ports[nport, _P_ONNODE] = node
+                ports[nport, _P_START] = npts
+                ports[nport, _P_COUNT] = w.shape[0]
+                npts = _put_points(w, pts, npts, False)
+                todo[ntodo, 0] = nport
+                todo[ntodo, 1] = front_child
+                todo[ntodo, 2] = back_child
+                ntodo += 1
+                nport += 1
+        # the node's portals, cut in two by its plane and handed to the children
+        n = normals[pn]
+        d = dists[pn]
+        for q in mine:
+            side = 0 if ports[q, _P_FRONT] == node else 1
+            other = ports[q, _P_BACK] if side == 0 else ports[q, _P_FRONT]
+            ports[q, _P_SERIAL] = -1   # taken off both nodes
+            a = ports[q, _P_START]
+            pw = pts[a:a + ports[q, _P_COUNT]]
+            fw, bw = split_winding(pw, n, d, PORTAL_EPSILON)
+            if fw.shape[0] == 0 and bw.shape[0] == 0:
+                bw = pw.copy()  # lies on the plane: Quake 2 puts it behind
+            keep_front = fw.shape[0] >= 3 and not is_tiny(fw, 0.2)
+            keep_back = bw.shape[0] >= 3 and not is_tiny(bw, 0.2)
+            if not keep_front and not keep_back:
+                continue
+            if keep_front and keep_back:
+                pts = _more_f(pts, npts + fw.shape[0] + bw.shape[0])
+                ports[nport, _P_PLANE] = ports[q, _P_PLANE]
+                ports[nport, _P_ONNODE] = ports[q, _P_ONNODE]
+                ports[nport, _P_START] = npts
+                ports[nport, _P_COUNT] = fw.shape[0]
+                npts = _put_points(fw, pts, npts, False)
+                ports[q, _P_START] = npts
+                ports[q, _P_COUNT] = bw.shape[0]
+                npts = _put_points(bw, pts, npts, False)
+                _move(todo, ntodo, nport, side, front_child, other)
+                _move(todo, ntodo + 1, q, side, back_child, other)
+                ntodo += 2
+                nport += 1
+            else:
+                _move(todo, ntodo, q, side, front_child if keep_front else back_child, other)
+                ntodo += 1
+        if depth + 2 > stack.shape[0]:
+            grown = np.empty(2 * stack.shape[0], np.int64)
+            grown[:depth] = stack[:depth]
+            stack = grown
+        stack[depth] = back_child
+        stack[depth + 1] = front_child
+        depth += 2
+    _nest_boxes(rows, boxes)
+    # what is left: the portals still between two nodes, and each node's list
+    keep = np.full(nport, -1, np.int64)
+    total = 0
+    kept = 0
+    for q in range(nport):
+        if ports[q, _P_SERIAL] >= 0:
+            keep[q] = kept
+            kept += 1
+            total += ports[q, _P_COUNT]
+    out = np.empty((kept, 6), np.int64)
+    out_pts = np.empty((total, 3))
+    total = 0
+    for q in range(nport):
+        i = keep[q]
+        if i < 0:
+            continue
+        for c in range(4):
+            out[i, c] = ports[q, c]
+        out[i, 4] = total
+        out[i, 5] = ports[q, _P_COUNT]
+        a = ports[q, _P_START]
+        for r in range(ports[q, _P_COUNT]):
+            for c in range(3):
+                out_pts[total + r, c] = pts[a + r, c]
+        total += ports[q, _P_COUNT]
+    lists = np.empty(2 * kept, np.int64)
+    firsts = np.zeros(nn + 1, np.int64)
+    counts = np.zeros(nn + 1, np.int64)
+    k = 0
+    for node in range(nn + 1):
+        mine = _node_portals(node, head, entries, ports)
+        firsts[node] = k
+        counts[node] = mine.shape[0]
+        for q in mine:
+            lists[k] = keep[q]
+            k += 1
+    return out, out_pts, lists, firsts, counts, boxes
+
+
+@njit(cache=True, nogil=True)
+def _nest_boxes(rows, boxes) -> None:
     """Grow each node's box to hold its children's. A node's box comes from its portals,
     and where the tiny pieces of a sliver's boundary were dropped those fall short of the
     node's region, while a child's polygon reaches its true edge. A node or leaf that had
     no portals (its box is all zeros) adds nothing, and takes its parent's box instead."""
-    order = []
-    stack = [head]
-    while stack:
-        node = stack.pop()
-        if not node.is_leaf:
-            order.append(node)
-            stack.extend(node.children)
-    for node in reversed(order):
-        boxes = [(c.mins, c.maxs) for c in (node, *node.children)
-                 if c.mins.any() or c.maxs.any()]  # all zeros: it had no portals
-        if len(boxes) > 1:
-            node.mins = np.min([b[0] for b in boxes], axis=0)
-            node.maxs = np.max([b[1] for b in boxes], axis=0)
-    for node in order:  # parents first: what had no box takes its parent's
-        for c in node.children:
-            if not (c.mins.any() or c.maxs.any()):
-                c.mins, c.maxs = node.mins.copy(), node.maxs.copy()
-
-
-def _make_node_portal(node: Node, planes: PlaneTable, mins: np.ndarray,
-                      maxs: np.ndarray) -> None:
-    if not node.portals:
-        # Every tiny piece of the node's boundary was dropped: it is a sliver cut off from
-        # the rest, and an unclipped polygon here would span the whole world.
-        return
-    pn = node.planenum
-    w = base_winding(planes.normal(pn), planes.dist(pn))
-    for p in node.portals:
-        n = planes.normal(p.planenum)
-        d = planes.dist(p.planenum)
-        if p.nodes[0] is node:
-            # keep the part in front of the portal's plane, where this node is
-            w = clip_winding(w, -n, -d, PORTAL_EPSILON)
-        else:
-            w = clip_winding(w, n, d, PORTAL_EPSILON)
-        if w.shape[0] < 3:
-            return
-    if (w < mins - 1.0).any() or (w > maxs + 1.0).any():
-        # The node's portals do not close around it (pieces too small to keep were
-        # dropped from a sliver): bound the polygon by the planes above the node instead,
-        # which is the node's own region, so it cannot reach out across the world.
-        w = _clip_by_ancestors(w, node, planes)
-        if w.shape[0] < 3:
-            return
-    if is_tiny(w, 0.2):
-        return
-    np_ = Portal(pn, w, node)
-    np_.add(node.children[0], node.children[1])
-
-
-def _clip_by_ancestors(w: np.ndarray, node: Node, planes: PlaneTable) -> np.ndarray:
-    child, parent = node, node.parent
-    while parent is not None and w.shape[0] >= 3:
-        n = planes.normal(parent.planenum)
-        d = planes.dist(parent.planenum)
-        if parent.children[0] is child:
-            w = clip_winding(w, -n, -d, PORTAL_EPSILON)  # keep the front
-        else:
-            w = clip_winding(w, n, d, PORTAL_EPSILON)
-        child, parent = parent, parent.parent
-    return w
-
-
-def _split_node_portals(node: Node, planes: PlaneTable) -> None:
-    n = planes.normal(node.planenum)
-    d = planes.dist(node.planenum)
-    front_child, back_child = node.children
-    for p in list(node.portals):
-        side = 0 if p.nodes[0] is node else 1
-        other = p.nodes[1 - side]
-        p.remove()
-        fw, bw = _split(p.winding, n, d)
-        if fw.shape[0] >= 3 and is_tiny(fw, 0.2):
-            fw = fw[:0]
-        if bw.shape[0] >= 3 and is_tiny(bw, 0.2):
-            bw = bw[:0]
-        if fw.shape[0] < 3 and bw.shape[0] < 3:
+    nn = rows.shape[0]
+    order = np.empty(nn, np.int64)   # parents before children
+    k = 0
+    stack = np.empty(nn + 1, np.int64)
+    stack[0] = 0
+    depth = 1
+    while depth > 0:
+        depth -= 1
+        node = stack[depth]
+        if rows[node, 0] < 0:
             continue
-        if fw.shape[0] < 3:
-            _attach(p, side, back_child, other)
-            continue
-        if bw.shape[0] < 3:
-            _attach(p, side, front_child, other)
-            continue
-        q = Portal(p.planenum, fw, p.onnode)
-        p.winding = bw
-        _attach(q, side, front_child, other)
-        _attach(p, side, back_child, other)
-
-
-def _attach(p: Portal, side: int, child: Node, other: Node) -> None:
-    if side == 0:
-        p.add(child, other)
-    else:
-        p.add(other, child)
-
-
-def _bounds_from_portals(node: Node) -> None:
-    if not node.portals:
-        node.mins = np.zeros(3)
-        node.maxs = np.zeros(3)
-        return
-    pts = np.concatenate([p.winding for p in node.portals])
-    node.mins = pts.min(axis=0)
-    node.maxs = pts.max(axis=0)
+        order[k] = node
+        k += 1
+        stack[depth] = rows[node, 1]
+        stack[depth + 1] = rows[node, 2]
+        depth += 2
+    for i in range(k - 1, -1, -1):
+        node = order[i]
+        lo = np.empty(3)
+        hi = np.empty(3)
+        boxed = 0
+        for m in (node, rows[node, 1], rows[node, 2]):
+            has = False
+            for c in range(6):
+                if boxes[m, c] != 0.0:
+                    has = True
+            if not has:
+                continue
+            for c in range(3):
+                lo[c] = boxes[m, c] if boxed == 0 else min(lo[c], boxes[m, c])
+                hi[c] = boxes[m, 3 + c] if boxed == 0 else max(hi[c], boxes[m, 3 + c])
+            boxed += 1
+        if boxed > 1:
+            for c in range(3):
+                boxes[node, c] = lo[c]
+                boxes[node, 3 + c] = hi[c]
+    for i in range(k):
+        node = order[i]
+        for m in (rows[node, 1], rows[node, 2]):
+            has = False
+            for c in range(6):
+                if boxes[m, c] != 0.0:
+                    has = True
+            if not has:
+                for c in range(6):
+                    boxes[m, c] = boxes[node, c]
 
 
 def all_portals(leaves) -> list[Portal]:

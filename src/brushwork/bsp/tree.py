@@ -108,6 +108,10 @@ class Tree:
     leaves: list[Node] = field(default_factory=list)
     node_count: int = 0
     splits: int = 0
+    # the nodes in the kernel's numbering and its node table (plane, front, back first),
+    # for the portal kernel
+    nodes: list[Node] = field(default_factory=list)
+    node_rows: np.ndarray | None = None
 
 
 # the kernel -----------------------------------------------------------------------------------
@@ -573,7 +577,7 @@ def build_tree(brushes: list[Brush], planes: PlaneTable, reporter: Reporter,
             windings.append(s.winding)
             npts += len(s.winding)
     pts = np.concatenate(windings) if windings else np.zeros((0, 3))
-    table = np.ascontiguousarray(planes._arr[:len(planes)])
+    table = planes.rows()
     nodes, leaf_order, lists, frags, sides, splits = grow_tree(
         table, np.array(planes.types, np.int64), np.ascontiguousarray(pts, np.float64),
         np.array(side_rows, np.int64).reshape(-1, 6), np.array(frag_rows, np.int64).reshape(-1, 3),
@@ -614,7 +618,8 @@ def build_tree(brushes: list[Brush], planes: PlaneTable, reporter: Reporter,
         maxs = np.zeros(3)
     return Tree(head=tree_nodes[0], planes=planes, mins=mins, maxs=maxs,
                 leaves=[tree_nodes[i] for i in leaf_order.tolist()],
-                node_count=len(tree_nodes), splits=int(splits))
+                node_count=len(tree_nodes), splits=int(splits), nodes=tree_nodes,
+                node_rows=nodes)
 
 
 def point_leaf(node: Node, point: np.ndarray, planes: PlaneTable) -> Node:
