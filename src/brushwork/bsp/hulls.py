@@ -18,11 +18,12 @@ from concurrent.futures import ProcessPoolExecutor, wait
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from brushwork.bsp.brushes import Brush, PlaneTable, Side
-from brushwork.bsp.outside import flood_outside, prune_tree
-from brushwork.bsp.portals import make_portals
-from brushwork.bsp.tree import Node, build_tree, iter_nodes
+from brushwork.bsp.outside import ON_PLANE, occupant_points
+from brushwork.bsp.portals import portal_tables
+from brushwork.bsp.tree import _N_BACK, _N_CONTENTS, _N_DETAIL, _N_FRONT, _N_PLANE, grow
 from brushwork.formats import contents as C
 from brushwork.geometry.winding import brush_windings, split_sides
 from brushwork.progress import Reporter
@@ -101,25 +102,6 @@ def expand_brush(brush: Brush, planes: PlaneTable, mins: np.ndarray,
                  maxs=points.max(axis=0), entity=brush.entity, number=brush.number)
 
 
-def build_hull(brushes: list[Brush], planes: PlaneTable, hull: int, entities=None,
-               reporter: Reporter | None = None) -> Node:
-    """The tree of hull `hull` (1 or 2) for one model's brushes.
-
-    With `entities` (the world), the hull is flooded from the point entities and the
-    outside filled, as for the drawing hull; a leak there only costs clip nodes.
-    """
-    reporter = reporter or Reporter()
-    mins, maxs = HULLS[hull]
-    grown = [g for b in brushes if _blocks(b)
-             for g in [expand_brush(b, planes, mins, maxs)] if g is not None]
-    tree = build_tree(grown, planes, reporter, f"hull {hull}", include_clip=True)
-    if entities is not None and grown:
-        outside = make_portals(tree, reporter, f"hull {hull} portals")
-        flood_outside(tree, outside, entities, reporter, prefer_sealing=False)
-    prune_tree(tree.head)
-    return tree.head
-
-
 @dataclass
 class HullData:
     """A clip hull as plain arrays: node k splits on the plane (normals[k], dists[k]);
@@ -130,23 +112,196 @@ class HullData:
     children: np.ndarray
 
 
-def hull_data(head: Node, planes: PlaneTable) -> HullData:
-    """The tree as plain arrays (what the BSP writer turns into clip nodes)."""
-    nodes = [n for n in iter_nodes(head) if not n.is_leaf]
-    if not nodes:
-        c = C.SOLID if head.contents in (C.SOLID, C.SKY) else C.EMPTY
+def build_hull(brushes: list[Brush], planes: PlaneTable, hull: int, entities=None,
+               reporter: Reporter | None = None) -> HullData:
+    """Hull `hull` (1 or 2) of one model's brushes.
+
+    With `entities` (the world), the hull is flooded from the point entities and the
+    outside filled, as for the drawing hull; a leak there only costs clip nodes. Nothing
+    but the tree's shape reaches the file, so it all runs on the kernels' tables.
+    """
+    reporter = reporter or Reporter()
+    mins, maxs = HULLS[hull]
+    grown = [g for b in brushes if _blocks(b)
+             for g in [expand_brush(b, planes, mins, maxs)] if g is not None]
+    total = sum(len(b.sides) for b in grown)
+    reporter.begin(f"hull {hull}", total)
+    tree = grow(grown, planes, include_clip=True)
+    reporter.advance(total)
+    reporter.end()
+    rows = tree.nodes
+    ends = np.zeros((0, 2), np.int64)
+    occupied: list[int] = []
+    if entities is not None and grown:
+        reporter.begin(f"hull {hull} portals", len(rows))
+        ports = portal_tables(planes, rows, tree.mins, tree.maxs)[0]
+        ends = np.ascontiguousarray(ports[:, 1:3])
+        reporter.advance(len(rows))
+        reporter.end()
+        occupied = [_occupant_leaf(rows, 0, origin, planes)
+                    for _ei, origin in occupant_points(entities)]
+        occupied = [k for k in occupied if not _opaque(rows[k])]
+    pn, children = seal_hull(rows, ends, np.array(occupied, np.int64), bool(occupied))
+    if not len(pn):
+        c = C.SOLID if rows[0, _N_CONTENTS] in (C.SOLID, C.SKY) else C.EMPTY
         return HullData(np.array([[0.0, 0.0, 1.0]]), np.zeros(1), np.array([[c, c]]))
-    number = {id(n): i for i, n in enumerate(nodes)}
-    normals = np.array([planes.normal(n.planenum) for n in nodes])
-    dists = np.array([planes.dist(n.planenum) for n in nodes])
-    children = np.empty((len(nodes), 2), dtype=np.int64)
-    for i, n in enumerate(nodes):
-        for k, c in enumerate(n.children):
-            if c.is_leaf:
-                children[i, k] = C.SOLID if c.contents in (C.SOLID, C.SKY) else C.EMPTY
+    return HullData(planes.normal_array[pn], np.array(planes.dists)[pn], children)
+
+
+def _opaque(row) -> bool:
+    """Node.opaque, for a row of the tree kernel's node table."""
+    c = row[_N_CONTENTS]
+    return bool(row[_N_PLANE] < 0 and ((c == C.SOLID and not row[_N_DETAIL]) or c == C.SKY))
+
+
+def _occupant_leaf(rows, node: int, point: np.ndarray, planes: PlaneTable) -> int:
+    """outside.occupant_leaf on the node table, a point on a plane taking the open side
+    (a player start on a hull's floor)."""
+    while rows[node, _N_PLANE] >= 0:
+        pn = int(rows[node, _N_PLANE])
+        d = float(planes.normal(pn) @ point) - planes.dist(pn)
+        if d > ON_PLANE:
+            node = int(rows[node, _N_FRONT])
+        elif d < -ON_PLANE:
+            node = int(rows[node, _N_BACK])
+        else:
+            front = _occupant_leaf(rows, int(rows[node, _N_FRONT]), point, planes)
+            back = _occupant_leaf(rows, int(rows[node, _N_BACK]), point, planes)
+            return back if _opaque(rows[front]) else front
+    return node
+
+
+@njit(cache=True, nogil=True)
+def seal_hull(rows, ends, occupied, flood: bool):
+    """Flood, fill and prune a hull's tree (node rows of the tree kernel; `ends` the
+    portals' front and back nodes, len(rows) being the outside), as flood_outside and
+    prune_tree do for the drawing hull. Returns the planes of the nodes left, in the
+    order the file keeps them, and their children: node numbers, or contents (< 0)."""
+    nn = rows.shape[0]
+    contents = rows[:, _N_CONTENTS].copy()
+    detail = rows[:, _N_DETAIL].copy()
+    leaf = np.zeros(nn, np.bool_)
+    for i in range(nn):
+        leaf[i] = rows[i, _N_PLANE] < 0
+    if flood:
+        opaque = np.zeros(nn + 1, np.bool_)
+        for i in range(nn):
+            opaque[i] = leaf[i] and ((contents[i] == C.SOLID and detail[i] == 0)
+                                     or contents[i] == C.SKY)
+        first = np.zeros(nn + 2, np.int64)
+        for k in range(ends.shape[0]):
+            first[ends[k, 0] + 1] += 1
+            first[ends[k, 1] + 1] += 1
+        for i in range(nn + 1):
+            first[i + 1] += first[i]
+        fill = first.copy()
+        links = np.empty(2 * ends.shape[0], np.int64)
+        for k in range(ends.shape[0]):
+            a = ends[k, 0]
+            b = ends[k, 1]
+            links[fill[a]] = b
+            fill[a] += 1
+            links[fill[b]] = a
+            fill[b] += 1
+        # from the void: a leak when it reaches an occupied leaf
+        seen = np.zeros(nn + 1, np.bool_)
+        queue = np.empty(nn + 1, np.int64)
+        seen[nn] = True
+        queue[0] = nn
+        head = 0
+        tail = 1
+        while head < tail:
+            u = queue[head]
+            head += 1
+            for k in range(first[u], first[u + 1]):
+                v = links[k]
+                if not seen[v] and not opaque[v]:
+                    seen[v] = True
+                    queue[tail] = v
+                    tail += 1
+        leaked = False
+        for o in occupied:
+            if seen[o]:
+                leaked = True
+        if not leaked:
+            # from the entities: what they do not reach is outside, and filled
+            seen[:] = False
+            tail = 0
+            for o in occupied:
+                if not seen[o]:
+                    seen[o] = True
+                    queue[tail] = o
+                    tail += 1
+            head = 0
+            while head < tail:
+                u = queue[head]
+                head += 1
+                for k in range(first[u], first[u + 1]):
+                    v = links[k]
+                    if not seen[v] and v != nn and not opaque[v]:
+                        seen[v] = True
+                        queue[tail] = v
+                        tail += 1
+            for i in range(nn):
+                if leaf[i] and not seen[i] and not opaque[i]:
+                    contents[i] = C.SOLID
+                    detail[i] = 0
+    # parents before children, front first
+    order = np.empty(nn, np.int64)
+    k = 0
+    stack = np.empty(nn + 1, np.int64)
+    stack[0] = 0
+    depth = 1
+    while depth > 0:
+        depth -= 1
+        node = stack[depth]
+        order[k] = node
+        k += 1
+        if not leaf[node]:
+            stack[depth] = rows[node, _N_BACK]
+            stack[depth + 1] = rows[node, _N_FRONT]
+            depth += 2
+    # join sibling leaves of the same contents, children before parents
+    for i in range(k - 1, -1, -1):
+        node = order[i]
+        if leaf[node]:
+            continue
+        a = rows[node, _N_FRONT]
+        b = rows[node, _N_BACK]
+        if leaf[a] and leaf[b] and contents[a] == contents[b] and detail[a] == detail[b]:
+            leaf[node] = True
+            contents[node] = contents[a]
+            detail[node] = detail[a]
+    # the nodes left, numbered parents first, front first (as iter_nodes walks them)
+    number = np.full(nn, -1, np.int64)
+    kept = 0
+    stack[0] = 0
+    depth = 1
+    while depth > 0:
+        depth -= 1
+        node = stack[depth]
+        if leaf[node]:
+            continue
+        number[node] = kept
+        kept += 1
+        stack[depth] = rows[node, _N_BACK]
+        stack[depth + 1] = rows[node, _N_FRONT]
+        depth += 2
+    pn = np.empty(kept, np.int64)
+    children = np.empty((kept, 2), np.int64)
+    for node in range(nn):
+        i = number[node]
+        if i < 0:
+            continue
+        pn[i] = rows[node, _N_PLANE]
+        for side in range(2):
+            c = rows[node, _N_FRONT + side]
+            if leaf[c]:
+                solid = contents[c] == C.SOLID or contents[c] == C.SKY
+                children[i, side] = C.SOLID if solid else C.EMPTY
             else:
-                children[i, k] = number[id(c)]
-    return HullData(normals, dists, children)
+                children[i, side] = number[c]
+    return pn, children
 
 
 # Hulls are built in worker processes (forked, so they share the brushes without copying)
@@ -164,9 +319,8 @@ def _hull_job(hull: int, world: bool, reporter: Reporter | None = None) -> list[
     models = range(1) if world else range(1, len(brushset.models))
     out = []
     for mi in models:
-        head = build_hull(brushset.models[mi], brushset.planes, hull,
-                          entities if mi == 0 else None, reporter)
-        out.append(hull_data(head, brushset.planes))
+        out.append(build_hull(brushset.models[mi], brushset.planes, hull,
+                              entities if mi == 0 else None, reporter))
     return out
 
 

@@ -80,6 +80,18 @@ def find_occupants(entities: list[MapEntity], tree: Tree,
     one sits, and those marked `_nofill`. A level with no occupant is not flooded at all.
     """
     found: list[Occupant] = []
+    for ei, origin in occupant_points(entities):
+        leaf = occupant_leaf(tree.head, origin, tree.planes, prefer_sealing)
+        if leaf.opaque:
+            continue
+        found.append(Occupant(ei, entities[ei].keys.get("classname", ""), origin, leaf))
+    found.sort(key=lambda o: (o.classname != "info_player_start", o.entity))
+    return found
+
+
+def occupant_points(entities: list[MapEntity]) -> list[tuple[int, np.ndarray]]:
+    """(entity number, origin) of every entity that occupies a leaf (see find_occupants)."""
+    out = []
     for ei, ent in enumerate(entities):
         if ei == 0:
             continue
@@ -88,12 +100,8 @@ def find_occupants(entities: list[MapEntity], tree: Tree,
             origin = origin_brush_center(ent)
         if origin is None or np.all(np.abs(origin) < 1e-4) or _no_fill(ent):
             continue
-        leaf = occupant_leaf(tree.head, origin, tree.planes, prefer_sealing)
-        if leaf.opaque:
-            continue
-        found.append(Occupant(ei, ent.keys.get("classname", ""), origin, leaf))
-    found.sort(key=lambda o: (o.classname != "info_player_start", o.entity))
-    return found
+        out.append((ei, origin))
+    return out
 
 
 def _passable(a: Node, b: Node) -> bool:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from brushwork.bsp.brushes import PlaneTable
 from brushwork.bsp.tree import Node, Tree, _more_f, _more_i, _put_points
 from brushwork.geometry.winding import base_winding, clip_winding, is_tiny, split_winding
 from brushwork.progress import Reporter
@@ -47,14 +48,12 @@ class Portal:
         return self.nodes[1] if self.nodes[0] is node else self.nodes[0]
 
 
-def make_portals(tree: Tree, reporter: Reporter, step: str = "portals") -> Node:
-    """Portal every leaf of the tree. Returns the outside node."""
-    planes = tree.planes
-    outside = Node()
-    outside.is_outside_node = True
-    outside.contents = 0  # neither solid nor empty: the void
-    mins = tree.mins - BOX_MARGIN
-    maxs = tree.maxs + BOX_MARGIN
+def portal_tables(planes: PlaneTable, rows: np.ndarray, tree_mins: np.ndarray,
+                  tree_maxs: np.ndarray) -> tuple:
+    """`portal_tree` of a tree's node rows (plane, front, back), inside a box a margin
+    larger than the tree's brushes (its planes are added to the table)."""
+    mins = tree_mins - BOX_MARGIN
+    maxs = tree_maxs + BOX_MARGIN
     box_planes = []
     box_windings = []
     for axis in range(3):
@@ -73,15 +72,22 @@ def make_portals(tree: Tree, reporter: Reporter, step: str = "portals") -> Node:
                     w = clip_winding(w, n2, v2 * s2, 0.0)
             box_planes.append(pn)
             box_windings.append(w)
+    return portal_tree(planes.rows(), np.ascontiguousarray(rows[:, :3]),
+                       np.array(box_planes, np.int64), np.concatenate(box_windings),
+                       np.array([len(w) for w in box_windings], np.int64), mins, maxs)
+
+
+def make_portals(tree: Tree, reporter: Reporter, step: str = "portals") -> Node:
+    """Portal every leaf of the tree. Returns the outside node."""
+    outside = Node()
+    outside.is_outside_node = True
+    outside.contents = 0  # neither solid nor empty: the void
     count = tree.node_count
     reporter.begin(step, count)
-    nodes = tree.nodes
-    rows = np.ascontiguousarray(tree.node_rows[:, :3])
-    table = planes.rows()
-    ports, pts, lists, firsts, counts, boxes = portal_tree(
-        table, rows, np.array(box_planes, np.int64), np.concatenate(box_windings),
-        np.array([len(w) for w in box_windings], np.int64), mins, maxs)
+    ports, pts, lists, firsts, counts, boxes = portal_tables(tree.planes, tree.node_rows,
+                                                             tree.mins, tree.maxs)
     reporter.advance(count)
+    nodes = tree.nodes
     everyone = [*nodes, outside]
     made = []
     for plane, front, back, onnode, first, k in ports.tolist():

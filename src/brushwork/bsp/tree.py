@@ -545,20 +545,25 @@ def grow_tree(planes, ptypes, pts, sides, frags, battr):
 
 
 # building ------------------------------------------------------------------------------------
-def build_tree(brushes: list[Brush], planes: PlaneTable, reporter: Reporter,
-               step: str = "tree", include_clip: bool = False,
-               exposed: Collection[tuple[int, int, int]] = ()) -> Tree:
-    """The brush BSP of one model. Leaves keep the brush pieces they lie inside.
+@dataclass
+class Grown:
+    """What `grow` returns: the kernel's tables of one model's tree."""
 
-    Each node splits on one of its pieces' side planes: hints first, then the planes of
-    the sides in `exposed`, then the other structural sides, detail last; among those, the
-    plane the most sides lie on that cuts the fewest pieces. Clip brushes only stop
-    movement: they are left out unless `include_clip` (the hulls). `exposed` names the
-    brush sides (entity, brush number, side) that a first pass made faces from
-    (`FaceSet.exposed`)."""
+    brushes: list[Brush]     # the brushes it was grown from (the pieces' brush numbers)
+    nodes: np.ndarray        # node rows (plane, front, back, detail split, pieces, contents..)
+    leaves: np.ndarray       # leaf node numbers, in the order made
+    lists: np.ndarray        # the leaves' pieces, one range per leaf
+    pieces: np.ndarray       # piece rows (brush, first side, side count)
+    sides: np.ndarray        # side rows (plane, index into brush.sides)
+    splits: int
+    mins: np.ndarray         # the box of the brushes
+    maxs: np.ndarray
+
+
+def grow(brushes: list[Brush], planes: PlaneTable, include_clip: bool = False,
+         exposed: Collection[tuple[int, int, int]] = ()) -> Grown:
+    """The brush BSP of one model as tables (`build_tree` makes the nodes of them)."""
     used = [b for b in brushes if include_clip or not b.clip]
-    total = sum(len(b.sides) for b in used)
-    reporter.begin(step, total)
     battr = np.zeros((len(used), 5), np.int64)
     side_rows: list[tuple[int, int, int, int, int, int]] = []
     frag_rows = []
@@ -577,21 +582,44 @@ def build_tree(brushes: list[Brush], planes: PlaneTable, reporter: Reporter,
             windings.append(s.winding)
             npts += len(s.winding)
     pts = np.concatenate(windings) if windings else np.zeros((0, 3))
-    table = planes.rows()
-    nodes, leaf_order, lists, frags, sides, splits = grow_tree(
-        table, np.array(planes.types, np.int64), np.ascontiguousarray(pts, np.float64),
+    nodes, leaves, lists, frags, sides, splits = grow_tree(
+        planes.rows(), np.array(planes.types, np.int64), np.ascontiguousarray(pts, np.float64),
         np.array(side_rows, np.int64).reshape(-1, 6), np.array(frag_rows, np.int64).reshape(-1, 3),
         battr)
+    if len(pts):
+        mins = pts.min(axis=0)
+        maxs = pts.max(axis=0)
+    else:
+        mins = np.zeros(3)
+        maxs = np.zeros(3)
+    return Grown(used, nodes, leaves, lists, frags, sides, int(splits), mins, maxs)
+
+
+def build_tree(brushes: list[Brush], planes: PlaneTable, reporter: Reporter,
+               step: str = "tree", include_clip: bool = False,
+               exposed: Collection[tuple[int, int, int]] = ()) -> Tree:
+    """The brush BSP of one model. Leaves keep the brush pieces they lie inside.
+
+    Each node splits on one of its pieces' side planes: hints first, then the planes of
+    the sides in `exposed`, then the other structural sides, detail last; among those, the
+    plane the most sides lie on that cuts the fewest pieces. Clip brushes only stop
+    movement: they are left out unless `include_clip` (the hulls). `exposed` names the
+    brush sides (entity, brush number, side) that a first pass made faces from
+    (`FaceSet.exposed`)."""
+    total = sum(len(b.sides) for b in brushes if include_clip or not b.clip)
+    reporter.begin(step, total)
+    g = grow(brushes, planes, include_clip, exposed)
     reporter.advance(total)
     reporter.end()
-    tree_nodes = [Node() for _ in range(len(nodes))]
-    side_planes = sides[:, 0].tolist()
-    side_index = sides[:, 1].tolist()
-    frag_brush = frags[:, 0].tolist()
-    frag_first = frags[:, 1].tolist()
-    frag_count = frags[:, 2].tolist()
-    lists = lists.tolist()
-    for node, row in zip(tree_nodes, nodes.tolist()):
+    used = g.brushes
+    tree_nodes = [Node() for _ in range(len(g.nodes))]
+    side_planes = g.sides[:, 0].tolist()
+    side_index = g.sides[:, 1].tolist()
+    frag_brush = g.pieces[:, 0].tolist()
+    frag_first = g.pieces[:, 1].tolist()
+    frag_count = g.pieces[:, 2].tolist()
+    lists = g.lists.tolist()
+    for node, row in zip(tree_nodes, g.nodes.tolist()):
         if row[_N_PLANE] >= 0:
             node.planenum = row[_N_PLANE]
             node.detail_split = bool(row[_N_DETAIL_SPLIT])
@@ -610,16 +638,10 @@ def build_tree(brushes: list[Brush], planes: PlaneTable, reporter: Reporter,
             pieces.append(Fragment(used[frag_brush[f]], side_planes[a:a + k],
                                    side_index[a:a + k]))
         node.fragments = pieces
-    if len(pts):
-        mins = pts.min(axis=0)
-        maxs = pts.max(axis=0)
-    else:
-        mins = np.zeros(3)
-        maxs = np.zeros(3)
-    return Tree(head=tree_nodes[0], planes=planes, mins=mins, maxs=maxs,
-                leaves=[tree_nodes[i] for i in leaf_order.tolist()],
-                node_count=len(tree_nodes), splits=int(splits), nodes=tree_nodes,
-                node_rows=nodes)
+    return Tree(head=tree_nodes[0], planes=planes, mins=g.mins, maxs=g.maxs,
+                leaves=[tree_nodes[i] for i in g.leaves.tolist()],
+                node_count=len(tree_nodes), splits=g.splits, nodes=tree_nodes,
+                node_rows=g.nodes)
 
 
 def point_leaf(node: Node, point: np.ndarray, planes: PlaneTable) -> Node:
