@@ -23,7 +23,15 @@ from numba import njit
 from brushwork.bsp.brushes import Brush, PlaneTable, Side
 from brushwork.bsp.outside import ON_PLANE, occupant_points
 from brushwork.bsp.portals import portal_tables
-from brushwork.bsp.tree import _N_BACK, _N_CONTENTS, _N_DETAIL, _N_FRONT, _N_PLANE, grow
+from brushwork.bsp.tree import (
+    _N_BACK,
+    _N_CONTENTS,
+    _N_DETAIL,
+    _N_FRONT,
+    _N_PLANE,
+    _filled,
+    grow,
+)
 from brushwork.formats import contents as C
 from brushwork.geometry.winding import brush_windings, split_sides
 from brushwork.progress import Reporter
@@ -178,10 +186,12 @@ def seal_hull(rows, ends, occupied, flood: bool):
     prune_tree do for the drawing hull. Returns the planes of the nodes left, in the
     order the file keeps them, and their children: node numbers, or contents (< 0)."""
     nn = rows.shape[0]
-    contents = rows[:, _N_CONTENTS].copy()
-    detail = rows[:, _N_DETAIL].copy()
+    contents = np.empty(nn, np.int64)
+    detail = np.empty(nn, np.int64)
     leaf = np.zeros(nn, np.bool_)
     for i in range(nn):
+        contents[i] = rows[i, _N_CONTENTS]
+        detail[i] = rows[i, _N_DETAIL]
         leaf[i] = rows[i, _N_PLANE] < 0
     if flood:
         opaque = np.zeros(nn + 1, np.bool_)
@@ -194,7 +204,9 @@ def seal_hull(rows, ends, occupied, flood: bool):
             first[ends[k, 1] + 1] += 1
         for i in range(nn + 1):
             first[i + 1] += first[i]
-        fill = first.copy()
+        fill = np.empty(nn + 2, np.int64)
+        for i in range(nn + 2):
+            fill[i] = first[i]
         links = np.empty(2 * ends.shape[0], np.int64)
         for k in range(ends.shape[0]):
             a = ends[k, 0]
@@ -225,7 +237,8 @@ def seal_hull(rows, ends, occupied, flood: bool):
                 leaked = True
         if not leaked:
             # from the entities: what they do not reach is outside, and filled
-            seen[:] = False
+            for i in range(nn + 1):
+                seen[i] = False
             tail = 0
             for o in occupied:
                 if not seen[o]:
@@ -273,7 +286,7 @@ def seal_hull(rows, ends, occupied, flood: bool):
             contents[node] = contents[a]
             detail[node] = detail[a]
     # the nodes left, numbered parents first, front first (as iter_nodes walks them)
-    number = np.full(nn, -1, np.int64)
+    number = _filled(nn, -1)
     kept = 0
     stack[0] = 0
     depth = 1

@@ -13,7 +13,17 @@ import numpy as np
 from numba import njit
 
 from brushwork.bsp.brushes import PlaneTable
-from brushwork.bsp.tree import Node, Tree, _more_f, _more_i, _put_points
+from brushwork.bsp.tree import (
+    Node,
+    Tree,
+    _columns,
+    _filled,
+    _head_1,
+    _more_1,
+    _more_f,
+    _more_i,
+    _put_points,
+)
 from brushwork.geometry.winding import base_winding, clip_winding, is_tiny, split_winding
 from brushwork.progress import Reporter
 
@@ -114,7 +124,7 @@ def make_portals(tree: Tree, reporter: Reporter, step: str = "portals") -> Node:
 _P_PLANE, _P_FRONT, _P_BACK, _P_ONNODE, _P_START, _P_COUNT, _P_SERIAL = range(7)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _node_portals(node: int, head, entries, ports) -> np.ndarray:
     """The node's portals, in order."""
     k = 0
@@ -132,10 +142,10 @@ def _node_portals(node: int, head, entries, ports) -> np.ndarray:
             out[k] = q
             k += 1
         e = entries[e, 2]
-    return out[:k].copy()
+    return _head_1(out, k)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _move(todo, t: int, q: int, side: int, child: int, other: int) -> None:
     """Portal q goes between `child` and `other`, `child` on the portal's side `side`."""
     todo[t, 0] = q
@@ -149,11 +159,10 @@ def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
     rows[k, 1] (front) and rows[k, 2] (back); node len(rows) is the outside, behind the
     box portals. Returns (portals, their points, the nodes' portal lists as one array,
     each node's first and count in it, each tree node's box (mins, maxs))."""
-    normals = np.ascontiguousarray(planes[:, :3])
-    dists = np.ascontiguousarray(planes[:, 3])
+    normals, dists = _columns(planes)
     nn = rows.shape[0]
     outside = nn
-    parent = np.full(nn, -1, np.int64)
+    parent = _filled(nn, -1)
     for i in range(nn):
         if rows[i, 0] >= 0:
             parent[rows[i, 1]] = i
@@ -164,8 +173,8 @@ def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
     nport = 0
     entries = np.empty((256, 3), np.int64)   # portal, serial, next entry of the node
     nent = 0
-    head = np.full(nn + 1, -1, np.int64)
-    tail = np.full(nn + 1, -1, np.int64)
+    head = _filled(nn + 1, -1)
+    tail = _filled(nn + 1, -1)
     serial = 0
     boxes = np.zeros((nn, 6))
     # the box: its portals lead from the head node to the outside
@@ -293,10 +302,12 @@ def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
             a = ports[q, _P_START]
             pw = pts[a:a + ports[q, _P_COUNT]]
             fw, bw = split_winding(pw, n, d, PORTAL_EPSILON)
-            if fw.shape[0] == 0 and bw.shape[0] == 0:
-                bw = pw.copy()  # lies on the plane: Quake 2 puts it behind
             keep_front = fw.shape[0] >= 3 and not is_tiny(fw, 0.2)
-            keep_back = bw.shape[0] >= 3 and not is_tiny(bw, 0.2)
+            if fw.shape[0] == 0 and bw.shape[0] == 0:
+                # lies on the plane: Quake 2 puts it behind
+                keep_back = pw.shape[0] >= 3 and not is_tiny(pw, 0.2)
+            else:
+                keep_back = bw.shape[0] >= 3 and not is_tiny(bw, 0.2)
             if not keep_front and not keep_back:
                 continue
             if keep_front and keep_back:
@@ -316,16 +327,13 @@ def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
             else:
                 _move(todo, ntodo, q, side, front_child if keep_front else back_child, other)
                 ntodo += 1
-        if depth + 2 > stack.shape[0]:
-            grown = np.empty(2 * stack.shape[0], np.int64)
-            grown[:depth] = stack[:depth]
-            stack = grown
+        stack = _more_1(stack, depth, depth + 2)
         stack[depth] = back_child
         stack[depth + 1] = front_child
         depth += 2
     _nest_boxes(rows, boxes)
     # what is left: the portals still between two nodes, and each node's list
-    keep = np.full(nport, -1, np.int64)
+    keep = _filled(nport, -1)
     total = 0
     kept = 0
     for q in range(nport):
@@ -363,7 +371,7 @@ def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
     return out, out_pts, lists, firsts, counts, boxes
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _nest_boxes(rows, boxes) -> None:
     """Grow each node's box to hold its children's. A node's box comes from its portals,
     and where the tiny pieces of a sliver's boundary were dropped those fall short of the

@@ -115,25 +115,82 @@ class Tree:
 
 
 # the kernel -----------------------------------------------------------------------------------
-@njit(cache=True, nogil=True)
+# (Slice assignment and copies of array views cost numba seconds to compile: the kernels
+# copy with loops.)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _more_f(a: np.ndarray, need: int) -> np.ndarray:
+    """`a`, or a copy with room for `need` rows."""
     if need <= a.shape[0]:
         return a
     out = np.empty((max(need, 2 * a.shape[0]), a.shape[1]))
-    out[:a.shape[0]] = a
+    for i in range(a.shape[0]):
+        for c in range(a.shape[1]):
+            out[i, c] = a[i, c]
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _more_i(a: np.ndarray, need: int) -> np.ndarray:
+    """`a`, or a copy with room for `need` rows."""
     if need <= a.shape[0]:
         return a
     out = np.empty((max(need, 2 * a.shape[0]), a.shape[1]), np.int64)
-    out[:a.shape[0]] = a
+    for i in range(a.shape[0]):
+        for c in range(a.shape[1]):
+            out[i, c] = a[i, c]
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _more_1(a: np.ndarray, n: int, need: int) -> np.ndarray:
+    """`a`, or a copy of its first `n` values with room for `need`."""
+    if need <= a.shape[0]:
+        return a
+    out = np.empty(max(need, 2 * a.shape[0]), np.int64)
+    for i in range(n):
+        out[i] = a[i]
+    return out
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _head(a: np.ndarray, n: int, k: int) -> np.ndarray:
+    """A copy of the first `n` rows and `k` columns."""
+    out = np.empty((n, k), np.int64)
+    for i in range(n):
+        for c in range(k):
+            out[i, c] = a[i, c]
+    return out
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _head_1(a: np.ndarray, n: int) -> np.ndarray:
+    out = np.empty(n, np.int64)
+    for i in range(n):
+        out[i] = a[i]
+    return out
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _filled(n: int, value: int) -> np.ndarray:
+    out = np.empty(n, np.int64)
+    for i in range(n):
+        out[i] = value
+    return out
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _columns(planes: np.ndarray):
+    """(normals, dists) of plane rows (nx, ny, nz, dist), each contiguous."""
+    normals = np.empty((planes.shape[0], 3))
+    dists = np.empty(planes.shape[0])
+    for i in range(planes.shape[0]):
+        for c in range(3):
+            normals[i, c] = planes[i, c]
+        dists[i] = planes[i, 3]
+    return normals, dists
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _piece_box(f: int, frags, sides, pts, box) -> None:
     for c in range(3):
         box[f, c] = np.inf
@@ -145,7 +202,7 @@ def _piece_box(f: int, frags, sides, pts, box) -> None:
                 box[f, 3 + c] = max(box[f, 3 + c], pts[q, c])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _piece_range(f: int, frags, sides, pts, nx: float, ny: float, nz: float, d: float):
     """(lowest, highest) distance of the piece's points from a plane."""
     lo = np.inf
@@ -158,7 +215,7 @@ def _piece_range(f: int, frags, sides, pts, nx: float, ny: float, nz: float, d: 
     return lo, hi
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _marked(f: int, pair: int, frags, sides, ns: int, box, nf: int):
     """The piece with its sides on the plane pair counted as used: (piece, ns, nf). The
     piece itself when none of them was unused; a new piece sharing its polygons if not."""
@@ -183,7 +240,7 @@ def _marked(f: int, pair: int, frags, sides, ns: int, box, nf: int):
     return nf, ns + sc, nf + 1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _put_points(w: np.ndarray, pts, npts: int, reverse: bool) -> int:
     m = w.shape[0]
     for i in range(m):
@@ -193,7 +250,7 @@ def _put_points(w: np.ndarray, pts, npts: int, reverse: bool) -> int:
     return npts + m
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _split_piece(f: int, pn: int, normals, dists, pts, npts: int, sides, ns: int, frags,
                  box, nf: int):
     """Cut a brush piece by plane `pn`: (front piece, back piece, npts, ns, nf), -1 where a
@@ -290,14 +347,37 @@ def _split_piece(f: int, pn: int, normals, dists, pts, npts: int, sides, ns: int
     return nf, nf + 1, npts, ns + nb, nf + 2
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _sorted(a: np.ndarray) -> np.ndarray:
+    """A sorted copy, by Shell's sort (numba's np.sort takes seconds to compile)."""
+    n = a.shape[0]
+    out = _head_1(a, n)
+    gap = 1
+    while gap < n // 3:
+        gap = 3 * gap + 1
+    while gap > 0:
+        for i in range(gap, n):
+            v = out[i]
+            j = i
+            while j >= gap and out[j - gap] > v:
+                out[j] = out[j - gap]
+                j -= gap
+            out[j] = v
+        gap //= 3
+    return out
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _best(keys, facing, lst, frags, sides, pts, box, normals, dists, ptypes) -> int:
     """The pair (of `keys`, sorted) to split on: the one the most sides lie on that cuts the
     fewest pieces and leaves the sides most even, axial planes preferred; in a node wider
     than MAX_NODE_SIZE, the axial plane across its widest extent that does that best."""
     count = lst.shape[0]
-    lo = np.full(3, np.inf)
-    hi = np.full(3, -np.inf)
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for c in range(3):
+        lo[c] = np.inf
+        hi[c] = -np.inf
     for j in range(count):
         f = lst[j]
         for c in range(3):
@@ -337,8 +417,8 @@ def _best(keys, facing, lst, frags, sides, pts, box, normals, dists, ptypes) -> 
         order = np.empty(keys.shape[0], np.int64)
         for i in range(keys.shape[0]):
             order[i] = (top - facing[keys[i]]) * big + keys[i]
-        kept = np.sort(order)[:MAX_CANDIDATES]
-        keys = np.sort(kept % big)
+        kept = _sorted(order)[:MAX_CANDIDATES]
+        keys = _sorted(kept % big)
     for k in keys:
         p = 2 * k
         nx = normals[p, 0]
@@ -362,7 +442,7 @@ def _best(keys, facing, lst, frags, sides, pts, box, normals, dists, ptypes) -> 
     return best
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _choose(lst, frags, sides, pts, box, battr, normals, dists, ptypes, cnt, facing,
             orient):
     """The splitting plane for a node holding pieces `lst` and whether it is a detail
@@ -422,7 +502,7 @@ def _choose(lst, frags, sides, pts, box, battr, normals, dists, ptypes, cnt, fac
                     nk += 1
                 facing[p >> 1] += cnt[cls, p]
             kept = keys[:nk]
-            pn = orient[_best(np.sort(kept), facing, lst, frags, sides, pts, box, normals,
+            pn = orient[_best(_sorted(kept), facing, lst, frags, sides, pts, box, normals,
                               dists, ptypes)]
             for k in kept:
                 orient[k] = -1
@@ -437,8 +517,7 @@ def _choose(lst, frags, sides, pts, box, battr, normals, dists, ptypes, cnt, fac
 def grow_tree(planes, ptypes, pts, sides, frags, battr):
     """The tree over brush pieces `frags` (see the tables above): returns (nodes, leaf node
     numbers in the order made, piece lists, pieces, sides, splits)."""
-    normals = np.ascontiguousarray(planes[:, :3])
-    dists = np.ascontiguousarray(planes[:, 3])
+    normals, dists = _columns(planes)
     npts = pts.shape[0]
     ns = sides.shape[0]
     nf = frags.shape[0]
@@ -463,7 +542,7 @@ def grow_tree(planes, ptypes, pts, sides, frags, battr):
     nleaves = 0
     cnt = np.zeros((4, planes.shape[0]), np.int64)
     facing = np.zeros(planes.shape[0] // 2 + 1, np.int64)
-    orient = np.full(planes.shape[0] // 2 + 1, -1, np.int64)
+    orient = _filled(planes.shape[0] // 2 + 1, -1)
     splits = 0
     while depth > 0:
         depth -= 1
@@ -489,17 +568,11 @@ def grow_tree(planes, ptypes, pts, sides, frags, battr):
             nodes[node, _N_COUNT] = count
             nodes[node, _N_CONTENTS] = best
             nodes[node, _N_DETAIL] = 1 if best == C.SOLID and not seals else 0
-            if nleaves == leaves.shape[0]:
-                grown = np.empty(2 * nleaves, np.int64)
-                grown[:nleaves] = leaves
-                leaves = grown
+            leaves = _more_1(leaves, nleaves, nleaves + 1)
             leaves[nleaves] = node
             nleaves += 1
             continue
-        if nl + 2 * count > lists.shape[0]:
-            grown = np.empty(2 * (nl + 2 * count), np.int64)
-            grown[:nl] = lists[:nl]
-            lists = grown
+        lists = _more_1(lists, nl, nl + 2 * count)
         nodes = _more_i(nodes, nn + 2)
         stack = _more_i(stack, depth + 2)
         nodes[node, _N_PLANE] = pn
@@ -540,8 +613,8 @@ def grow_tree(planes, ptypes, pts, sides, frags, battr):
         stack[depth + 1, 2] = nfront
         depth += 2
         nn += 2
-    return (nodes[:nn].copy(), leaves[:nleaves].copy(), lists[:nl].copy(), frags[:nf].copy(),
-            sides[:ns, :2].copy(), splits)
+    return (_head(nodes, nn, 8), _head_1(leaves, nleaves), _head_1(lists, nl),
+            _head(frags, nf, 3), _head(sides, ns, 2), splits)
 
 
 # building ------------------------------------------------------------------------------------
