@@ -29,7 +29,7 @@ from brushwork.bsp.tree import (
     _N_DETAIL,
     _N_FRONT,
     _N_PLANE,
-    _filled,
+    _minus_ones,
     grow,
 )
 from brushwork.formats import contents as C
@@ -286,7 +286,7 @@ def seal_hull(rows, ends, occupied, flood: bool):
             contents[node] = contents[a]
             detail[node] = detail[a]
     # the nodes left, numbered parents first, front first (as iter_nodes walks them)
-    number = _filled(nn, -1)
+    number = _minus_ones(nn)
     kept = 0
     stack[0] = 0
     depth = 1

@@ -17,8 +17,8 @@ from brushwork.bsp.tree import (
     Node,
     Tree,
     _columns,
-    _filled,
     _head_1,
+    _minus_ones,
     _more_1,
     _more_f,
     _more_i,
@@ -127,13 +127,13 @@ _P_PLANE, _P_FRONT, _P_BACK, _P_ONNODE, _P_START, _P_COUNT, _P_SERIAL = range(7)
 @njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _node_portals(node: int, head, entries, ports) -> np.ndarray:
     """The node's portals, in order."""
-    k = 0
+    k = np.int64(0)
     e = head[node]
     while e >= 0:
         k += 1
         e = entries[e, 2]
     out = np.empty(k, np.int64)
-    k = 0
+    k = np.int64(0)
     e = head[node]
     while e >= 0:
         q = entries[e, 0]
@@ -162,23 +162,23 @@ def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
     normals, dists = _columns(planes)
     nn = rows.shape[0]
     outside = nn
-    parent = _filled(nn, -1)
+    parent = _minus_ones(nn)
     for i in range(nn):
         if rows[i, 0] >= 0:
             parent[rows[i, 1]] = i
             parent[rows[i, 2]] = i
     pts = np.empty((max(64, 4 * box_pts.shape[0]), 3))
-    npts = 0
+    npts = np.int64(0)
     ports = np.empty((64, 7), np.int64)
-    nport = 0
+    nport = np.int64(0)
     entries = np.empty((256, 3), np.int64)   # portal, serial, next entry of the node
-    nent = 0
-    head = _filled(nn + 1, -1)
-    tail = _filled(nn + 1, -1)
-    serial = 0
+    nent = np.int64(0)
+    head = _minus_ones(nn + 1)
+    tail = _minus_ones(nn + 1)
+    serial = np.int64(0)
     boxes = np.zeros((nn, 6))
     # the box: its portals lead from the head node to the outside
-    a = 0
+    a = np.int64(0)
     for i in range(box_planes.shape[0]):
         for k in range(box_counts[i]):
             for c in range(3):
@@ -198,7 +198,7 @@ def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
     ntodo = nport
     stack = np.empty(64, np.int64)
     stack[0] = 0
-    depth = 1
+    depth = np.int64(1)
     flip = np.empty(3)
     while True:
         # put the portals made at the last node between their nodes
@@ -220,7 +220,7 @@ def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
                 tail[nd] = nent
                 nent += 1
             serial += 1
-        ntodo = 0
+        ntodo = np.int64(0)
         if depth == 0:
             break
         depth -= 1
@@ -286,7 +286,7 @@ def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
                 ports[nport, _P_ONNODE] = node
                 ports[nport, _P_START] = npts
                 ports[nport, _P_COUNT] = w.shape[0]
-                npts = _put_points(w, pts, npts, False)
+                npts = _put_points(w, pts, npts)
                 todo[ntodo, 0] = nport
                 todo[ntodo, 1] = front_child
                 todo[ntodo, 2] = back_child
@@ -316,10 +316,10 @@ def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
                 ports[nport, _P_ONNODE] = ports[q, _P_ONNODE]
                 ports[nport, _P_START] = npts
                 ports[nport, _P_COUNT] = fw.shape[0]
-                npts = _put_points(fw, pts, npts, False)
+                npts = _put_points(fw, pts, npts)
                 ports[q, _P_START] = npts
                 ports[q, _P_COUNT] = bw.shape[0]
-                npts = _put_points(bw, pts, npts, False)
+                npts = _put_points(bw, pts, npts)
                 _move(todo, ntodo, nport, side, front_child, other)
                 _move(todo, ntodo + 1, q, side, back_child, other)
                 ntodo += 2
@@ -333,9 +333,9 @@ def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
         depth += 2
     _nest_boxes(rows, boxes)
     # what is left: the portals still between two nodes, and each node's list
-    keep = _filled(nport, -1)
-    total = 0
-    kept = 0
+    keep = _minus_ones(nport)
+    total = np.int64(0)
+    kept = np.int64(0)
     for q in range(nport):
         if ports[q, _P_SERIAL] >= 0:
             keep[q] = kept
@@ -343,7 +343,7 @@ def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
             total += ports[q, _P_COUNT]
     out = np.empty((kept, 6), np.int64)
     out_pts = np.empty((total, 3))
-    total = 0
+    total = np.int64(0)
     for q in range(nport):
         i = keep[q]
         if i < 0:
@@ -360,7 +360,7 @@ def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
     lists = np.empty(2 * kept, np.int64)
     firsts = np.zeros(nn + 1, np.int64)
     counts = np.zeros(nn + 1, np.int64)
-    k = 0
+    k = np.int64(0)
     for node in range(nn + 1):
         mine = _node_portals(node, head, entries, ports)
         firsts[node] = k

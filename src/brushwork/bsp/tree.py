@@ -171,10 +171,10 @@ def _head_1(a: np.ndarray, n: int) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True)
-def _filled(n: int, value: int) -> np.ndarray:
+def _minus_ones(n: int) -> np.ndarray:
     out = np.empty(n, np.int64)
     for i in range(n):
-        out[i] = value
+        out[i] = -1
     return out
 
 
@@ -241,12 +241,22 @@ def _marked(f: int, pair: int, frags, sides, ns: int, box, nf: int):
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True)
-def _put_points(w: np.ndarray, pts, npts: int, reverse: bool) -> int:
+def _put_points(w: np.ndarray, pts, npts: int) -> int:
+    """Copy the polygon into the point table from row `npts`; returns the next free row.
+    (Counters handed to helpers start as np.int64(0): numba compiles a helper once more
+    for each literal type it sees.)"""
+    for i in range(w.shape[0]):
+        for c in range(3):
+            pts[npts + i, c] = w[i, c]
+    return npts + w.shape[0]
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _put_reversed(w: np.ndarray, pts, npts: int) -> int:
     m = w.shape[0]
     for i in range(m):
-        j = m - 1 - i if reverse else i
         for c in range(3):
-            pts[npts + i, c] = w[j, c]
+            pts[npts + i, c] = w[m - 1 - i, c]
     return npts + m
 
 
@@ -296,7 +306,7 @@ def _split_piece(f: int, pn: int, normals, dists, pts, npts: int, sides, ns: int
             if bw.shape[0] != 0:   # cut: new points; else the whole polygon, shared
                 sides[ns, _START] = npts
                 sides[ns, _COUNT] = fw.shape[0]
-                npts = _put_points(fw, pts, npts, False)
+                npts = _put_points(fw, pts, npts)
             ns += 1
         if bw.shape[0] >= 3:
             for c in range(6):
@@ -305,7 +315,7 @@ def _split_piece(f: int, pn: int, normals, dists, pts, npts: int, sides, ns: int
             if fw.shape[0] != 0:
                 back[nb, _START] = npts
                 back[nb, _COUNT] = bw.shape[0]
-                npts = _put_points(bw, pts, npts, False)
+                npts = _put_points(bw, pts, npts)
             nb += 1
     # Thin pieces are kept: a sliver of solid dropped here would leave a sheet of empty
     # space between two brushes, and the flood would find a leak through it.
@@ -323,7 +333,7 @@ def _split_piece(f: int, pn: int, normals, dists, pts, npts: int, sides, ns: int
     back[nb, _EXP] = 0
     back[nb, _START] = npts
     back[nb, _COUNT] = mid.shape[0]
-    npts = _put_points(mid, pts, npts, False)
+    npts = _put_points(mid, pts, npts)
     nb += 1
     sides[ns, _PLANE] = pn ^ 1
     sides[ns, _SIDE] = -1
@@ -331,7 +341,7 @@ def _split_piece(f: int, pn: int, normals, dists, pts, npts: int, sides, ns: int
     sides[ns, _EXP] = 0
     sides[ns, _START] = npts
     sides[ns, _COUNT] = mid.shape[0]
-    npts = _put_points(mid, pts, npts, True)
+    npts = _put_reversed(mid, pts, npts)
     ns += 1
     frags[nf, 0] = brush
     frags[nf, 1] = front0
@@ -532,18 +542,18 @@ def grow_tree(planes, ptypes, pts, sides, frags, battr):
         lists[f] = f
     nl = nf
     nodes = np.zeros((64, 8), np.int64)
-    nn = 1
+    nn = np.int64(1)
     stack = np.empty((64, 3), np.int64)        # node, first of its pieces, count
     stack[0, 0] = 0
     stack[0, 1] = 0
     stack[0, 2] = nf
-    depth = 1
+    depth = np.int64(1)
     leaves = np.empty(64, np.int64)
-    nleaves = 0
+    nleaves = np.int64(0)
     cnt = np.zeros((4, planes.shape[0]), np.int64)
     facing = np.zeros(planes.shape[0] // 2 + 1, np.int64)
-    orient = _filled(planes.shape[0] // 2 + 1, -1)
-    splits = 0
+    orient = _minus_ones(planes.shape[0] // 2 + 1)
+    splits = np.int64(0)
     while depth > 0:
         depth -= 1
         node = stack[depth, 0]
@@ -613,8 +623,8 @@ def grow_tree(planes, ptypes, pts, sides, frags, battr):
         stack[depth + 1, 2] = nfront
         depth += 2
         nn += 2
-    return (_head(nodes, nn, 8), _head_1(leaves, nleaves), _head_1(lists, nl),
-            _head(frags, nf, 3), _head(sides, ns, 2), splits)
+    return (_head(nodes, nn, nodes.shape[1]), _head_1(leaves, nleaves), _head_1(lists, nl),
+            _head(frags, nf, frags.shape[1]), _head(sides, ns, np.int64(2)), splits)
 
 
 # building ------------------------------------------------------------------------------------
