@@ -544,6 +544,8 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
         sn = np.empty(STACK_DEPTH, np.int32)
         sf = np.empty(2 * STACK_DEPTH, np.float64)
         rays = 0
+        two = twosided[j] != 0
+        own = self_head[j]
         for q in range(l_start[j], l_start[j] + l_count[j]):
             li = l_idx[q]
             lx = L[li, L_X]
@@ -557,6 +559,24 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
             cb = L[li, L_B]
             cmax = max(abs(cr), abs(cg), abs(cb))
             lleaf = int(L[li, L_LEAF])
+            # the light's columns as locals: read once, not again after each store to out
+            value = L[li, L_VALUE]
+            atten = L[li, L_ATTEN]
+            enx = L[li, L_NX]
+            eny = L[li, L_NY]
+            enz = L[li, L_NZ]
+            area = L[li, L_AREA]
+            spot = L[li, L_SPOT] != 0.0
+            spx = L[li, L_SPOTX]
+            spy = L[li, L_SPOTY]
+            spz = L[li, L_SPOTZ]
+            spf = L[li, L_SPOTFALLOFF]
+            spf2 = L[li, L_SPOTFALLOFF2]
+            a_s = L[li, L_ANGLESCALE]
+            falloff = L[li, L_FALLOFF]
+            dirt = use_dirt and L[li, L_DIRT] != 0.0
+            dscale = L[li, L_DIRTSCALE]
+            dgain = L[li, L_DIRTGAIN]
             for i in range(g_first[j], g_first[j] + g_count[j]):
                 px = pos[i, 0]
                 py = pos[i, 1]
@@ -571,41 +591,37 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                 ry = dy / dist
                 rz = dz / dist
                 cos_r = rx * normal[i, 0] + ry * normal[i, 1] + rz * normal[i, 2]
-                if twosided[j]:
+                if two:
                     cos_r = abs(cos_r)
                 if formula == F_AREA or formula == F_BOUNCE:
                     if cos_r <= 0.0:
                         continue
-                    cos_e = -(rx * L[li, L_NX] + ry * L[li, L_NY] + rz * L[li, L_NZ])
+                    cos_e = -(rx * enx + ry * eny + rz * enz)
                     if cos_e <= 0.0:
                         continue
                     if formula == F_AREA:
-                        a = L[li, L_AREA]
-                        add = L[li, L_VALUE] * a * cos_e * cos_r / (math.pi * dist * dist + a)
+                        add = value * area * cos_e * cos_r / (math.pi * dist * dist + area)
                     else:
-                        dd = max(dist * L[li, L_ATTEN], LF_SCALE)
-                        add = L[li, L_VALUE] * cos_e * cos_r / (dd * dd)
+                        dd = max(dist * atten, LF_SCALE)
+                        add = value * cos_e * cos_r / (dd * dd)
                 else:
                     if cos_r < 0.0:
                         continue
                     spotscale = 1.0
-                    if L[li, L_SPOT] != 0.0:
-                        fall = L[li, L_SPOTX] * rx + L[li, L_SPOTY] * ry + L[li, L_SPOTZ] * rz
-                        if fall > L[li, L_SPOTFALLOFF]:
+                    if spot:
+                        fall = spx * rx + spy * ry + spz * rz
+                        if fall > spf:
                             continue
-                        if fall > L[li, L_SPOTFALLOFF2]:
-                            spotscale = 1.0 - (fall - L[li, L_SPOTFALLOFF2]) / (
-                                L[li, L_SPOTFALLOFF] - L[li, L_SPOTFALLOFF2])
-                    a_s = L[li, L_ANGLESCALE]
+                        if fall > spf2:
+                            spotscale = 1.0 - (fall - spf2) / (spf - spf2)
                     angle = (1.0 - a_s) + a_s * cos_r
-                    if L[li, L_FALLOFF] > 0.0:
-                        fo = L[li, L_FALLOFF]
-                        base = L[li, L_VALUE] * (1.0 - dist / fo) if dist < fo else 0.0
+                    if falloff > 0.0:
+                        base = value * (1.0 - dist / falloff) if dist < falloff else 0.0
                     else:
-                        base = light_value(formula, L[li, L_VALUE], dist * L[li, L_ATTEN])
+                        base = light_value(formula, value, dist * atten)
                     add = base * angle * spotscale
-                if use_dirt and L[li, L_DIRT] != 0.0:
-                    add *= dirt_factor(occlusion[i], L[li, L_DIRTSCALE], L[li, L_DIRTGAIN])
+                if dirt:
+                    add *= dirt_factor(occlusion[i], dscale, dgain)
                 if abs(add) * cmax < gate:
                     continue
                 if mode == MODE_MAX and (out[slot, i, 0] >= add * cr
@@ -615,8 +631,8 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                 if use_pvs and not _leaf_sees(pvs, s_leaf[i], lleaf):
                     continue
                 rays += 1
-                c, _fr = occluder(tree, head, shadow_heads, self_head[j], px, py, pz, lx, ly,
-                                  lz, sn, sf)
+                c, _fr = occluder(tree, head, shadow_heads, own, px, py, pz, lx, ly, lz, sn,
+                                  sf)
                 if c != 0:
                     continue
                 if mode == MODE_ADD:
