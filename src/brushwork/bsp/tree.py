@@ -53,6 +53,10 @@ class Fragment:
         self.sides = sides
 
 
+_NO_BOX = np.zeros(3)
+_NO_BOX.flags.writeable = False   # shared by every new node: replaced, never written
+
+
 class Node:
     """A node of the tree, or a leaf when `planenum` is -1."""
 
@@ -82,8 +86,8 @@ class Node:
         self.detail = False          # solid only because of detail brushes: does not seal
         self.detail_split = False    # split on a detail brush's plane: below it one cluster
         self.portals: dict = {}      # ordered set of Portal
-        self.mins = np.zeros(3)
-        self.maxs = np.zeros(3)
+        self.mins = _NO_BOX          # the portal stage gives each node its box
+        self.maxs = _NO_BOX
         self.outside = False
         self.index = -1
         self.is_outside_node = False

@@ -207,7 +207,11 @@ def winding_area(w: np.ndarray) -> float:
 
 def winding_plane(w: np.ndarray) -> tuple[np.ndarray, float]:
     """The plane a winding lies on, from its first three points (Quake's convention)."""
-    n = np.cross(w[0] - w[1], w[2] - w[1])
+    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = w[0].tolist(), w[1].tolist(), w[2].tolist()
+    ux, uy, uz = ax - bx, ay - by, az - bz
+    vx, vy, vz = cx - bx, cy - by, cz - bz
+    # np.cross's products and differences, on floats (numpy's call costs more than the sums)
+    n = np.array([uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx])
     n = n / np.linalg.norm(n)
     return n, float(n @ w[1])
 
