@@ -136,3 +136,43 @@ def test_bad_address_on_the_command_line(level, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "error" in err[0] and "tcp://HOST:PORT" in err[0]
     assert path.read_bytes() == level["unvised"]
+
+
+class _FlakyClient:
+    """A client whose first scatters fail as they do when a worker dies mid-send."""
+
+    def __init__(self, failures: int) -> None:
+        self.failures = failures
+        self.calls = 0
+
+    def scatter(self, value, broadcast, hash):
+        from distributed.comm.core import CommClosedError
+
+        self.calls += 1
+        if self.calls <= self.failures:
+            raise CommClosedError("in <TCP (closed) ConnectionPool.update_data local=...>")
+        return ("handle", value)
+
+    def scheduler_info(self, n_workers=-1):
+        return {"workers": {"tcp://127.0.0.1:1": {}}}
+
+
+def _with_client(client) -> Cluster:
+    c = Cluster.__new__(Cluster)
+    c.address, c._local, c.client = "local:2", None, client
+    return c
+
+
+def test_a_share_broken_by_a_dying_worker_is_sent_again(monkeypatch):
+    monkeypatch.setattr("brushwork.cluster.time.sleep", lambda s: None)
+    client = _FlakyClient(failures=2)
+    assert _with_client(client).share(b"portals") == ("handle", b"portals")
+    assert client.calls == 3
+
+
+def test_a_share_that_keeps_failing_is_one_error(monkeypatch):
+    monkeypatch.setattr("brushwork.cluster.time.sleep", lambda s: None)
+    client = _FlakyClient(failures=99)
+    with pytest.raises(BrushworkError, match="could not send the level's data"):
+        _with_client(client).share(b"portals")
+    assert client.calls == 5

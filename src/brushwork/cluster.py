@@ -16,6 +16,7 @@ import contextlib
 import itertools
 import os
 import threading
+import time
 import uuid
 from collections.abc import Callable, Iterator
 from typing import Any, Self
@@ -25,6 +26,9 @@ from brushwork.errors import BrushworkError
 # Worker-side objects built from shared data, kept between the tasks of one run.
 _CACHE: dict[str, Any] = {}
 _CACHE_LOCK = threading.Lock()
+
+# tries of a scatter that a dying worker broke
+SHARE_ATTEMPTS = 5
 
 
 def add_argument(parser) -> None:
@@ -102,8 +106,24 @@ class Cluster:
     def share(self, value: Any, broadcast: bool = True):
         """Send `value` to every worker once (or, without `broadcast`, to one, and the others
         fetch it from there when a task needs it); tasks take the returned handle in its
-        place."""
-        return self.client.scatter(value, broadcast=broadcast, hash=False)
+        place.
+
+        A worker that dies while the data is on its way makes the scatter fail with a
+        closed connection; the scheduler drops the dead worker within moments, so the
+        scatter is tried again, on the workers that are left, a few times before the run
+        gives up."""
+        attempt = 1
+        while True:
+            try:
+                return self.client.scatter(value, broadcast=broadcast, hash=False)
+            except (OSError, TimeoutError) as exc:  # CommClosedError is an OSError
+                if attempt == SHARE_ATTEMPTS:
+                    raise BrushworkError(f"--cluster {self.address}: could not send the "
+                                         f"level's data to the workers: {exc}") from exc
+            time.sleep(0.5 * attempt)
+            attempt += 1
+            if self.workers == 0:
+                self.client.wait_for_workers(1, timeout=20.0)
 
     def map(self, fn: Callable, tasks: list[tuple], shared: tuple = ()) -> Iterator[Any]:
         """Run `fn(*shared, *task)` for every task; yield results as they complete.
