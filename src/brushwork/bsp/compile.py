@@ -7,6 +7,7 @@ module: mapfile (read), brushes, tree, portals, outside, faces, merge, tjunc, wr
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import time
 from dataclasses import dataclass, field, replace
@@ -64,7 +65,17 @@ def compile_map(map_path: str | os.PathLike, *, wadpath=(), reporter: Reporter |
                                   bsp2=bsp2, onepass=onepass)
     opts = replace(opts, wadpath=[Path(p) for p in opts.wadpath],
                    output=Path(opts.output) if opts.output else None)
-    return _compile(Path(map_path), opts, reporter)
+    # The trees are graphs of cycles (parents, children, portals) of hundreds of thousands
+    # of objects: the cyclic collector walked them again and again as they grew (on
+    # lq_e1m1 5 s of the main process's 11 s of CPU). Nothing here needs it: the garbage is
+    # collected once the collector is back on.
+    collecting = gc.isenabled()
+    gc.disable()
+    try:
+        return _compile(Path(map_path), opts, reporter)
+    finally:
+        if collecting:
+            gc.enable()
 
 
 def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResult:
