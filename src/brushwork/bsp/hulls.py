@@ -66,7 +66,7 @@ def bevel_planes(brush: Brush, planes: PlaneTable) -> tuple[np.ndarray, np.ndarr
             dists.append(float(brush.maxs[axis]) if sign > 0 else -float(brush.mins[axis]))
     # edge bevels: planes through an edge, along an axis, with the whole brush behind them
     starts = np.concatenate([s.winding for s in brush.sides])
-    ends = np.concatenate([np.roll(s.winding, -1, axis=0) for s in brush.sides])
+    ends = np.concatenate([w for s in brush.sides for w in (s.winding[1:], s.winding[:1])])
     edge = ends - starts
     length = np.linalg.norm(edge, axis=1)
     keep = length >= 0.5
