@@ -387,7 +387,20 @@ class HullBuilder:
         return list(zip(h1, h2))
 
     def cancel(self) -> None:
-        if self._pool is not None:
-            for f in self._futures or ():
-                f.cancel()
-            self._pool.shutdown(wait=False, cancel_futures=True)
+        """Stop the worker at once (the compile ended early: a leak, an error, a cancel).
+
+        The worker is ended and waited for here: left running, it would still be writing
+        to its result pipe while this process exits, and the pool's thread would print an
+        error about a closed file after the compile's own last line."""
+        if self._pool is None:
+            return
+        # no future is cancelled first: the pool marks every unfinished one broken when its
+        # worker ends, and a cancelled one would make that mark fail in its thread
+        workers = list((getattr(self._pool, "_processes", None) or {}).values())
+        for proc in workers:
+            if proc.is_alive():
+                proc.terminate()
+        for proc in workers:
+            proc.join(timeout=5)
+        self._pool.shutdown(wait=True)
+        self._pool = None
