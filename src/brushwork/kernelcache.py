@@ -105,6 +105,30 @@ def missing(stages) -> list[Entry]:
     return out
 
 
+# Whether `cached_kernels` lists anything: `record` lists only what a stage calls itself.
+PRELOAD = True
+
+
+def cached_kernels(stage: str) -> list[tuple]:
+    """(dispatcher, argument types) of every kernel of the table that `stage` calls and the
+    disk cache holds, for a stage that loads its kernels up front (see `resident`)."""
+    if not PRELOAD or "numba" not in sys.modules:
+        return []   # recording, or the kernels run as plain Python in this process
+    ns = _types_namespace()
+    out = []
+    for e in load_table():
+        if stage not in e.stages:
+            continue
+        try:
+            disp = _dispatcher(e.kernel)
+            sig = _signature(e.signature, ns)
+            if len(sig) == disp.py_func.__code__.co_argcount and _is_cached(disp, sig):
+                out.append((disp, sig))
+        except STALE:
+            continue
+    return out
+
+
 def _compile(e: Entry, ns: dict) -> str | None:
     """Compile one row; a row that no longer fits the kernel is left to its first call."""
     try:
@@ -292,7 +316,9 @@ def _run_stage_and_list(stage: str, path: str) -> None:
     from brushwork.bsp import hulls
     from brushwork.cli import main
 
+    global PRELOAD
     hulls.multiprocessing = _NoFork()
+    PRELOAD = False
     main([stage, path, *(["--threads", "1"] if stage != "bsp" else [])])
     for kernel, sigs in _used_signatures().items():
         for sig in sigs:

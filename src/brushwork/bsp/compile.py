@@ -37,6 +37,7 @@ from brushwork.formats.texinfoflags import write_flags
 from brushwork.formats.wad import TextureSet, find_wads
 from brushwork.geometry.winding import is_tiny, winding_plane
 from brushwork.progress import Reporter, Summary
+from brushwork.resident import large_blocks_returned, load_kernels
 
 
 @dataclass
@@ -69,10 +70,15 @@ def compile_map(map_path: str | os.PathLike, *, wadpath=(), reporter: Reporter |
     # of objects: the cyclic collector walked them again and again as they grew (on
     # lq_e1m1 5 s of the main process's 11 s of CPU). Nothing here needs it: the garbage is
     # collected once the collector is back on.
+    # the stage's kernels loaded before any level data (with the collector still on for
+    # the garbage numba leaves), and LLVM's code pages given back (about 70 MB); the hull
+    # worker forked later shares them
+    load_kernels("bsp")
     collecting = gc.isenabled()
     gc.disable()
     try:
-        return _compile(Path(map_path), opts, reporter)
+        with large_blocks_returned():
+            return _compile(Path(map_path), opts, reporter)
     finally:
         if collecting:
             gc.enable()
@@ -114,19 +120,24 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
     brushset = load_brushes(mapfile, textures, reporter)
     if not brushset.models[0]:
         raise BrushworkError("the world has no brushes", str(map_path))
+    # the map's brushes as parsed (7 MB on e1m1) are Brushes now: only whether an entity
+    # had any is still asked (by the entities lump)
+    brush_entities = {ei for ei, ent in enumerate(mapfile.entities) if ent.brushes}
+    mapfile = replace(mapfile, entities=[replace(ent, brushes=[]) for ent in mapfile.entities])
+    brushset.entities = mapfile.entities
 
     # clip hulls 1 and 2 grow in a worker process while this one builds the drawing hull
     hulls = None if opts.noclip else HullBuilder(brushset, mapfile.entities)
     try:
         return _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, textures,
-                              hulls, bsp_path, prt_path, pts_path)
+                              hulls, bsp_path, prt_path, pts_path, brush_entities)
     finally:
         if hulls is not None:
             hulls.cancel()
 
 
 def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, textures, hulls,
-                   bsp_path, prt_path, pts_path) -> QbspResult:
+                   bsp_path, prt_path, pts_path, brush_entities) -> QbspResult:
     # the world ------------------------------------------------------------------------------
     world_tree = build_tree(brushset.models[0], brushset.planes, reporter, "tree")
     outside = make_portals(world_tree, reporter, "portals")
@@ -136,10 +147,12 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
         # Second pass, as Quake 2's qbsp does: now that the faces of the first tree show
         # which sides are seen, split on those first. Sides buried in walls or facing the
         # void then no longer cut open space into extra leaves.
-        first = make_faces(all_portals(world_tree.leaves), brushset.planes, reporter,
-                           step="faces 1")
+        exposed = make_faces(all_portals(world_tree.leaves), brushset.planes, reporter,
+                             step="faces 1").exposed
+        _dismantle(world_tree)
+        world_tree = outside = flood = None
         world_tree = build_tree(brushset.models[0], brushset.planes, reporter, "tree 2",
-                                exposed=first.exposed)
+                                exposed=exposed)
         outside = make_portals(world_tree, reporter, "portals 2")
         next_index = _number(world_tree)
         flood = flood_outside(world_tree, outside, mapfile.entities, reporter)
@@ -164,6 +177,12 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
     world_portals = all_portals(world_tree.leaves)
     world_faces = make_faces(world_portals, brushset.planes, reporter,
                              outside_is_empty=flood.leaked)
+    # Of the portal graph only the openings between two leaves are left to write (the
+    # .prt): the rest goes now, before the models, the merge and the lumps are made
+    world_portals = [(a, b, p.winding) for p in world_portals if len(p.nodes) == 2
+                     for a, b in [p.nodes] if _seen_through(a) and _seen_through(b)]
+    _drop_portals(world_tree)
+    outside = None
     missing = world_faces.missing
     model_faces: list[list[Face]] = [world_faces.faces]
     trees = [world_tree]
@@ -178,6 +197,7 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
         next_index = _number(tree, start=next_index)
         made = make_faces(all_portals(tree.leaves), brushset.planes, part,
                           outside_is_empty=True)
+        _drop_portals(tree)
         missing += made.missing
         model_faces.append(made.faces)
         trees.append(tree)
@@ -225,7 +245,7 @@ def _compile_trees(map_path, opts, reporter, t_start, mapfile, brushset, texture
     reporter.end()
 
     reporter.begin("write", 3)  # the lumps, the portal file, the files on disk
-    entities = _entities_text(brushset)
+    entities = _entities_text(brushset, brush_entities)
     bsp, leaf_number = assemble(models, all_faces, edges, brushset.planes, brushset.texinfo,
                                 entities)
     reporter.advance()
@@ -314,9 +334,38 @@ def _number(tree: Tree, start: int = 0) -> int:
     return i
 
 
+def _seen_through(node) -> bool:
+    """Whether vis looks through this side of a portal (a leaf, not solid, not sky)."""
+    return not node.is_outside_node and node.contents not in (C.SOLID, C.SKY)
+
+
+def _drop_portals(tree: Tree) -> None:
+    """Let a tree's portals go once its faces are made. Nodes and portals point at each
+    other, and the cyclic collector is off during a compile (a full collection would walk
+    every live object: 0.6 s on e1m1): without the nodes' references, counting frees them."""
+    for node in iter_nodes(tree.head):
+        for p in node.portals:
+            p.nodes = []   # the outside node's portals too
+        node.portals = {}
+    tree.nodes = []
+    tree.node_rows = None
+
+
+def _dismantle(tree: Tree) -> None:
+    """Let a whole tree go (the first pass's): its portals, and the parent and children
+    links that make every node part of a cycle."""
+    nodes = list(iter_nodes(tree.head))
+    _drop_portals(tree)
+    for node in nodes:
+        node.parent = None
+        node.children = []
+    tree.leaves = []
+
+
 def _portal_file(tree: Tree, portals, leaf_number: dict[int, int],
                  visleafs: int) -> PortalFile:
-    """Portals between world leaves that vis can see through (not solid, not sky).
+    """The portal file: `portals` are (front node, back node, winding) between world
+    leaves that vis can see through (`_seen_through`).
 
     When detail brushes split the tree, the leaves below the first detail split of a branch
     make one cluster, and the file is PRT2: vis then works on the clusters only, as the
@@ -324,14 +373,7 @@ def _portal_file(tree: Tree, portals, leaf_number: dict[int, int],
     clusters = _clusters(tree, leaf_number)
     use_clusters = clusters is not None and len(set(clusters.values())) < visleafs
     out = []
-    for p in portals:
-        if len(p.nodes) != 2:
-            continue
-        a, b = p.nodes
-        if a.is_outside_node or b.is_outside_node:
-            continue
-        if a.contents in (C.SOLID, C.SKY) or b.contents in (C.SOLID, C.SKY):
-            continue
+    for a, b, winding in portals:
         la = leaf_number.get(a.index)
         lb = leaf_number.get(b.index)
         if la is None or lb is None:
@@ -339,9 +381,9 @@ def _portal_file(tree: Tree, portals, leaf_number: dict[int, int],
         if use_clusters:
             ca, cb = clusters[la - 1], clusters[lb - 1]
             if ca != cb:
-                out.append((ca, cb, p.winding))
+                out.append((ca, cb, winding))
         else:
-            out.append((la - 1, lb - 1, p.winding))
+            out.append((la - 1, lb - 1, winding))
     out = _merge_portals(out, tree.planes)
     if not use_clusters:
         return PortalFile(num_leafs=visleafs, portals=out)
@@ -391,7 +433,8 @@ def _clusters(tree: Tree, leaf_number: dict[int, int]) -> dict[int, int] | None:
     return out
 
 
-def _entities_text(brushset: BrushSet) -> str:
+def _entities_text(brushset: BrushSet, brush_entities: set[int]) -> str:
+    """The entities lump; `brush_entities` are the entities that had brushes in the map."""
     model_of = {ei: mi for mi, ei in enumerate(brushset.model_entities) if mi > 0}
     ents = []
     for ei, ent in enumerate(brushset.entities):
@@ -405,7 +448,7 @@ def _entities_text(brushset: BrushSet) -> str:
             origin = brushset.model_origins[mi]
             if np.any(origin != 0):
                 keys["origin"] = " ".join(f"{v:g}" for v in origin)
-        elif ent.brushes and ei > 0:
+        elif ei in brush_entities and ei > 0:
             continue
         ents.append(keys)
     return bspfile.unparse_entities(ents)

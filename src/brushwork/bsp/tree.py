@@ -700,8 +700,10 @@ def build_tree(brushes: list[Brush], planes: PlaneTable, reporter: Reporter,
     reporter.end()
     used = g.brushes
     tree_nodes = [Node() for _ in range(len(g.nodes))]
-    side_planes = g.sides[:, 0].tolist()
-    side_index = g.sides[:, 1].tolist()
+    # the kernel's tables keep every piece it ever made; only the leaves' pieces become
+    # Python objects (on e1m1 one side row in six)
+    side_planes = g.sides[:, 0]
+    side_index = g.sides[:, 1]
     frag_brush = g.pieces[:, 0].tolist()
     frag_first = g.pieces[:, 1].tolist()
     frag_count = g.pieces[:, 2].tolist()
@@ -722,8 +724,8 @@ def build_tree(brushes: list[Brush], planes: PlaneTable, reporter: Reporter,
         for f in lists[row[_N_FIRST]:row[_N_FIRST] + row[_N_COUNT]]:
             a = frag_first[f]
             k = frag_count[f]
-            pieces.append(Fragment(used[frag_brush[f]], side_planes[a:a + k],
-                                   side_index[a:a + k]))
+            pieces.append(Fragment(used[frag_brush[f]], side_planes[a:a + k].tolist(),
+                                   side_index[a:a + k].tolist()))
         node.fragments = pieces
     return Tree(head=tree_nodes[0], planes=planes, mins=g.mins, maxs=g.maxs,
                 leaves=[tree_nodes[i] for i in g.leaves.tolist()],
