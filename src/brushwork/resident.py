@@ -84,6 +84,7 @@ def load_kernels(stage: str) -> int:
         return 0
     _LOADED.add(stage)
     kernels = cached_kernels(stage)
+    drop_code_pages()
     for i, (disp, sig) in enumerate(kernels):
         try:
             disp.compile(sig)

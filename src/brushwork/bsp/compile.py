@@ -95,16 +95,16 @@ def _compile(map_path: Path, opts: QbspOptions, reporter: Reporter) -> QbspResul
         raise BrushworkError("the output folder does not exist", str(bsp_path.parent))
 
     reporter.begin("map", 2)  # the file parsed, the external maps it names put in
-    parsed = read_map(map_path)
+    mapfile = read_map(map_path)
     reporter.advance()
-    mapfile = expand_external_maps(parsed, reporter)
+    mapfile = expand_external_maps(mapfile, reporter)
     reporter.advance()
     reporter.end()
     mapfile = leave_out_spawn_errors(mapfile, reporter, keep=opts.keepspawnerrors)
-    world = mapfile.entities[0]
+    world = mapfile.entities[0].keys
 
     reporter.begin("textures")
-    wad_key = world.keys.get("wad", "") or world.keys.get("_wad", "")
+    wad_key = world.get("wad", "") or world.get("_wad", "")
     wads, wad_warnings = find_wads(wad_key, map_path.parent, list(opts.wadpath))
     for w in wad_warnings:
         reporter.warning(w)
