@@ -14,6 +14,9 @@ from numba import njit
 
 from brushwork.bsp.brushes import PlaneTable
 from brushwork.bsp.tree import (
+    _N_CONTENTS,
+    _N_DETAIL,
+    _N_PLANE,
     Node,
     Tree,
     _columns,
@@ -24,6 +27,7 @@ from brushwork.bsp.tree import (
     _more_i,
     _put_points,
 )
+from brushwork.formats import contents as C
 from brushwork.geometry.winding import base_winding, clip_winding, is_tiny, split_winding
 from brushwork.progress import Reporter
 
@@ -99,15 +103,26 @@ def make_portals(tree: Tree, reporter: Reporter, step: str = "portals") -> Node:
     reporter.advance(count)
     nodes = tree.nodes
     everyone = [*nodes, outside]
-    made = []
-    for plane, front, back, onnode, first, k in ports.tolist():
+    # A portal between two opaque leaves (structural solid, sky) is never crossed by a
+    # flood, never makes a face (neither side is seen) and never reaches the .prt: it is
+    # not made (on e1m1 about half of them).
+    rows = tree.node_rows
+    c = rows[:, _N_CONTENTS]
+    opaque = (rows[:, _N_PLANE] < 0) & (((c == C.SOLID) & (rows[:, _N_DETAIL] == 0))
+                                        | (c == C.SKY))
+    opaque = np.append(opaque, False)   # the outside node
+    wanted = np.flatnonzero(~(opaque[ports[:, 1]] & opaque[ports[:, 2]]))
+    made: list[Portal | None] = [None] * len(ports)
+    for i, (plane, front, back, onnode, first, k) in zip(wanted.tolist(),
+                                                          ports[wanted].tolist()):
         p = Portal(plane, pts[first:first + k], None if onnode < 0 else nodes[onnode])
         p.nodes = [everyone[front], everyone[back]]
-        made.append(p)
+        made[i] = p
     lists = lists.tolist()
     for node, first, k in zip(everyone, firsts.tolist(), counts.tolist()):
         if k:
-            node.portals = dict.fromkeys([made[i] for i in lists[first:first + k]])
+            node.portals = dict.fromkeys([made[i] for i in lists[first:first + k]
+                                          if made[i] is not None])
     for node, row in zip(nodes, boxes):
         node.mins = row[:3]
         node.maxs = row[3:]
