@@ -137,12 +137,16 @@ def build_hull(brushes: list[Brush], planes: PlaneTable, hull: int, entities=Non
     tree = grow(grown, planes, include_clip=True)
     reporter.advance(total)
     reporter.end()
-    rows = tree.nodes
+    # only the node rows and the box are used from here: the grown brushes and the other
+    # tables go before the portal kernel makes its own
+    rows, tree_mins, tree_maxs = tree.nodes, tree.mins, tree.maxs
+    any_grown = bool(grown)
+    tree = grown = None
     ends = np.zeros((0, 2), np.int64)
     occupied: list[int] = []
-    if entities is not None and grown:
+    if entities is not None and any_grown:
         reporter.begin(f"hull {hull} portals", len(rows))
-        ports = portal_tables(planes, rows, tree.mins, tree.maxs)[0]
+        ports = portal_tables(planes, rows, tree_mins, tree_maxs)[0]
         ends = np.ascontiguousarray(ports[:, 1:3])
         reporter.advance(len(rows))
         reporter.end()
