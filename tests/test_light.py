@@ -860,3 +860,70 @@ def test_unlit_faces_get_no_lightmap_and_compare_scores(tmp_path):
     dark.lighting = (np.frombuffer(bsp.lighting, np.uint8) // 2).tobytes()
     half = compare_lightmaps(dark, bsp)
     assert half.mean_ratio == pytest.approx(0.5, abs=0.02) and half.within8 < 0.9
+
+
+def _walk_cases(bsp: Bsp, seed: int, trials: int):
+    """Random lights and sample boxes in the open cells of a level, with first_hit's answer
+    for rays from the box's corners and from random points inside it."""
+    from brushwork.geometry.bsputil import leaf_at, tree_arrays
+
+    tree = tree_arrays(bsp)
+    head = int(bsp.models[0]["headnode"][0])
+    lo = np.asarray(bsp.models[0]["mins"], float)
+    hi = np.asarray(bsp.models[0]["maxs"], float)
+    rng = np.random.default_rng(seed)
+
+    def open_point():
+        while True:
+            p = rng.uniform(lo, hi)
+            if bsp.leaves["contents"][leaf_at(tree, head, *p)] == EMPTY:
+                return p
+
+    for _ in range(trials):
+        light = open_point()
+        mid = open_point()
+        half = rng.uniform(0.0, 48.0, 3) * (rng.random(3) < 0.8)
+        box0, box1 = mid - half, mid + half
+        corners = np.array([[(box0, box1)[(k >> a) & 1][a] for a in range(3)] for k in range(8)])
+        points = np.concatenate([corners, rng.uniform(box0, box1, (24, 3)), [mid]])
+        yield tree, head, light, box0, box1, points
+
+
+def test_bundle_walks_answer_as_the_rays_would():
+    """One walk of the hull of a light and a box of samples stands for all their rays in
+    the gather kernel: it may only say "all clear" or "all stopped" when first_hit says so
+    for every ray (same bytes as ray by ray)."""
+    from brushwork.geometry.raytrace import STACK_DEPTH, first_hit
+    from brushwork.light import kernels as LK
+
+    g = np.zeros((9, 9, 5), int)
+    g[1:8, 1:8, 1:4] = E
+    g[3:5, 4, 1:4] = S            # a wall across the room
+    g[6, 2, 1:3] = S              # a pillar
+    g[2, 6, 1:2] = S              # a step
+    g[5, 6, 4] = K                # a hole to the sky
+    g[1:3, 1:3, 1] = W            # a pool
+    bsp = grid_level(g)
+    sn = np.empty(2 * STACK_DEPTH, np.int32)
+    sf = np.empty(2 * STACK_DEPTH)
+    corners = np.empty((8, 3))
+    none = np.zeros(0, np.int64)
+    told = {"clear": 0, "dark": 0, "neither": 0}
+    for tree, head, light, b0, b1, points in _walk_cases(bsp, 3, 1500):
+        hits = [first_hit(tree, head, *p, *light, sn, sf) for p in points]
+        for (c, frac, plane), p in zip(hits, points):
+            if c != 0 and plane >= 0:   # the ray enters the blocking leaf across `plane`
+                x = p + frac * (light - p)
+                assert abs(bsp.planes["normal"][plane] @ x - bsp.planes["dist"][plane]) < 1e-6
+        if LK.bundle_clear(tree, head, none, -1, *light, *b0, *b1, sn):
+            assert all(c == 0 for c, _f, _p in hits)
+            told["clear"] += 1
+            continue
+        c, _f, plane = hits[-1]
+        if c != 0 and plane >= 0 and LK.bundle_dark(tree, head, plane, *light, *b0, *b1, sn,
+                                                    corners):
+            assert all(c != 0 for c, _f, _p in hits)
+            told["dark"] += 1
+            continue
+        told["neither"] += 1
+    assert min(told.values()) > 100, told

@@ -26,11 +26,12 @@ SEALED_LIQUID = -100    # leaf contents code: liquid whose surface stops rays
 def first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
     """Walk the segment start->end front to back.
 
-    Returns (contents, fraction): the contents of the first solid or sky leaf the segment
-    enters and the fraction along the segment where it enters it, or (0, 1.0) when the whole
-    segment stays in open space or liquid. Passing into or out of a SEALED_LIQUID leaf
-    counts as entering solid. `stack_node` (int32) and `stack_f` (float64,
-    2 per entry) are scratch arrays of STACK_DEPTH entries that the caller owns.
+    Returns (contents, fraction, plane): the contents of the first solid or sky leaf the
+    segment enters, the fraction along the segment where it enters it and the plane it
+    crosses there (-1 when the start itself is in that leaf), or (0, 1.0, -1) when the
+    whole segment stays in open space or liquid. Passing into or out of a SEALED_LIQUID
+    leaf counts as entering solid. `stack_node` (int32, 2 per entry) and `stack_f`
+    (float64, 2 per entry) are scratch arrays of STACK_DEPTH entries that the caller owns.
     """
     node_plane, node_children, pnormal, pdist, contents = tree
     dx = ex - sx
@@ -40,6 +41,7 @@ def first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
     node = head
     f1 = 0.0
     f2 = 1.0
+    entry = -1
     medium = -1
     while True:
         # Descend to a leaf, pushing the far part of every segment that a plane splits.
@@ -65,7 +67,8 @@ def first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
                     near = node_children[node, 1]
                     far = node_children[node, 0]
                 if sp < STACK_DEPTH:
-                    stack_node[sp] = far
+                    stack_node[2 * sp] = far
+                    stack_node[2 * sp + 1] = p
                     stack_f[2 * sp] = fm
                     stack_f[2 * sp + 1] = f2
                     sp += 1
@@ -73,15 +76,113 @@ def first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
                 f2 = fm
         c = contents[-(node + 1)]
         if c == SOLID or c == SKY:
-            return c, f1
+            return c, f1, entry
         sealed = 1 if c == SEALED_LIQUID else 0
         if medium < 0:
             medium = sealed
         elif sealed != medium:
-            return SOLID, f1
+            return SOLID, f1, entry
         if sp == 0:
-            return 0, 1.0
+            return 0, 1.0, -1
         sp -= 1
-        node = stack_node[sp]
+        node = stack_node[2 * sp]
+        entry = stack_node[2 * sp + 1]
         f1 = stack_f[2 * sp]
         f2 = stack_f[2 * sp + 1]
+
+
+@njit(cache=True, nogil=True)
+def box_clear(tree, head, px, py, pz, cx, cy, cz, hx, hy, hz, margin, stack_node):
+    """Whether no segment from the point p to any point of the box (centre c, half sizes h)
+    can be stopped: True when every leaf that the convex hull of p and the box reaches, or
+    comes within `margin` of, is open (neither solid nor sky) and of one medium (all sealed
+    liquid or none).
+
+    `first_hit` on such a segment only ever enters leaves of that set (a plane that the hull
+    clears by more than `margin` sends every point of the segment to one side, rounding
+    included), so its answer is (0, 1.0) for all of them: one walk stands for a whole face's
+    rays to one light. False when in doubt (a blocking leaf met, or the walk outgrew its
+    `stack_node`, STACK_DEPTH int32 entries).
+    """
+    node_plane, node_children, pnormal, pdist, contents = tree
+    sp = 0
+    node = head
+    medium = -1
+    while True:
+        while node >= 0:
+            p = node_plane[node]
+            nx = pnormal[p, 0]
+            ny = pnormal[p, 1]
+            nz = pnormal[p, 2]
+            d = pdist[p]
+            dp = nx * px + ny * py + nz * pz - d
+            dc = nx * cx + ny * cy + nz * cz - d
+            r = abs(nx) * hx + abs(ny) * hy + abs(nz) * hz
+            lo = min(dp, dc - r)
+            hi = max(dp, dc + r)
+            if lo > margin:
+                node = node_children[node, 0]
+            elif hi < -margin:
+                node = node_children[node, 1]
+            else:
+                if sp >= stack_node.shape[0]:
+                    return False
+                stack_node[sp] = node_children[node, 1]
+                sp += 1
+                node = node_children[node, 0]
+        c = contents[-(node + 1)]
+        if c == SOLID or c == SKY:
+            return False
+        sealed = 1 if c == SEALED_LIQUID else 0
+        if medium < 0:
+            medium = sealed
+        elif sealed != medium:
+            return False
+        if sp == 0:
+            return True
+        sp -= 1
+        node = stack_node[sp]
+
+
+@njit(cache=True, nogil=True)
+def points_blocked(tree, head, points, margin, stack_node):
+    """Whether every leaf that the convex hull of `points` (n, 3) reaches, or comes within
+    `margin` of, is solid or sky: then a segment through any point of that hull meets a
+    blocking leaf there, and `first_hit` says so (its walk enters the leaf of every point
+    it passes, and the margin covers rounding; a walk never holds more entries than the
+    tree is deep, so it drops nothing from trees less than STACK_DEPTH deep). False when in
+    doubt (`stack_node`: STACK_DEPTH int32 entries)."""
+    node_plane, node_children, pnormal, pdist, contents = tree
+    n = points.shape[0]
+    sp = 0
+    node = head
+    while True:
+        while node >= 0:
+            p = node_plane[node]
+            nx = pnormal[p, 0]
+            ny = pnormal[p, 1]
+            nz = pnormal[p, 2]
+            d = pdist[p]
+            lo = 1e300
+            hi = -1e300
+            for k in range(n):
+                v = nx * points[k, 0] + ny * points[k, 1] + nz * points[k, 2] - d
+                lo = min(lo, v)
+                hi = max(hi, v)
+            if lo > margin:
+                node = node_children[node, 0]
+            elif hi < -margin:
+                node = node_children[node, 1]
+            else:
+                if sp >= stack_node.shape[0]:
+                    return False
+                stack_node[sp] = node_children[node, 1]
+                sp += 1
+                node = node_children[node, 0]
+        c = contents[-(node + 1)]
+        if c != SOLID and c != SKY:
+            return False
+        if sp == 0:
+            return True
+        sp -= 1
+        node = stack_node[sp]

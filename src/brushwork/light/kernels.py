@@ -17,7 +17,7 @@ from numba import njit
 
 from brushwork.formats.contents import SKY, SOLID
 from brushwork.geometry.bsputil import decode_row, leaf_at, luxel_span
-from brushwork.geometry.raytrace import STACK_DEPTH, first_hit
+from brushwork.geometry.raytrace import STACK_DEPTH, box_clear, first_hit, points_blocked
 
 # Columns of the light table -----------------------------------------------------------------
 L_X, L_Y, L_Z = 0, 1, 2          # origin (or patch centre)
@@ -221,7 +221,7 @@ def sample_points(faces, first, texmins, extents, mid, inv, fdist, normal, tex_v
         mz = midp[0, 2]
         mid_leaf = leaf_at(tree, head, mx, my, mz)
         mid_ok = tree[4][mid_leaf] != SOLID
-        sn = np.empty(STACK_DEPTH, np.int32)
+        sn = np.empty(2 * STACK_DEPTH, np.int32)
         sf = np.empty(2 * STACK_DEPTH, np.float64)
         base = first[j]
         fixed = 0
@@ -235,7 +235,7 @@ def sample_points(faces, first, texmins, extents, mid, inv, fdist, normal, tex_v
                 px = out_pos[k, 0]
                 py = out_pos[k, 1]
                 pz = out_pos[k, 2]
-                c, fr = first_hit(tree, head, mx, my, mz, px, py, pz, sn, sf)
+                c, fr, _pl = first_hit(tree, head, mx, my, mz, px, py, pz, sn, sf)
                 if c != 0:
                     dx = px - mx
                     dy = py - my
@@ -471,19 +471,93 @@ def _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
 def occluder(tree, head, shadow_heads, self_head, sx, sy, sz, ex, ey, ez, sn, sf):
     """What stops the segment: the world's first solid or sky (as `first_hit`), else SOLID
     when a shadow-casting brush model (or the face's own model, `self_head` >= 0) is in the
-    way, else 0."""
-    c, fr = first_hit(tree, head, sx, sy, sz, ex, ey, ez, sn, sf)
+    way, else 0; with the fraction and, when the world stops it, the plane it crosses into
+    that leaf (else -1)."""
+    c, fr, pl = first_hit(tree, head, sx, sy, sz, ex, ey, ez, sn, sf)
     if c != 0 and c != SKY:
-        return c, fr
+        return c, fr, pl
+    return models_hit(tree, shadow_heads, self_head, sx, sy, sz, ex, ey, ez, sn, sf, c, fr,
+                      pl)
+
+
+@njit(cache=True, nogil=True)
+def models_hit(tree, shadow_heads, self_head, sx, sy, sz, ex, ey, ez, sn, sf, c, fr, pl):
+    """`occluder` past the world, which gave (c, fr, pl), open or sky: SOLID where a
+    shadow-casting brush model or the face's own model is in the way first."""
     for k in range(shadow_heads.shape[0]):
-        c2, f2 = first_hit(tree, shadow_heads[k], sx, sy, sz, ex, ey, ez, sn, sf)
+        c2, f2, _p2 = first_hit(tree, shadow_heads[k], sx, sy, sz, ex, ey, ez, sn, sf)
         if c2 == SOLID and f2 < fr:
-            return SOLID, f2
+            return SOLID, f2, -1
     if self_head >= 0:
-        c2, f2 = first_hit(tree, self_head, sx, sy, sz, ex, ey, ez, sn, sf)
+        c2, f2, _p2 = first_hit(tree, self_head, sx, sy, sz, ex, ey, ez, sn, sf)
         if c2 == SOLID and f2 < fr:
-            return SOLID, f2
-    return c, fr
+            return SOLID, f2, -1
+    return c, fr, pl
+
+
+BUNDLE_MIN = 2          # samples that need a ray to one light before a bundle is tried
+BUNDLE_MARGIN = 1e-3    # distance to a plane within which a walk takes both of its sides
+BUNDLE_DEPTH = 0.5      # how far past a stopped ray's entry plane its bundle is cut
+
+
+@njit(cache=True, nogil=True)
+def bundle_clear(tree, head, shadow_heads, self_head, lx, ly, lz, x0, y0, z0, x1, y1, z1,
+                  stack):
+    """Whether `occluder` would find nothing in the way of any segment from the light to a
+    point of the box (x0..x1, y0..y1, z0..z1): the world, the shadow-casting brush models
+    and the face's own model all clear (`raytrace.box_clear`)."""
+    cx = 0.5 * (x0 + x1)
+    cy = 0.5 * (y0 + y1)
+    cz = 0.5 * (z0 + z1)
+    hx = 0.5 * (x1 - x0)
+    hy = 0.5 * (y1 - y0)
+    hz = 0.5 * (z1 - z0)
+    if not box_clear(tree, head, lx, ly, lz, cx, cy, cz, hx, hy, hz, BUNDLE_MARGIN, stack):
+        return False
+    for k in range(shadow_heads.shape[0]):
+        if not box_clear(tree, shadow_heads[k], lx, ly, lz, cx, cy, cz, hx, hy, hz,
+                         BUNDLE_MARGIN, stack):
+            return False
+    if self_head >= 0:
+        if not box_clear(tree, self_head, lx, ly, lz, cx, cy, cz, hx, hy, hz, BUNDLE_MARGIN,
+                         stack):
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def bundle_dark(tree, head, plane, lx, ly, lz, x0, y0, z0, x1, y1, z1, stack, corners):
+    """Whether every segment from the light to a point of the box meets solid or sky in the
+    world: a ray from the box to the light entered solid across `plane`; the section of the
+    hull of the light and the box by that plane moved BUNDLE_DEPTH into the solid must lie
+    in solid or sky leaves only (`raytrace.points_blocked`). Each segment passes through that
+    section, so `first_hit` on it meets a blocking leaf there at the latest."""
+    node_plane, node_children, pnormal, pdist, contents = tree
+    nx = pnormal[plane, 0]
+    ny = pnormal[plane, 1]
+    nz = pnormal[plane, 2]
+    d = pdist[plane]
+    if nx * lx + ny * ly + nz * lz - d < 0.0:
+        nx = -nx
+        ny = -ny
+        nz = -nz
+        d = -d
+    q = d + BUNDLE_DEPTH
+    el = nx * lx + ny * ly + nz * lz - q
+    if el <= BUNDLE_MARGIN:
+        return False
+    for k in range(8):
+        cx = x1 if k & 4 else x0
+        cy = y1 if k & 2 else y0
+        cz = z1 if k & 1 else z0
+        ec = nx * cx + ny * cy + nz * cz - q
+        if ec >= -BUNDLE_MARGIN:
+            return False
+        t = el / (el - ec)
+        corners[k, 0] = lx + t * (cx - lx)
+        corners[k, 1] = ly + t * (cy - ly)
+        corners[k, 2] = lz + t * (cz - lz)
+    return points_blocked(tree, head, corners, BUNDLE_MARGIN, stack)
 
 
 # Gathering light -------------------------------------------------------------------------------
@@ -539,13 +613,20 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
     """
     use_dirt = occlusion.shape[0] > 0
     use_pvs = pvs.shape[0] > 0
+    most = 0
+    for oi in range(order.shape[0]):
+        most = max(most, g_count[order[oi]])
+    adds = np.empty(most)
+    corners = np.empty((8, 3))
+    sn = np.empty(2 * STACK_DEPTH, np.int32)
+    sf = np.empty(2 * STACK_DEPTH, np.float64)
     for oi in range(order.shape[0]):
         j = order[oi]
-        sn = np.empty(STACK_DEPTH, np.int32)
-        sf = np.empty(2 * STACK_DEPTH, np.float64)
         rays = 0
         two = twosided[j] != 0
         own = self_head[j]
+        models = own >= 0 or shadow_heads.shape[0] > 0
+        g0 = g_first[j]
         for q in range(l_start[j], l_start[j] + l_count[j]):
             li = l_idx[q]
             lx = L[li, L_X]
@@ -577,7 +658,12 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
             dirt = use_dirt and L[li, L_DIRT] != 0.0
             dscale = L[li, L_DIRTSCALE]
             dgain = L[li, L_DIRTGAIN]
-            for i in range(g_first[j], g_first[j] + g_count[j]):
+            # first what each sample would get (nan: nothing, or no ray needed)
+            need = 0
+            bx0 = by0 = bz0 = 1e300
+            bx1 = by1 = bz1 = -1e300
+            for i in range(g0, g0 + g_count[j]):
+                adds[i - g0] = np.nan
                 px = pos[i, 0]
                 py = pos[i, 1]
                 pz = pos[i, 2]
@@ -630,11 +716,67 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                     continue
                 if use_pvs and not _leaf_sees(pvs, s_leaf[i], lleaf):
                     continue
-                rays += 1
-                c, _fr = occluder(tree, head, shadow_heads, own, px, py, pz, lx, ly, lz, sn,
-                                  sf)
-                if c != 0:
+                adds[i - g0] = add
+                need += 1
+                bx0 = min(bx0, px)
+                by0 = min(by0, py)
+                bz0 = min(bz0, pz)
+                bx1 = max(bx1, px)
+                by1 = max(by1, py)
+                bz1 = max(bz1, pz)
+            if need == 0:
+                continue
+            rays += need
+            # One ray first, from the middle one of these samples; when it is clear and one
+            # walk finds nothing in the hull of the light and the samples' box, or it is
+            # stopped and the walk past its entry plane finds the light's cone of the box
+            # all in solid, every sample has that ray's answer, as its own ray would have.
+            probe = -1
+            probe_lit = False
+            clear = False
+            dark = False
+            if need >= BUNDLE_MIN:
+                k = need // 2
+                for i in range(g0, g0 + g_count[j]):
+                    if adds[i - g0] == adds[i - g0]:
+                        if k == 0:
+                            probe = i
+                            break
+                        k -= 1
+                px = pos[probe, 0]
+                py = pos[probe, 1]
+                pz = pos[probe, 2]
+                c, fr, pl = first_hit(tree, head, px, py, pz, lx, ly, lz, sn, sf)
+                if models and (c == 0 or c == SKY):
+                    c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, lx, ly, lz, sn,
+                                           sf, c, fr, pl)
+                probe_lit = c == 0
+                if probe_lit:
+                    clear = bundle_clear(tree, head, shadow_heads, own, lx, ly, lz, bx0, by0,
+                                          bz0, bx1, by1, bz1, sn)
+                elif pl >= 0:
+                    dark = bundle_dark(tree, head, pl, lx, ly, lz, bx0, by0, bz0, bx1, by1,
+                                        bz1, sn, corners)
+            if dark:
+                continue
+            for i in range(g0, g0 + g_count[j]):
+                add = adds[i - g0]
+                if add != add:
                     continue
+                if i == probe:
+                    if not probe_lit:
+                        continue
+                elif not clear:
+                    # the world's walk inline (`occluder` called here costs a third more)
+                    px = pos[i, 0]
+                    py = pos[i, 1]
+                    pz = pos[i, 2]
+                    c, fr, pl = first_hit(tree, head, px, py, pz, lx, ly, lz, sn, sf)
+                    if models and (c == 0 or c == SKY):
+                        c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, lx, ly, lz,
+                                               sn, sf, c, fr, pl)
+                    if c != 0:
+                        continue
                 if mode == MODE_ADD:
                     out[slot, i, 0] += add * cr
                     out[slot, i, 1] += add * cg
@@ -661,7 +803,7 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
     use_dirt = occlusion.shape[0] > 0
     for oi in range(order.shape[0]):
         j = order[oi]
-        sn = np.empty(STACK_DEPTH, np.int32)
+        sn = np.empty(2 * STACK_DEPTH, np.int32)
         sf = np.empty(2 * STACK_DEPTH, np.float64)
         rays = 0
         for si in range(suns.shape[0]):
@@ -682,7 +824,7 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                 py = pos[i, 1]
                 pz = pos[i, 2]
                 rays += 1
-                c, _fr = occluder(tree, head, shadow_heads, self_head[j], px, py, pz,
+                c, _fr, _pl = occluder(tree, head, shadow_heads, self_head[j], px, py, pz,
                                   px + vx * skydist, py + vy * skydist, pz + vz * skydist,
                                   sn, sf)
                 if c != SKY:
@@ -706,7 +848,7 @@ def dirt_occlusion(order, g_first, g_count, normal, pos, vectors, depth, tree, h
     nv = vectors.shape[0]
     for oi in range(order.shape[0]):
         j = order[oi]
-        sn = np.empty(STACK_DEPTH, np.int32)
+        sn = np.empty(2 * STACK_DEPTH, np.int32)
         sf = np.empty(2 * STACK_DEPTH, np.float64)
         for i in range(g_first[j], g_first[j] + g_count[j]):
             nx = normal[i, 0]
@@ -735,7 +877,7 @@ def dirt_occlusion(order, g_first, g_count, normal, pos, vectors, depth, tree, h
                 dx = rx * a + ux * b + nx * c
                 dy = ry * a + uy * b + ny * c
                 dz = rz * a + uz * b + nz * c
-                hit, fr = occluder(tree, head, shadow_heads, self_head[j], px, py, pz,
+                hit, fr, _pl = occluder(tree, head, shadow_heads, self_head[j], px, py, pz,
                                    px + dx * depth, py + dy * depth, pz + dz * depth, sn, sf)
                 if hit == SOLID:
                     total += fr * depth
@@ -922,7 +1064,7 @@ def light_at_points(points, L, suns, skydist, tree, head, shadow_heads, out):
         px = points[pi, 0]
         py = points[pi, 1]
         pz = points[pi, 2]
-        sn = np.empty(STACK_DEPTH, np.int32)
+        sn = np.empty(2 * STACK_DEPTH, np.int32)
         sf = np.empty(2 * STACK_DEPTH, np.float64)
         for li in range(L.shape[0]):
             formula = int(L[li, L_FORMULA])
@@ -954,7 +1096,7 @@ def light_at_points(points, L, suns, skydist, tree, head, shadow_heads, out):
             add *= spotscale * ((1.0 - a_s) + a_s * m)
             if add <= 0.0:
                 continue
-            c, _fr = occluder(tree, head, shadow_heads, no_self, px, py, pz, L[li, L_X],
+            c, _fr, _pl = occluder(tree, head, shadow_heads, no_self, px, py, pz, L[li, L_X],
                               L[li, L_Y], L[li, L_Z], sn, sf)
             if c != 0:
                 continue
@@ -966,7 +1108,7 @@ def light_at_points(points, L, suns, skydist, tree, head, shadow_heads, out):
             vx = suns[si, S_X]
             vy = suns[si, S_Y]
             vz = suns[si, S_Z]
-            c, _fr = occluder(tree, head, shadow_heads, no_self, px, py, pz, px + vx * skydist,
+            c, _fr, _pl = occluder(tree, head, shadow_heads, no_self, px, py, pz, px + vx * skydist,
                               py + vy * skydist, pz + vz * skydist, sn, sf)
             if c != -6:
                 continue
