@@ -168,6 +168,75 @@ def _move(todo, t: int, q: int, side: int, child: int, other: int) -> None:
     todo[t, 2] = other if side == 0 else child
 
 
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _live_entry(e: int, node: int, entries, ports) -> bool:
+    """Whether a node's chain entry still stands for one of its portals."""
+    q = entries[e, 0]
+    return (ports[q, _P_SERIAL] == entries[e, 1]
+            and (ports[q, _P_FRONT] == node or ports[q, _P_BACK] == node))
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _compact_entries(entries, head, tail, ports):
+    """The nodes' chains without their stale entries, in the same order. Every placement
+    of a portal adds two entries and each node's portals are placed again at each level
+    below it, so the chains grow with portals x depth (a million entries on hull 1 of
+    e1m1), while `_node_portals` reads only the live ones. Returns (table, rows used)."""
+    live = np.int64(0)
+    for node in range(head.shape[0]):
+        e = head[node]
+        while e >= 0:
+            if _live_entry(e, node, entries, ports):
+                live += 1
+            e = entries[e, 2]
+    out = np.empty((max(2 * live, 256), 3), np.int64)
+    n = np.int64(0)
+    for node in range(head.shape[0]):
+        e = head[node]
+        head[node] = -1
+        tail[node] = -1
+        while e >= 0:
+            if _live_entry(e, node, entries, ports):
+                out[n, 0] = entries[e, 0]
+                out[n, 1] = entries[e, 1]
+                out[n, 2] = -1
+                if tail[node] >= 0:
+                    out[tail[node], 2] = n
+                else:
+                    head[node] = n
+                tail[node] = n
+                n += 1
+            e = entries[e, 2]
+    return out, n
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _compact_ports(pts, npts: int, ports, nport: int):
+    """A point table with only the polygons of the portals still between two nodes: a
+    portal cut in two gets new polygons and the old ones are never read again (hull 1 of
+    e1m1 would fill 24 MB with them). Returns (table, rows used)."""
+    moved = _minus_ones(npts)
+    live = np.int64(0)
+    for q in range(nport):
+        if ports[q, _P_SERIAL] >= 0 and moved[ports[q, _P_START]] == -1:
+            moved[ports[q, _P_START]] = -2
+            live += ports[q, _P_COUNT]
+    out = np.empty((max(2 * live, 64), 3))
+    n = np.int64(0)
+    for q in range(nport):
+        if ports[q, _P_SERIAL] < 0:
+            continue
+        a = ports[q, _P_START]
+        if moved[a] < 0:
+            moved[a] = n
+            for r in range(ports[q, _P_COUNT]):
+                for c in range(3):
+                    out[n + r, c] = pts[a + r, c]
+            n += ports[q, _P_COUNT]
+        ports[q, _P_START] = moved[a]
+    return out, n
+
+
 @njit(cache=True, nogil=True)
 def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
     """Portals of the tree whose node k splits on plane rows[k, 0] (-1: a leaf) into
@@ -184,10 +253,12 @@ def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
             parent[rows[i, 2]] = i
     pts = np.empty((max(64, 4 * box_pts.shape[0]), 3))
     npts = np.int64(0)
+    limit = np.int64(pts.shape[0])   # rows used past which the dead polygons are dropped
     ports = np.empty((64, 7), np.int64)
     nport = np.int64(0)
     entries = np.empty((256, 3), np.int64)   # portal, serial, next entry of the node
     nent = np.int64(0)
+    entry_limit = np.int64(4096)
     head = _minus_ones(nn + 1)
     tail = _minus_ones(nn + 1)
     serial = np.int64(0)
@@ -236,6 +307,13 @@ def portal_tree(planes, rows, box_planes, box_pts, box_counts, mins, maxs):
                 nent += 1
             serial += 1
         ntodo = np.int64(0)
+        if npts > limit:
+            # every live portal is between its nodes now (serial >= 0): the rest is dead
+            pts, npts = _compact_ports(pts, npts, ports, nport)
+            limit = 2 * max(npts, np.int64(1024))
+        if nent > entry_limit:
+            entries, nent = _compact_entries(entries, head, tail, ports)
+            entry_limit = 2 * max(nent, np.int64(4096))
         if depth == 0:
             break
         depth -= 1

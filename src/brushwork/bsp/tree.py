@@ -265,6 +265,63 @@ def _put_reversed(w: np.ndarray, pts, npts: int) -> int:
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _live_points(f: int, frags, sides, moved, mark: bool, pts, out, nout: int) -> int:
+    """One piece's polygons, each range once: counted (`mark`), or copied into `out` from
+    row `nout` with the piece's side rows pointed at the copy. Returns the rows counted so
+    far, or the next free row of `out`."""
+    for s in range(frags[f, 1], frags[f, 1] + frags[f, 2]):
+        a = sides[s, _START]
+        k = sides[s, _COUNT]
+        if mark:
+            if moved[a] == -1:
+                moved[a] = -2
+                nout += k
+        else:
+            if moved[a] < 0:
+                moved[a] = nout
+                for q in range(k):
+                    for c in range(3):
+                        out[nout + q, c] = pts[a + q, c]
+                nout += k
+            sides[s, _START] = moved[a]
+    return nout
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _visit_live(mark: bool, pts, out, nout: int, moved, sides, frags, lists, stack,
+                depth: int, extra) -> int:
+    """`_live_points` of every piece still to be split: the lists of the nodes on the stack
+    and the ranges of `extra` (first, end) rows."""
+    for d in range(depth + extra.shape[0]):
+        if d < depth:
+            a = stack[d, 1]
+            b = a + stack[d, 2]
+        else:
+            a = extra[d - depth, 0]
+            b = extra[d - depth, 1]
+        for i in range(a, b):
+            nout = _live_points(lists[i], frags, sides, moved, mark, pts, out, nout)
+    return nout
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _compact_points(pts, npts: int, need: int, sides, frags, lists, stack, depth: int,
+                    extra):
+    """A point table with room for `need` more rows that holds only the polygons of the
+    pieces still to be split (see `_visit_live`): a split piece's polygons are never read
+    again, and the tables the kernel returns hold no points. On a large tree most of the
+    table is dead by the time it fills (hull 2 of e1m1: the table would grow to 24 MB).
+    Returns (table, rows used)."""
+    moved = _minus_ones(npts)
+    live = _visit_live(True, pts, pts, np.int64(0), moved, sides, frags, lists, stack,
+                       depth, extra)
+    out = np.empty((max(2 * (live + need), 64), 3))
+    n = _visit_live(False, pts, out, np.int64(0), moved, sides, frags, lists, stack, depth,
+                    extra)
+    return out, n
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _split_piece(f: int, pn: int, normals, dists, pts, npts: int, sides, ns: int, frags,
                  box, nf: int):
     """Cut a brush piece by plane `pn`: (front piece, back piece, npts, ns, nf), -1 where a
@@ -603,7 +660,17 @@ def grow_tree(planes, ptypes, pts, sides, frags, battr):
             k = 0
             for s in range(frags[f, 1], frags[f, 1] + sc):
                 k += sides[s, _COUNT]
-            pts = _more_f(pts, npts + 2 * k + 10 * sc + 8)
+            need = 2 * k + 10 * sc + 8
+            if npts + need > pts.shape[0]:
+                extra = np.empty((3, 2), np.int64)
+                extra[0, 0] = first + j
+                extra[0, 1] = first + count
+                extra[1, 0] = front0
+                extra[1, 1] = front0 + nfront
+                extra[2, 0] = back0
+                extra[2, 1] = back0 + nback
+                pts, npts = _compact_points(pts, npts, need, sides, frags, lists, stack,
+                                            depth, extra)
             sides = _more_i(sides, ns + 3 * sc + 2)
             if nf + 2 > frags.shape[0]:
                 frags = _more_i(frags, nf + 2)
