@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from brushwork import kernelcache
-from brushwork.pipeline import STAGES, compile_level
+from brushwork.pipeline import STAGES, CompileOptions, compile_level
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,7 +32,7 @@ def test_the_table_lists_the_types_a_compile_uses(tmp_path):
     arguments: `python -m brushwork.kernelcache record`."""
     for name in ("example.map", "example.wad", "example.rad"):
         shutil.copy(ROOT / "examples" / name, tmp_path)
-    compile_level(tmp_path / "example.map")
+    compile_level(tmp_path / "example.map", CompileOptions(kernels="compiled"))
     listed: dict[str, set[str]] = {}
     for row in kernelcache.load_table():
         listed.setdefault(row.kernel, set()).add(row.signature)
@@ -44,12 +44,18 @@ def test_the_table_lists_the_types_a_compile_uses(tmp_path):
     assert kernelcache.missing(STAGES) == [], hint
 
 
+def _cold_env(tmp_path: Path) -> dict:
+    """An empty kernel cache, and the compiled tier (a level this small would otherwise run
+    its kernels as Python: tests/test_tiers.py)."""
+    return dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"),
+                PYTHONPATH=str(ROOT / "src"), BRUSHWORK_KERNELS="compiled")
+
+
 @pytest.mark.slow
 def test_a_cold_run_says_it_compiles(tmp_path):
     """With an empty kernel cache the bsp stage says why it waits, and only the first time."""
     shutil.copy(ROOT / "tests" / "data" / "check_room.map", tmp_path)
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"),
-               PYTHONPATH=str(ROOT / "src"))
+    env = _cold_env(tmp_path)
     res = subprocess.run([sys.executable, "-m", "brushwork", "bsp", "check_room.map"],
                          cwd=tmp_path, env=env, capture_output=True, text=True, check=False)
     assert res.returncode == 0, res.stderr
@@ -64,8 +70,7 @@ def test_a_cold_compile_gives_the_bytes_of_a_warm_one(tmp_path):
     """`compile` starts bsp while other processes compile the vis and light kernels: it says
     so once, and the level it writes is the one a run with every kernel cached writes."""
     shutil.copy(ROOT / "tests" / "data" / "check_room.map", tmp_path)
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"),
-               PYTHONPATH=str(ROOT / "src"))
+    env = _cold_env(tmp_path)
     outputs = []
     for _ in range(2):
         res = subprocess.run([sys.executable, "-m", "brushwork", "compile", "check_room.map"],
@@ -79,3 +84,27 @@ def test_a_cold_compile_gives_the_bytes_of_a_warm_one(tmp_path):
     assert cold.count("compiling kernels (first run only)") >= 1
     assert "compiling kernels" not in warm
     assert cold_files == warm_files
+
+
+@pytest.mark.slow
+def test_brushwork_kernels_compiles_what_a_small_level_ran_as_python(tmp_path):
+    """A cold small compile runs as Python and leaves the cache empty; `brushwork kernels`
+    then compiles every kernel, and the same compile runs them compiled, with the same
+    bytes."""
+    shutil.copy(ROOT / "tests" / "data" / "check_room.map", tmp_path)
+    env = _cold_env(tmp_path)
+    env.pop("BRUSHWORK_KERNELS")
+
+    def run(*args: str) -> str:
+        res = subprocess.run([sys.executable, "-m", "brushwork", *args], cwd=tmp_path,
+                             env=env, capture_output=True, text=True, check=False)
+        assert res.returncode == 0, res.stderr
+        return res.stdout + res.stderr
+
+    first = run("compile", "check_room.map")
+    assert "run as Python" in first
+    files = [(tmp_path / f"check_room{s}").read_bytes() for s in (".bsp", ".prt", ".lit")]
+    assert f"compiled {len(kernelcache.load_table())} kernels" in run("kernels")
+    again = run("compile", "check_room.map")
+    assert "Python" not in again and "compiling kernels" not in again
+    assert files == [(tmp_path / f"check_room{s}").read_bytes() for s in (".bsp", ".prt", ".lit")]

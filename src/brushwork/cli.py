@@ -26,6 +26,8 @@ COMMANDS = {
     "watch": ("brushwork.watch", "compile a .map each time it is saved; the viewer follows"),
     "view": ("brushwork.viewer", "fly through a compiled level"),
     "gui": ("brushwork.gui", "open the compiler window"),
+    "kernels": ("brushwork.kernelcache", "compile the numba kernels now (else the first "
+                "level too large to run them as Python does)"),
 }
 
 # the stages that compile, take ericw's options and write LEVEL.log
@@ -71,6 +73,14 @@ def add_output_options(parser: argparse.ArgumentParser) -> None:
                    help="no summary tables")
 
 
+def add_kernel_option(parser: argparse.ArgumentParser) -> None:
+    """The kernels' tier (see tiers.py): by the cost model, or forced."""
+    parser.add_argument("--kernels", choices=("auto", "python", "compiled"), default=None,
+                        help="run the numba kernels compiled or as Python (default: "
+                             "$BRUSHWORK_KERNELS, else auto: as Python while they are not "
+                             "compiled yet and the level is small)")
+
+
 def find_input(path: Path, suffix: str) -> Path:
     """The file as given, or with `suffix` added when it was left out (as qbsp finds it)."""
     if path.exists() or path.suffix.lower() == suffix:
@@ -113,6 +123,26 @@ def _skip_blas_probe() -> None:
         sys.modules.setdefault("scipy.linalg.cython_blas", None)
 
 
+def _run_stage(command: str, module, args: argparse.Namespace, source: Path,
+               reporter) -> int:
+    """One stage, its kernels in the tier the cost model gives it (tiers.py): as Python,
+    or compiled up front when the cache lacks some."""
+    from brushwork import tiers
+
+    choice = tiers.choose(command, source, want=args.kernels or "auto",
+                          extra=getattr(args, "extra", False),
+                          extra4=getattr(args, "extra4", False),
+                          bounce=getattr(args, "bounce", None))
+    if choice.python:
+        reporter.info(tiers.message(choice))
+    else:
+        from brushwork.kernelcache import ensure_compiled
+
+        ensure_compiled([command], reporter, getattr(args, "threads", None))
+    with tiers.running(choice):
+        return int(module.run(args, reporter) or 0)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser()
@@ -143,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
     if command in NAMED:
         add_output_options(sub)
     if command in STAGES:
+        add_kernel_option(sub)
+    if command in STAGES:
         from brushwork.ericw import translate
 
         rest = translate(command, rest, foreign.append, known=sub._option_string_actions)
@@ -168,10 +200,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         source = getattr(args, "map", None) or getattr(args, "bsp", None)
         if command in ("bsp", "vis", "light") and source is not None and Path(source).is_file():
-            from brushwork.kernelcache import ensure_compiled
-
-            ensure_compiled([command], reporter, getattr(args, "threads", None))
-        code = int(module.run(args, reporter) or 0)
+            code = _run_stage(command, module, args, Path(source), reporter)
+        else:
+            code = int(module.run(args, reporter) or 0)
         failed = False
         return code
     except BrushworkError as exc:

@@ -291,6 +291,39 @@ def ensure_compiled(stages, reporter=None, threads: int | None = None) -> int:
 
 
 # ---------------------------------------------------------------------------------------
+# `brushwork kernels`: compile them now
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--check", action="store_true",
+                        help="only say how many kernels are not compiled yet")
+    parser.add_argument("-threads", "--threads", type=int, default=None, metavar="N",
+                        help="processes to compile in (default: one a core)")
+
+
+def run(args, reporter) -> int:
+    """Compile every stage's kernels into numba's cache, so that every level runs them
+    compiled from now on (a small level would otherwise run them as Python)."""
+    from brushwork.pipeline import STAGES
+
+    rows = load_table()
+    todo = missing(STAGES)
+    if args.check:
+        reporter.info(f"{len(rows) - len(todo)} of {len(rows)} kernels compiled"
+                      + (f"; `brushwork kernels` compiles the other {len(todo)}" if todo
+                         else ""))
+        return 0
+    if not todo:
+        reporter.info(f"all {len(rows)} kernels are compiled already")
+        return 0
+    t0 = time.perf_counter()
+    ensure_compiled(STAGES, reporter, args.threads)
+    left = missing(STAGES)
+    reporter.info(f"compiled {len(todo) - len(left)} kernels in "
+                  f"{time.perf_counter() - t0:.1f} s; every level runs them compiled now")
+    return 0 if not left else 1
+
+
+# ---------------------------------------------------------------------------------------
 # writing the table
 
 STAGE_COMMANDS = {"bsp": ("bsp", ".map"), "vis": ("vis", ".bsp"), "light": ("light", ".bsp")}

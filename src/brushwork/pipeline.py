@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -38,6 +39,7 @@ class CompileOptions:
     glow_mode: str = "points"
     soft: int | None = None
     cluster: str | None = None      # a Dask scheduler address or local:N for vis and light
+    kernels: str | None = None      # "python", "compiled"; None: the cost model's (tiers.py)
 
 
 @dataclass
@@ -54,8 +56,9 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
                   on_stage_done=None) -> CompileResult:
     """Run the stages in order. `on_stage(name)` is called as each stage starts and
     `on_stage_done(name, summary)` as it ends, so a window can show each table at once."""
+    from brushwork import tiers
     from brushwork.bsp.compile import compile_map
-    from brushwork.kernelcache import Compiling
+    from brushwork.kernelcache import Compiling, ensure_compiled
     from brushwork.light.compile import light_bsp
     from brushwork.vis.compile import vis_bsp
 
@@ -81,13 +84,38 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
             on_stage_done(name, result.summary)
 
     t = stage("bsp")
-    # a missing file is reported at once, not after compiling; the later stages' kernels
-    # go on compiling in other processes while the first stage runs
+    # Each stage's kernels run in the tier the cost model gives it (tiers.py). A level too
+    # large for bsp to run them as Python is too large for the later stages too: their
+    # kernels go on compiling in other processes while bsp runs. On a smaller level each
+    # later stage is weighed when it starts, from its own input (portals, luxels).
+    # A missing file is reported at once, not after compiling.
+    want = tiers.forced(opts.kernels)
     wanted = [s for s, skip in zip(STAGES, (False, opts.novis, opts.nolight)) if not skip]
-    with Compiling(wanted if Path(map_path).is_file() else [], reporter,
-                   opts.threads) as kernels:
-        kernels.wait("bsp")  # inside the bsp stage, so a window shows the step under a stage
-        bsp_result = compile_map(map_path, reporter=reporter, options=opts.bsp)
+    exists = Path(map_path).is_file()
+    choices: dict[str, tiers.Choice] = {}
+    if exists:
+        choices["bsp"] = tiers.choose("bsp", map_path, want=want)
+    big = exists and not choices["bsp"].python and choices["bsp"].reason != "cached"
+    upfront = wanted if big else []
+
+    def tier(name: str, source) -> tiers.Choice:
+        """The stage's tier: said when it is Python; its kernels compiled when not."""
+        choice = choices.get(name) or tiers.choose(
+            name, source, want=want, extra=opts.extra, extra4=opts.extra4, bounce=opts.bounce)
+        if choice.python:
+            reporter.info(tiers.message(choice, first=not said))
+            said.append(name)
+        elif name in upfront:
+            kernels.wait(name)
+        else:
+            ensure_compiled([name], reporter, opts.threads)
+        return choice
+
+    said: list[str] = []
+    with Compiling(upfront, reporter, opts.threads) as kernels:
+        with tiers.running(tier("bsp", map_path)) if exists else nullcontext():
+            # (the wait is inside the bsp stage, so a window shows the step under a stage)
+            bsp_result = compile_map(map_path, reporter=reporter, options=opts.bsp)
         finished("bsp", bsp_result, t)
         bsp_path = bsp_result.bsp_path
         # one cluster connection (or local cluster) for both stages
@@ -104,19 +132,20 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
                                  "again)")
             elif not opts.novis:
                 t = stage("vis")
-                kernels.wait("vis")
-                vis_result = vis_bsp(bsp_path, fast=opts.fast_vis, threads=opts.threads,
-                                     level=opts.vis_level, ambient_off=opts.ambient_off,
-                                     reporter=reporter, cluster=cluster)
+                with tiers.running(tier("vis", bsp_path)):
+                    vis_result = vis_bsp(bsp_path, fast=opts.fast_vis, threads=opts.threads,
+                                         level=opts.vis_level, ambient_off=opts.ambient_off,
+                                         reporter=reporter, cluster=cluster)
                 finished("vis", vis_result, t)
             if not opts.nolight:
                 t = stage("light")
-                kernels.wait("light")
-                light_result = light_bsp(bsp_path, bounce=opts.bounce, extra=opts.extra,
-                                         extra4=opts.extra4, lights_file=opts.lights_file,
-                                         threads=opts.threads, worldspawn=opts.worldspawn,
-                                         radiosity=opts.radiosity, glow_mode=opts.glow_mode,
-                                         soft=opts.soft, reporter=reporter, cluster=cluster)
+                with tiers.running(tier("light", bsp_path)):
+                    light_result = light_bsp(bsp_path, bounce=opts.bounce, extra=opts.extra,
+                                             extra4=opts.extra4, lights_file=opts.lights_file,
+                                             threads=opts.threads, worldspawn=opts.worldspawn,
+                                             radiosity=opts.radiosity,
+                                             glow_mode=opts.glow_mode, soft=opts.soft,
+                                             reporter=reporter, cluster=cluster)
                 finished("light", light_result, t)
         finally:
             if cluster is not None:
@@ -164,7 +193,7 @@ def options_from_args(args: argparse.Namespace) -> CompileOptions:
                           extra=args.extra, extra4=args.extra4, lights_file=args.lights,
                           threads=args.threads, worldspawn=worldspawn_from(args),
                           radiosity=args.radiosity, glow_mode=args.glow, soft=args.soft,
-                          cluster=args.cluster)
+                          cluster=args.cluster, kernels=getattr(args, "kernels", None))
 
 
 def run(args: argparse.Namespace, reporter: Reporter) -> int:

@@ -1,0 +1,272 @@
+"""Two tiers for the kernels: compiled by numba, or run as the Python they are written in.
+
+Every kernel is a plain Python function that numba compiles at its first call (and keeps in
+its disk cache). Compiling all of them takes some 40 s of CPU, while a small level's stages
+run through their Python form in a second or two with the same bytes out. So, as a JIT's
+interpreter tier does, a stage whose kernels are not in the cache yet runs them as Python
+when the cost model says that is cheaper than compiling them, and compiles them otherwise;
+a stage whose kernels are all cached always runs them compiled.
+
+The cost model, per stage, in seconds of wall time on this machine:
+
+- compiling: the compile CPU seconds of the stage's kernels that the cache lacks (the table
+  `data/kernel_signatures.tsv` holds each kernel's cost) shared out over the cores, plus
+  numba's start-up in each process;
+- as Python: the stage's size times a rate measured on real levels (`bench/bench_cold.py
+  --tiers` prints model and measurement side by side): bsp by the brush sides of the
+  .map, vis by its portals (the work grows with their square and more: a rate times
+  portals^2.5), light by its luxels (from the faces' texture extents, as light sizes its
+  lightmaps) times the samples per luxel and the passes.
+
+Past the largest size the rates were measured on (`LIMITS`) a stage is always compiled:
+there the Python form's cost grows faster than any rate fitted below it, and guessing wrong
+costs minutes, where guessing wrong the other way costs the compile (seconds, once).
+
+Running as Python swaps every kernel in brushwork's modules for its Python function while
+the stage runs (kernels find each other as module globals, so one kernel's calls reach the
+others' Python forms too) and sets NUMBA_DISABLE_JIT for processes started meanwhile (the
+hull worker and a vis pool fork and inherit the swap; a spawned process imports its kernels
+as plain functions). `BRUSHWORK_KERNELS=python|compiled` (or `--kernels`) forces a tier.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ENV = "BRUSHWORK_KERNELS"
+TIERS = ("auto", "python", "compiled")
+
+# Python-tier rates, CPU seconds per unit of size (measured with
+# `python bench/bench_cold.py --tiers`, the upper end of what the levels in tests/data and
+# d1-d4 of ../shared/corpus gave), and the largest sizes they were measured on.
+RATE = {"bsp": 0.02,        # per brush side of the .map
+        "vis": 4.5e-5,      # times portals ** 2.5
+        "light": 1.5e-4}    # per luxel sample and pass
+VIS_POWER = 2.5
+LIMITS = {"bsp": 1000, "vis": 200, "light": 60_000}
+UNIT = {"bsp": "brush sides", "vis": "portals", "light": "luxels"}
+# numba's own start-up in a process that compiles (its compiler's registries, the first
+# pipeline run), paid once by each process of the up-front compile
+COMPILE_START = 0.6
+LUXEL = 16.0
+
+
+@dataclass(frozen=True)
+class Choice:
+    """Which tier one stage runs its kernels in, and why."""
+
+    stage: str
+    tier: str                 # "python" or "compiled"
+    size: int                 # in UNIT[stage]
+    python_s: float           # the model's estimate of the stage as Python
+    compile_s: float          # the model's estimate of compiling its missing kernels
+    reason: str               # "cached", "small", "large", "beyond", "forced"
+
+    @property
+    def python(self) -> bool:
+        return self.tier == "python"
+
+
+def forced(option: str | None = None) -> str:
+    """The tier asked for: the option, else $BRUSHWORK_KERNELS, else "auto"."""
+    want = (option or os.environ.get(ENV) or "auto").strip().lower()
+    if want not in TIERS:
+        from brushwork.errors import BrushworkError
+
+        raise BrushworkError(f"{ENV}={want!r}: expected one of {', '.join(TIERS)}")
+    return want
+
+
+# sizes -----------------------------------------------------------------------------------
+
+_SIDE = re.compile(rb"^[ \t]*\(", re.M)
+
+
+def map_size(path: str | os.PathLike) -> int:
+    """Brush sides of a .map: the lines that start with a plane's first point."""
+    try:
+        return len(_SIDE.findall(Path(path).read_bytes()))
+    except OSError:
+        return 0
+
+
+def prt_size(path: str | os.PathLike) -> int:
+    """Portals of a .prt, from its header (PRT1, PRT1-AM: third line; PRT2: fourth)."""
+    try:
+        with open(path, "rb") as fh:
+            head = [fh.readline().strip() for _ in range(4)]
+        return int(head[3] if head[0] == b"PRT2" else head[2])
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+def luxel_count(bsp) -> int:
+    """The luxels light will compute: each lit face's lightmap, sized from the extents of
+    its corners in texture space as light sizes it (one luxel per 16 texels, plus one)."""
+    faces = bsp.faces
+    if len(faces) == 0 or len(bsp.texinfo) == 0:
+        return 0
+    corners, count = bsp.face_polygons(np.arange(len(faces)))
+    vecs = bsp.texinfo["vecs"][faces["texinfo"].astype(np.int64)].astype(np.float64)
+    vecs = np.repeat(vecs, count, axis=0)
+    st = np.einsum("nij,nj->ni", vecs[:, :, :3], corners) + vecs[:, :, 3]
+    starts = np.concatenate(([0], np.cumsum(count)[:-1]))
+    lo = np.minimum.reduceat(st, starts, axis=0)
+    hi = np.maximum.reduceat(st, starts, axis=0)
+    size = np.floor(hi / LUXEL) - np.floor(lo / LUXEL) + 1
+    lit = (bsp.texinfo["flags"][faces["texinfo"].astype(np.int64)] & 1) == 0  # not sky/liquid
+    return int((size[:, 0] * size[:, 1])[lit & (count > 0)].sum())
+
+
+# the model -------------------------------------------------------------------------------
+
+def compile_seconds(cpu: float, kernels: int, cores: int | None = None) -> float:
+    """Wall seconds to compile kernels of `cpu` CPU seconds in all, `kernels` of them, in
+    the up-front compile's processes (one a core)."""
+    if kernels == 0:
+        return 0.0
+    procs = max(1, min(cores or os.cpu_count() or 1, kernels))
+    return cpu / procs + COMPILE_START
+
+
+def python_seconds(stage: str, size: int, passes: float = 1.0) -> float:
+    """The model's estimate of one stage run as Python, from its size."""
+    if stage == "vis":
+        return RATE["vis"] * size ** VIS_POWER
+    return RATE[stage] * size * passes
+
+
+def decide(stage: str, size: int, missing_cpu: float, missing_kernels: int, *,
+           passes: float = 1.0, want: str = "auto", cores: int | None = None) -> Choice:
+    """The tier for one stage of this size, given what compiling its missing kernels costs."""
+    py = python_seconds(stage, size, passes)
+    comp = compile_seconds(missing_cpu, missing_kernels, cores)
+    if want != "auto":
+        return Choice(stage, want, size, py, comp, "forced")
+    if missing_kernels == 0:
+        return Choice(stage, "compiled", size, py, comp, "cached")
+    if size * passes > LIMITS[stage]:
+        return Choice(stage, "compiled", size, py, comp, "beyond")
+    if py < comp:
+        return Choice(stage, "python", size, py, comp, "small")
+    return Choice(stage, "compiled", size, py, comp, "large")
+
+
+def _missing(stage: str) -> tuple[float, int]:
+    from brushwork.kernelcache import missing
+
+    rows = missing([stage])
+    return sum(e.cost for e in rows), len(rows)
+
+
+def light_passes(bsp, *, extra: bool = False, extra4: bool = False,
+                 bounce: int | None = None) -> float:
+    """How many times light's per-luxel work is done: the samples a luxel takes (-extra 4,
+    -extra4 16) for direct light, and once more for each bounce."""
+    samples = 16 if extra4 else 4 if extra else 1
+    if bounce is None:
+        from brushwork.formats.bspfile import parse_entities
+
+        try:
+            ents = parse_entities(bsp.entities)
+            bounce = int(float(ents[0].get("_bounce", "0"))) if ents else 0
+        except Exception:  # the stage itself reports a bad key; the model only guesses
+            bounce = 0
+    return samples + max(0, bounce)
+
+
+def choose(stage: str, source: str | os.PathLike, *, want: str = "auto", extra: bool = False,
+           extra4: bool = False, bounce: int | None = None,
+           cores: int | None = None) -> Choice:
+    """The tier for `stage` run on `source` (the .map for bsp, the .bsp for vis and light)."""
+    want = forced(want if want != "auto" else None)
+    cpu, n = _missing(stage)
+    passes = 1.0
+    if stage == "bsp":
+        size = map_size(source)
+    elif stage == "vis":
+        size = prt_size(Path(source).with_suffix(".prt"))
+    else:
+        from brushwork.formats.bspfile import read_bsp
+
+        try:
+            bsp = read_bsp(source)
+            size = luxel_count(bsp)
+            passes = light_passes(bsp, extra=extra, extra4=extra4, bounce=bounce)
+        except Exception:  # a bad file is the stage's to report, in its own words
+            size = 0
+    return decide(stage, size, cpu, n, passes=passes, want=want, cores=cores)
+
+
+def message(choice: Choice, first: bool = True) -> str:
+    """The line that tells the user why a stage runs its kernels as Python (`first`: the
+    run's first such stage, which says how they get compiled)."""
+    sizes = (f"{choice.size} {UNIT[choice.stage]}: about {choice.python_s:.1f} s as Python, "
+             f"{choice.compile_s:.0f} s to compile them")
+    if choice.reason == "forced":
+        return f"kernels run as Python ({ENV} or --kernels asks for it)"
+    if not first:
+        return f"kernels run as Python here too ({sizes})"
+    return (f"kernels not compiled yet: this level is small, so they run as Python ({sizes});"
+            " the first larger level compiles them, or `brushwork kernels` now")
+
+
+# the Python tier -------------------------------------------------------------------------
+
+def _kernel_modules(stage: str) -> set[str]:
+    from brushwork.kernelcache import load_table
+
+    return {e.kernel.split(":")[0] for e in load_table() if stage in e.stages}
+
+
+@contextmanager
+def as_python(stage: str) -> Iterator[None]:
+    """Run the kernels of brushwork's modules as Python until the block ends."""
+    import importlib
+
+    from numba.core import config
+    from numba.core.dispatcher import Dispatcher
+
+    for module in sorted(_kernel_modules(stage)):
+        importlib.import_module(module)  # imported now, so their kernels are swapped too
+    swapped = []
+    for name, module in list(sys.modules.items()):
+        if module is None or not (name == "brushwork" or name.startswith("brushwork.")):
+            continue
+        space = vars(module)
+        for key, value in list(space.items()):
+            if isinstance(value, Dispatcher):
+                swapped.append((space, key, value))
+                space[key] = value.py_func
+    env = os.environ.get("NUMBA_DISABLE_JIT")
+    jit_off = config.DISABLE_JIT
+    os.environ["NUMBA_DISABLE_JIT"] = "1"   # for processes spawned meanwhile
+    config.DISABLE_JIT = True               # for modules first imported meanwhile
+    try:
+        yield
+    finally:
+        config.DISABLE_JIT = jit_off
+        if env is None:
+            os.environ.pop("NUMBA_DISABLE_JIT", None)
+        else:
+            os.environ["NUMBA_DISABLE_JIT"] = env
+        for space, key, value in swapped:
+            space[key] = value
+
+
+@contextmanager
+def running(choice: Choice) -> Iterator[None]:
+    """The stage's block, in the tier chosen for it."""
+    if choice.python:
+        with as_python(choice.stage):
+            yield
+    else:
+        yield

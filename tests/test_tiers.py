@@ -1,0 +1,159 @@
+"""The kernels' two tiers: run as Python on a small level while they are not compiled yet,
+compiled otherwise, with the same bytes out either way."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from brushwork import kernelcache, tiers
+from brushwork.formats.bspfile import read_bsp
+from brushwork.pipeline import CompileOptions, compile_level
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "tests" / "data"
+CORPUS = ROOT.parent / "shared" / "corpus"
+SMALL = ["check_room", "light_pillar", "sliver_rocks", "vis_straight", "vis_lshape",
+         "view_rooms"]
+
+
+def _level(name: str, folder: Path) -> Path:
+    """The level's .map (and the files it names) copied into `folder`."""
+    folder.mkdir(parents=True, exist_ok=True)
+    if name == "example":
+        for f in ("example.map", "example.wad", "example.rad"):
+            shutil.copy(ROOT / "examples" / f, folder)
+        return folder / "example.map"
+    src = DATA / f"{name}.map"
+    if not src.exists():
+        src = CORPUS / f"{name}.map"
+        if not src.exists():
+            pytest.skip(f"{src} is absent (../shared/corpus)")
+    shutil.copy(src, folder)
+    return folder / src.name
+
+
+def _outputs(bsp: Path) -> dict[str, bytes]:
+    return {s: bsp.with_suffix(s).read_bytes() for s in (".bsp", ".prt", ".lit")
+            if bsp.with_suffix(s).exists()}
+
+
+def _table_cost(stage: str) -> tuple[float, int]:
+    """What compiling a stage's kernels costs with an empty cache, by the table."""
+    rows = [e for e in kernelcache.load_table() if stage in e.stages]
+    return sum(e.cost for e in rows), len(rows)
+
+
+@pytest.mark.parametrize("name", ["example", *SMALL, "d1_q1_sunlight", "d2_testshadows"])
+def test_python_and_compiled_kernels_write_the_same_bytes(tmp_path, name):
+    """numba and Python differ on overflow, float32 sums, casts and division by zero; the
+    kernels are written so that none of it shows: every output file is the same."""
+    out = {}
+    for tier in ("compiled", "python"):
+        src = _level(name, tmp_path / tier)
+        wadpath = [CORPUS / "wads"] if (CORPUS / "wads").is_dir() else []
+        opts = CompileOptions(kernels=tier)
+        opts.bsp.wadpath = wadpath
+        result = compile_level(src, opts)
+        out[tier] = _outputs(result.bsp_path)
+    assert set(out["python"]) >= {".bsp", ".prt"}
+    for suffix, data in out["compiled"].items():
+        assert out["python"][suffix] == data, f"{name}{suffix} differs between the tiers"
+    assert set(out["python"]) == set(out["compiled"])
+
+
+def test_a_cold_small_compile_runs_python_and_compiles_nothing(tmp_path):
+    """With an empty cache a small level runs its kernels as Python, says so in one line,
+    and no process of the run (the hull worker, a vis pool) compiles any kernel."""
+    src = _level("check_room", tmp_path / "level")
+    cache = tmp_path / "cache"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), PYTHONPATH=str(ROOT / "src"))
+    env.pop(tiers.ENV, None)
+    res = subprocess.run([sys.executable, "-m", "brushwork", "compile", src.name],
+                         cwd=src.parent, env=env, capture_output=True, text=True, check=False)
+    assert res.returncode == 0, res.stderr
+    out = res.stdout + res.stderr
+    assert out.count("kernels not compiled yet: this level is small, so they run as Python") \
+        == 1
+    assert "brushwork kernels" in out
+    assert "compiling kernels" not in out
+    assert list(cache.rglob("*.nbi")) == [], "a kernel was compiled"
+    assert (src.with_suffix(".lit")).exists()
+
+
+def test_the_cost_model_runs_a_tiny_level_as_python(tmp_path):
+    src = _level("example", tmp_path)
+    result = compile_level(src, CompileOptions(kernels="python"))
+    bsp = read_bsp(result.bsp_path)
+    sizes = {"bsp": tiers.map_size(src), "vis": tiers.prt_size(src.with_suffix(".prt")),
+             "light": tiers.luxel_count(bsp)}
+    assert sizes["bsp"] == 318 and sizes["vis"] == 18
+    assert 15_000 < sizes["light"] < 20_000   # light counts 17165
+    for stage, size in sizes.items():
+        choice = tiers.decide(stage, size, *_table_cost(stage))
+        assert choice.tier == "python", choice
+        assert choice.python_s < choice.compile_s
+        # all of it cached: always compiled
+        assert tiers.decide(stage, size, 0.0, 0).reason == "cached"
+
+
+@pytest.mark.parametrize("name", ["d6_e1m1", "d8_lq_e1m1"])
+def test_the_cost_model_compiles_for_a_big_level(name):
+    src = CORPUS / f"{name}.map"
+    if not src.exists():
+        pytest.skip(f"{src} is absent (../shared/corpus)")
+    choice = tiers.decide("bsp", tiers.map_size(src), *_table_cost("bsp"))
+    assert choice.tier == "compiled" and choice.reason == "beyond", choice
+    assert choice.python_s > 3 * choice.compile_s
+
+
+def test_the_cost_model_compiles_a_vis_that_is_too_costly_as_python():
+    """d3_house has 168 portals: its vis takes some 17 s of CPU as Python, 3 s to compile."""
+    choice = tiers.decide("vis", 168, *_table_cost("vis"))
+    assert choice.tier == "compiled" and choice.reason == "large", choice
+    assert tiers.decide("light", 4000, *_table_cost("light"), passes=16).tier == "compiled"
+    assert tiers.decide("light", 4000, *_table_cost("light"), passes=1).tier == "python"
+
+
+def test_a_tier_can_be_forced(tmp_path, monkeypatch):
+    monkeypatch.setenv(tiers.ENV, "compiled")
+    assert tiers.decide("bsp", 10, 30.0, 14, want=tiers.forced()).tier == "compiled"
+    assert tiers.forced("python") == "python"
+    monkeypatch.setenv(tiers.ENV, "fast")
+    src = _level("check_room", tmp_path)
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
+    res = subprocess.run([sys.executable, "-m", "brushwork", "bsp", src.name], cwd=tmp_path,
+                         env=env, capture_output=True, text=True, check=False)
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines()[-1].endswith(
+        "error: BRUSHWORK_KERNELS='fast': expected one of auto, python, compiled")
+    assert "Traceback" not in res.stderr
+
+
+def test_the_python_tier_ends_with_its_stage():
+    """The kernels are numba's again after the stage, and later processes compile them."""
+    from numba.core.dispatcher import Dispatcher
+
+    from brushwork.bsp import tree
+
+    choice = tiers.decide("bsp", 10, 30.0, 14)
+    with tiers.running(choice):
+        assert not isinstance(tree.grow_tree, Dispatcher)
+        assert os.environ["NUMBA_DISABLE_JIT"] == "1"
+    assert isinstance(tree.grow_tree, Dispatcher)
+    assert "NUMBA_DISABLE_JIT" not in os.environ
+
+
+def test_kernels_command_says_what_is_compiled(capsys):
+    from brushwork.cli import main
+
+    assert main(["kernels", "--check"]) == 0
+    rows = kernelcache.load_table()
+    left = len(kernelcache.missing(["bsp", "vis", "light"]))
+    out = capsys.readouterr()
+    assert f"{len(rows) - left} of {len(rows)} kernels compiled" in out.out + out.err
