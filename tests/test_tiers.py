@@ -49,15 +49,22 @@ def _table_cost(stage: str) -> tuple[float, int]:
     return sum(e.cost for e in rows), len(rows)
 
 
-@pytest.mark.parametrize("name", ["example", *SMALL, "d1_q1_sunlight", "d2_testshadows"])
-def test_python_and_compiled_kernels_write_the_same_bytes(tmp_path, name):
-    """numba and Python differ on overflow, float32 sums, casts and division by zero; the
-    kernels are written so that none of it shows: every output file is the same."""
+LIGHT_KEYS = {"worldspawn": {"_dirt": "1", "_dirtgain": "0.8"}, "bounce": 1, "extra": True}
+
+
+@pytest.mark.parametrize("name,light", [
+    *((n, {}) for n in ["example", *SMALL, "d1_q1_sunlight", "d2_testshadows"]),
+    ("check_room", LIGHT_KEYS), ("view_rooms", LIGHT_KEYS)])
+def test_python_and_compiled_kernels_write_the_same_bytes(tmp_path, name, light):
+    """numba and Python differ on overflow, float32 sums, casts and division by zero, and
+    numpy's pow and sums are not libm's loops; the kernels are written so that none of it
+    shows: every output file is the same (with dirt's pow, bounces and -extra's samples
+    too)."""
     out = {}
     for tier in ("compiled", "python"):
         src = _level(name, tmp_path / tier)
         wadpath = [CORPUS / "wads"] if (CORPUS / "wads").is_dir() else []
-        opts = CompileOptions(kernels=tier)
+        opts = CompileOptions(kernels=tier, **light)
         opts.bsp.wadpath = wadpath
         result = compile_level(src, opts)
         out[tier] = _outputs(result.bsp_path)

@@ -100,13 +100,14 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
 
     def tier(name: str, source) -> tiers.Choice:
         """The stage's tier: said when it is Python; its kernels compiled when not."""
+        if name in upfront:  # compiling already, as the level is large
+            kernels.wait(name)
+            return choices.get(name) or tiers.Choice(name, "compiled", 0, 0.0, 0.0, "large")
         choice = choices.get(name) or tiers.choose(
             name, source, want=want, extra=opts.extra, extra4=opts.extra4, bounce=opts.bounce)
         if choice.python:
             reporter.info(tiers.message(choice, first=not said))
             said.append(name)
-        elif name in upfront:
-            kernels.wait(name)
         else:
             ensure_compiled([name], reporter, opts.threads)
         return choice
