@@ -164,3 +164,32 @@ def test_kernels_command_says_what_is_compiled(capsys):
     left = len(kernelcache.missing(["bsp", "vis", "light"]))
     out = capsys.readouterr()
     assert f"{len(rows) - left} of {len(rows)} kernels compiled" in out.out + out.err
+
+
+def test_a_small_level_compiled_again_and_again_compiles_its_kernels_in_the_end(
+        tmp_path, monkeypatch):
+    """The seconds a stage spends as Python add up beside the cache; once they reach the
+    compile's cost the stage compiles (and a compiled run starts the count again)."""
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    cpu, n = _table_cost("light")
+    first = tiers.decide("light", 4000, cpu, n, paid=tiers.paid("light"))
+    assert first.tier == "python" and tiers.paid("light") == 0.0
+    runs = 0
+    while (c := tiers.decide("light", 4000, cpu, n, paid=tiers.paid("light"))).python:
+        before = tiers.paid("light")
+        with tiers.running(c):
+            pass
+        assert tiers.paid("light") > before
+        tiers._book("light", c.python_s)  # as though the run took what the model says
+        runs += 1
+        assert runs < 100
+    assert c.reason == "paid" and "compiling them" in tiers.message(c)
+    assert tiers.paid("light") + first.python_s >= first.compile_s
+    assert abs(runs - first.compile_s / first.python_s) <= 1
+    with tiers.running(c):
+        pass
+    assert tiers.paid("light") == 0.0
+    forced = tiers.decide("light", 4000, cpu, n, want="python")
+    with tiers.running(forced):
+        pass
+    assert tiers.paid("light") == 0.0   # a forced tier is not the model's choice

@@ -133,9 +133,9 @@ def _run_stage(command: str, module, args: argparse.Namespace, source: Path,
                           extra=getattr(args, "extra", False),
                           extra4=getattr(args, "extra4", False),
                           bounce=getattr(args, "bounce", None))
-    if choice.python:
+    if choice.python or choice.reason == "paid":
         reporter.info(tiers.message(choice))
-    else:
+    if not choice.python:
         from brushwork.kernelcache import ensure_compiled
 
         ensure_compiled([command], reporter, getattr(args, "threads", None))

@@ -95,7 +95,8 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
     choices: dict[str, tiers.Choice] = {}
     if exists:
         choices["bsp"] = tiers.choose("bsp", map_path, want=want)
-    big = exists and not choices["bsp"].python and choices["bsp"].reason != "cached"
+    big = exists and not choices["bsp"].python and choices["bsp"].reason in ("large", "beyond",
+                                                                             "forced")
     upfront = wanted if big else []
 
     def tier(name: str, source) -> tiers.Choice:
@@ -109,6 +110,8 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
             reporter.info(tiers.message(choice, first=not said))
             said.append(name)
         else:
+            if choice.reason == "paid":
+                reporter.info(tiers.message(choice))
             ensure_compiled([name], reporter, opts.threads)
         return choice
 

@@ -22,6 +22,12 @@ Past the largest size the rates were measured on (`LIMITS`) a stage is always co
 there the Python form's cost grows faster than any rate fitted below it, and guessing wrong
 costs minutes, where guessing wrong the other way costs the compile (seconds, once).
 
+A small level compiled again and again would pay its Python time at every run. So, as a
+JIT counts how hot its interpreted code runs, a ledger beside numba's cache adds up the
+seconds each stage has spent as Python; once they reach what compiling its kernels costs,
+the stage compiles them (renting until the rent paid equals the price, then buying, never
+costs more than twice the better choice made knowing the future).
+
 Running as Python swaps every kernel in brushwork's modules for its Python function while
 the stage runs (kernels find each other as module globals, so one kernel's calls reach the
 others' Python forms too) and sets NUMBA_DISABLE_JIT for processes started meanwhile (the
@@ -31,9 +37,11 @@ as plain functions). `BRUSHWORK_KERNELS=python|compiled` (or `--kernels`) forces
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import sys
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -68,7 +76,7 @@ class Choice:
     size: int                 # in UNIT[stage]
     python_s: float           # the model's estimate of the stage as Python
     compile_s: float          # the model's estimate of compiling its missing kernels
-    reason: str               # "cached", "small", "large", "beyond", "forced"
+    reason: str               # "cached", "small", "large", "beyond", "paid", "forced"
 
     @property
     def python(self) -> bool:
@@ -145,8 +153,10 @@ def python_seconds(stage: str, size: int, passes: float = 1.0) -> float:
 
 
 def decide(stage: str, size: int, missing_cpu: float, missing_kernels: int, *,
-           passes: float = 1.0, want: str = "auto", cores: int | None = None) -> Choice:
-    """The tier for one stage of this size, given what compiling its missing kernels costs."""
+           passes: float = 1.0, want: str = "auto", cores: int | None = None,
+           paid: float = 0.0) -> Choice:
+    """The tier for one stage of this size, given what compiling its missing kernels costs
+    and the seconds the stage has spent as Python so far (`paid`)."""
     py = python_seconds(stage, size, passes)
     comp = compile_seconds(missing_cpu, missing_kernels, cores)
     if want != "auto":
@@ -155,9 +165,53 @@ def decide(stage: str, size: int, missing_cpu: float, missing_kernels: int, *,
         return Choice(stage, "compiled", size, py, comp, "cached")
     if size * passes > LIMITS[stage]:
         return Choice(stage, "compiled", size, py, comp, "beyond")
-    if py < comp:
-        return Choice(stage, "python", size, py, comp, "small")
-    return Choice(stage, "compiled", size, py, comp, "large")
+    if py >= comp:
+        return Choice(stage, "compiled", size, py, comp, "large")
+    if paid + py >= comp:
+        return Choice(stage, "compiled", size, py, comp, "paid")
+    return Choice(stage, "python", size, py, comp, "small")
+
+
+# the ledger of seconds spent as Python ----------------------------------------------------
+
+def ledger_path() -> Path:
+    """Beside numba's cache of brushwork's kernels (it goes when that cache goes)."""
+    root = os.environ.get("NUMBA_CACHE_DIR")
+    if root:
+        return Path(root) / "brushwork-tiers.json"
+    return Path(__file__).parent / "__pycache__" / "brushwork-tiers.json"
+
+
+def paid(stage: str) -> float:
+    """Seconds the stage has run as Python since its kernels were last compiled."""
+    try:
+        return float(json.loads(ledger_path().read_text()).get(stage, 0.0))
+    except (OSError, ValueError, AttributeError, TypeError):
+        return 0.0
+
+
+def _book(stage: str, seconds: float | None) -> None:
+    """Add to the stage's Python seconds (None: its kernels are compiled, start again)."""
+    path = ledger_path()
+    try:
+        book = json.loads(path.read_text())
+        if not isinstance(book, dict):
+            book = {}
+    except (OSError, ValueError):
+        book = {}
+    if seconds is None:
+        if stage not in book:
+            return
+        book.pop(stage)
+    else:
+        book[stage] = float(book.get(stage, 0.0)) + seconds
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}")
+        tmp.write_text(json.dumps(book, sort_keys=True))
+        os.replace(tmp, path)
+    except OSError:
+        pass  # a read-only cache: every run is weighed afresh
 
 
 def _missing(stage: str) -> tuple[float, int]:
@@ -203,7 +257,8 @@ def choose(stage: str, source: str | os.PathLike, *, want: str = "auto", extra: 
             passes = light_passes(bsp, extra=extra, extra4=extra4, bounce=bounce)
         except Exception:  # a bad file is the stage's to report, in its own words
             size = 0
-    return decide(stage, size, cpu, n, passes=passes, want=want, cores=cores)
+    return decide(stage, size, cpu, n, passes=passes, want=want, cores=cores,
+                  paid=paid(stage))
 
 
 def message(choice: Choice, first: bool = True) -> str:
@@ -213,6 +268,9 @@ def message(choice: Choice, first: bool = True) -> str:
              f"{choice.compile_s:.0f} s to compile them")
     if choice.reason == "forced":
         return f"kernels run as Python ({ENV} or --kernels asks for it)"
+    if choice.reason == "paid":
+        return (f"kernels: {choice.stage} has spent {paid(choice.stage):.0f} s as Python "
+                "on small levels, about what compiling its kernels costs: compiling them")
     if not first:
         return f"kernels run as Python here too ({sizes})"
     return (f"kernels not compiled yet: this level is small, so they run as Python ({sizes});"
@@ -264,9 +322,15 @@ def as_python(stage: str) -> Iterator[None]:
 
 @contextmanager
 def running(choice: Choice) -> Iterator[None]:
-    """The stage's block, in the tier chosen for it."""
-    if choice.python:
-        with as_python(choice.stage):
-            yield
-    else:
+    """The stage's block, in the tier chosen for it; the ledger hears of a stage the cost
+    model ran as Python (a forced tier is not its choice, and books nothing)."""
+    if not choice.python:
+        if choice.reason in ("cached", "large", "beyond", "paid"):
+            _book(choice.stage, None)
         yield
+        return
+    t0 = time.perf_counter()
+    with as_python(choice.stage):
+        yield
+    if choice.reason == "small":
+        _book(choice.stage, time.perf_counter() - t0)
