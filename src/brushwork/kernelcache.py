@@ -380,7 +380,7 @@ def record(level: Path, out: Path = TABLE) -> None:
     import subprocess
     import tempfile
 
-    env = dict(os.environ)
+    env = dict(os.environ, BRUSHWORK_KERNELS="compiled")  # as Python, no kernel would show
     env["PYTHONPATH"] = str(Path(__file__).parents[1]) + os.pathsep + env.get("PYTHONPATH", "")
     stages: dict[tuple[str, str], set[str]] = {}
     with tempfile.TemporaryDirectory() as tmp:
