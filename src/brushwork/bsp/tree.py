@@ -322,6 +322,60 @@ def _compact_points(pts, npts: int, need: int, sides, frags, lists, stack, depth
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _keep_sides(f: int, frags, sides, moved, out, nout: int) -> int:
+    """Copy piece f's side rows into `out` from row `nout` (once) and point it there."""
+    if moved[f]:
+        return nout
+    moved[f] = True
+    a = frags[f, 1]
+    for k in range(frags[f, 2]):
+        for c in range(6):
+            out[nout + k, c] = sides[a + k, c]
+    frags[f, 1] = nout
+    return nout + frags[f, 2]
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _compact_sides(sides, ns: int, need: int, frags, nf: int, lists, stack, depth: int,
+                   extra, nodes, leaves, nleaves: int):
+    """A side table with room for `need` more rows that holds only the sides of the pieces
+    that are still wanted: those still to be split (see `_visit_live`) and those of the
+    leaves made so far (the tables returned give only the leaves' pieces to Python). A
+    split piece's sides are never read again. Returns (table, rows used)."""
+    live = np.int64(0)
+    for d in range(depth + extra.shape[0]):
+        if d < depth:
+            a = stack[d, 1]
+            b = a + stack[d, 2]
+        else:
+            a = extra[d - depth, 0]
+            b = extra[d - depth, 1]
+        for i in range(a, b):
+            live += frags[lists[i], 2]
+    for li in range(nleaves):
+        a = nodes[leaves[li], _N_FIRST]
+        for i in range(a, a + nodes[leaves[li], _N_COUNT]):
+            live += frags[lists[i], 2]
+    out = np.empty((max(2 * (live + need), 64), 6), np.int64)
+    moved = np.zeros(nf, np.bool_)
+    n = np.int64(0)
+    for li in range(nleaves):
+        a = nodes[leaves[li], _N_FIRST]
+        for i in range(a, a + nodes[leaves[li], _N_COUNT]):
+            n = _keep_sides(lists[i], frags, sides, moved, out, n)
+    for d in range(depth + extra.shape[0]):
+        if d < depth:
+            a = stack[d, 1]
+            b = a + stack[d, 2]
+        else:
+            a = extra[d - depth, 0]
+            b = extra[d - depth, 1]
+        for i in range(a, b):
+            n = _keep_sides(lists[i], frags, sides, moved, out, n)
+    return out, n
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _split_piece(f: int, pn: int, normals, dists, pts, npts: int, sides, ns: int, frags,
                  box, nf: int):
     """Cut a brush piece by plane `pn`: (front piece, back piece, npts, ns, nf), -1 where a
@@ -661,7 +715,8 @@ def grow_tree(planes, ptypes, pts, sides, frags, battr):
             for s in range(frags[f, 1], frags[f, 1] + sc):
                 k += sides[s, _COUNT]
             need = 2 * k + 10 * sc + 8
-            if npts + need > pts.shape[0]:
+            if npts + need > pts.shape[0] or ns + 3 * sc + 2 > sides.shape[0]:
+                # a table is full: first the rows nothing will read again go
                 extra = np.empty((3, 2), np.int64)
                 extra[0, 0] = first + j
                 extra[0, 1] = first + count
@@ -669,9 +724,12 @@ def grow_tree(planes, ptypes, pts, sides, frags, battr):
                 extra[1, 1] = front0 + nfront
                 extra[2, 0] = back0
                 extra[2, 1] = back0 + nback
-                pts, npts = _compact_points(pts, npts, need, sides, frags, lists, stack,
-                                            depth, extra)
-            sides = _more_i(sides, ns + 3 * sc + 2)
+                if npts + need > pts.shape[0]:
+                    pts, npts = _compact_points(pts, npts, need, sides, frags, lists, stack,
+                                                depth, extra)
+                if ns + 3 * sc + 2 > sides.shape[0]:
+                    sides, ns = _compact_sides(sides, ns, 3 * sc + 2, frags, nf, lists,
+                                               stack, depth, extra, nodes, leaves, nleaves)
             if nf + 2 > frags.shape[0]:
                 frags = _more_i(frags, nf + 2)
                 box = _more_f(box, frags.shape[0])
