@@ -18,6 +18,12 @@ the mean visible leaves per leaf of each, and the (leaf, leaf) pairs only one si
 visible (on the same .prt, a pair only the reference sees is one our vis wrongly culls).
 `--no-warmup` skips the untimed first run, which repeats the whole first stage (on a large
 level that is a full vis) to fill numba's cache; use it when the cache is already warm.
+
+Peak memory ("MB") is the largest single process's peak RSS (getrusage of the children:
+Linux gives the largest descendant's, not a sum). Our bsp stage is two processes (the hull
+worker beside the main one) where the reference is one process with threads, so
+`--tree-memory` adds "tree MB": the peak over time of the PSS summed over the command's
+whole process tree (shared pages split between the processes), sampled every 20 ms.
 """
 
 from __future__ import annotations
@@ -47,33 +53,78 @@ class Run:
     cpu: float
     rss_mb: float
     code: int
+    tree_mb: float = 0.0
 
 
-def peak_wrapper(cmd: list[str]) -> list[str]:
-    """`cmd` run under a small Python parent that prints the child's own peak memory."""
-    code = ("import resource,subprocess,sys;"
-            "r=subprocess.run(sys.argv[1:]).returncode;"
-            "sys.stderr.write('PEAK %d\\n' % resource.getrusage(resource.RUSAGE_CHILDREN)"
-            ".ru_maxrss);sys.exit(r)")
-    return [sys.executable, "-c", code, *cmd]
+# The parent a command runs under: it prints the largest descendant's peak RSS (PEAK, kB)
+# and, with an argument "tree", the peak of the PSS summed over the process tree (TREE, kB).
+WRAPPER = r"""
+import os, resource, subprocess, sys, threading, time
+tree = sys.argv[1] == "tree"
+p = subprocess.Popen(sys.argv[2:])
+peak = 0
+def below(pid):
+    found, todo = [], [pid]
+    while todo:
+        q = todo.pop()
+        found.append(q)
+        try:
+            for t in os.listdir(f"/proc/{q}/task"):
+                with open(f"/proc/{q}/task/{t}/children") as f:
+                    todo += [int(c) for c in f.read().split()]
+        except OSError:
+            pass
+    return found
+def pss(pid):
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as f:
+            for line in f:
+                if line.startswith("Pss:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+def watch():
+    global peak
+    while p.poll() is None:
+        peak = max(peak, sum(pss(q) for q in below(p.pid)))
+        time.sleep(0.02)
+if tree:
+    th = threading.Thread(target=watch, daemon=True)
+    th.start()
+r = p.wait()
+if tree:
+    th.join()
+    sys.stderr.write("TREE %d\n" % peak)
+sys.stderr.write("PEAK %d\n" % resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
+sys.exit(r)
+"""
 
 
-def measure(cmd: list[str], cwd: Path, env: dict) -> Run:
+def peak_wrapper(cmd: list[str], tree: bool = False) -> list[str]:
+    """`cmd` run under a small Python parent that prints its peak memory (see WRAPPER)."""
+    return [sys.executable, "-c", WRAPPER, "tree" if tree else "-", *cmd]
+
+
+def measure(cmd: list[str], cwd: Path, env: dict, tree: bool = False) -> Run:
     t0 = time.perf_counter()
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    proc = subprocess.run(peak_wrapper(cmd), cwd=cwd, env=env, stdout=subprocess.DEVNULL,
+    proc = subprocess.run(peak_wrapper(cmd, tree), cwd=cwd, env=env, stdout=subprocess.DEVNULL,
                           stderr=subprocess.PIPE, text=True, check=False)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    peak = 0.0
+    peak = tree_peak = 0.0
     for line in proc.stderr.splitlines():
         if line.startswith("PEAK "):
             peak = int(line.split()[1]) / 1024.0
+        elif line.startswith("TREE "):
+            tree_peak = int(line.split()[1]) / 1024.0
     if proc.returncode != 0:
-        tail = [ln for ln in proc.stderr.splitlines() if not ln.startswith("PEAK ")][-1:]
+        tail = [ln for ln in proc.stderr.splitlines()
+                if not ln.startswith(("PEAK ", "TREE "))][-1:]
         print(f"  {shlex.join(cmd)}: exit {proc.returncode}: {tail}", file=sys.stderr)
-    return Run(wall, cpu, peak, proc.returncode)
+    return Run(wall, cpu, peak, proc.returncode, tree_peak)
 
 
 def pvs_rows(bsp_path: Path) -> np.ndarray:
@@ -147,6 +198,8 @@ def main() -> int:
                     help="vis and light of the reference run on its own qbsp output")
     ap.add_argument("--no-warmup", action="store_true",
                     help="no untimed first run (numba's cache is already warm)")
+    ap.add_argument("--tree-memory", action="store_true",
+                    help="also the peak PSS summed over each command's process tree")
     args = ap.parse_args()
 
     level = args.level
@@ -203,7 +256,7 @@ def main() -> int:
                         for p, data in pristine.items():
                             if p.parent == d:
                                 p.write_bytes(data)
-                    runs[side].append(measure(cmd, d, env))
+                    runs[side].append(measure(cmd, d, env, args.tree_memory))
             rows.append((stage, runs))
             if stage == "vis" and ref_bin and all(r.code == 0 for r in runs["ours"] + runs["ref"]):
                 pvs_line = compare_pvs(ours_dir / f"{name}.bsp", ref_dir / f"{name}.bsp")
@@ -213,17 +266,23 @@ def main() -> int:
 
     print(f"level {name}, {args.runs} run(s) each, median; CPU = user + sys of the command "
           f"and its children; threads {args.threads}")
+    tree = args.tree_memory
     head = f"{'stage':<16}{'ours wall':>10}{'ours CPU':>10}{'ours MB':>9}"
+    head += f"{'tree MB':>9}" if tree else ""
     if ref_bin:
-        head += f"{'ref wall':>10}{'ref CPU':>10}{'ref MB':>9}{'wall x':>8}{'CPU x':>8}"
+        head += f"{'ref wall':>10}{'ref CPU':>10}{'ref MB':>9}"
+        head += f"{'tree MB':>9}" if tree else ""
+        head += f"{'wall x':>8}{'CPU x':>8}"
     print(head)
     for stage, runs in rows:
         o = runs["ours"]
         line = f"{stage:<16}{med(o, 'wall'):>9.2f}s{med(o, 'cpu'):>9.2f}s{med(o, 'rss_mb'):>9.0f}"
+        line += f"{med(o, 'tree_mb'):>9.0f}" if tree else ""
         if ref_bin and runs["ref"]:
             r = runs["ref"]
-            line += (f"{med(r, 'wall'):>9.2f}s{med(r, 'cpu'):>9.2f}s{med(r, 'rss_mb'):>9.0f}"
-                     f"{med(o, 'wall') / max(med(r, 'wall'), 1e-9):>7.2f}x"
+            line += f"{med(r, 'wall'):>9.2f}s{med(r, 'cpu'):>9.2f}s{med(r, 'rss_mb'):>9.0f}"
+            line += f"{med(r, 'tree_mb'):>9.0f}" if tree else ""
+            line += (f"{med(o, 'wall') / max(med(r, 'wall'), 1e-9):>7.2f}x"
                      f"{med(o, 'cpu') / max(med(r, 'cpu'), 1e-9):>7.2f}x")
         failed = [r for r in o + runs["ref"] if r.code != 0]
         if failed:
