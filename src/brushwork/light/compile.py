@@ -889,10 +889,29 @@ def _assemble(bsp: Bsp, sm: Samples, lux: np.ndarray, styles: list[int], rangesc
     if sm.nlux == 0:
         return b"", np.zeros((0, 3), np.uint8)
     nslots = len(styles)
-    col = finish_colors(lux, rangescale, gamma)           # (slots, luxels, 3)
-    bright = col.mean(axis=2)
-    maxb = np.maximum.reduceat(bright, sm.lfirst, axis=1)
-    avgb = np.add.reduceat(bright, sm.lfirst, axis=1) / sm.lcount
+    ng = len(sm.faces)
+    # each style's values only on the faces it reaches (most styles light a few faces)
+    maxb = np.zeros((nslots, ng))
+    avgb = np.zeros((nslots, ng))
+    cols: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for slot in range(nslots):
+        if slot == 0:
+            cand = np.arange(ng)
+        else:
+            hot = (lux[slot] > 0.0).any(axis=1)
+            cand = np.flatnonzero(np.logical_or.reduceat(hot, sm.lfirst))
+        if len(cand) == 0:
+            continue
+        n = sm.lcount[cand]
+        c = finish_colors(lux[slot, np.repeat(sm.lfirst[cand], n) + _ramp(n)], rangescale,
+                          gamma)
+        bright = c.mean(axis=1)
+        starts = np.cumsum(n) - n
+        maxb[slot, cand] = np.maximum.reduceat(bright, starts)
+        avgb[slot, cand] = np.add.reduceat(bright, starts) / n
+        where = np.full(ng, -1, np.int64)
+        where[cand] = starts
+        cols[slot] = (where, c)
     used = maxb >= 1.0
     # rank of each used slot among its face's styles, brightest first
     key = np.where(used, -avgb, np.inf)
@@ -919,9 +938,10 @@ def _assemble(bsp: Bsp, sm: Samples, lux: np.ndarray, styles: list[int], rangesc
         rank = rank_of[slot, faces_with]
         face_styles[sm.faces[faces_with], rank] = styles[slot]
         n = sm.lcount[faces_with]
-        src = np.repeat(sm.lfirst[faces_with], n) + _ramp(n)
+        where, col = cols[slot]
+        src = np.repeat(where[faces_with], n) + _ramp(n)
         dst = np.repeat(ofs[faces_with] + rank * sm.lcount[faces_with], n) + _ramp(n)
-        c = col[slot, src]
+        c = col[src]
         peak = c.max(axis=1, keepdims=True)
         c = np.where(peak > 255.0, c * (255.0 / np.maximum(peak, 1e-9)), c) + 1e-4
         out_rgb[dst] = np.clip(c, 0, 255).astype(np.uint8)

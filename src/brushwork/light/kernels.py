@@ -386,17 +386,46 @@ def light_lists_pvs(bmin, bmax, normal, fdist, bits, allvis, nvis, L, leaf_start
     Lights are bucketed by leaf (`leaf_start`/`leaf_items`); `always` holds lights outside
     the vis leaves, which every face considers. Faces that see everything look at all, and
     their bit q stands for light q; the others' for light q of always, then leaf_items.
+    A light in a leaf the face sees needs no PVS test: `_light_may_reach`'s other tests are
+    made on a copy of the columns they read, row q for leaf_items[q] (read in that order).
     """
     nl = L.shape[0]
     na = always.shape[0]
+    by_leaf = _reach_columns(L, leaf_items)
+    every = _reach_columns(L, np.arange(nl))
+    # each leaf's lights' box and longest reach: a face beyond it skips the leaf's lights
+    nleaf = leaf_start.shape[0] - 1
+    reach = np.empty((max(nleaf, 0), 7))
+    for leaf in range(nleaf):
+        r = reach[leaf]
+        r[0] = r[1] = r[2] = 1e300
+        r[3] = r[4] = r[5] = -1e300
+        r[6] = 0.0
+        for q in range(leaf_start[leaf], leaf_start[leaf + 1]):
+            for a in range(3):
+                r[a] = min(r[a], by_leaf[q, a])
+                r[3 + a] = max(r[3 + a], by_leaf[q, a])
+            r[6] = max(r[6], L[leaf_items[q], L_FADEDIST])
     for jj in range(hits.shape[0]):
         j = lo + jj
         c = 0
         if allvis[j]:
-            for li in range(nl):
-                if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
+            # every light, leaf by leaf as below; bit li for light li
+            for q in range(na):
+                li = always[q]
+                if _in_reach(every, li, bmin, bmax, normal, fdist, j):
                     hits[jj, li >> 3] |= np.uint8(1 << (li & 7))
                     c += 1
+            for leaf in range(nleaf):
+                if leaf_start[leaf + 1] == leaf_start[leaf]:
+                    continue
+                if _beyond(reach, leaf, bmin, bmax, j):
+                    continue
+                for q in range(leaf_start[leaf], leaf_start[leaf + 1]):
+                    if _in_reach(by_leaf, q, bmin, bmax, normal, fdist, j):
+                        li = leaf_items[q]
+                        hits[jj, li >> 3] |= np.uint8(1 << (li & 7))
+                        c += 1
         else:
             for q in range(na):
                 if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j,
@@ -413,13 +442,79 @@ def light_lists_pvs(bmin, bmax, normal, fdist, bits, allvis, nvis, L, leaf_start
                     leaf = byte * 8 + bit
                     if leaf + 1 >= leaf_start.shape[0]:
                         continue
+                    if leaf_start[leaf + 1] - leaf_start[leaf] > 1 and \
+                            _beyond(reach, leaf, bmin, bmax, j):
+                        continue
                     for q in range(leaf_start[leaf], leaf_start[leaf + 1]):
-                        if _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L,
-                                            j, leaf_items[q]):
+                        if _in_reach(by_leaf, q, bmin, bmax, normal, fdist, j):
                             p = na + q
                             hits[jj, p >> 3] |= np.uint8(1 << (p & 7))
                             c += 1
         out_count[j] = c
+
+
+@njit(cache=True, nogil=True)
+def _beyond(reach, leaf, bmin, bmax, j):
+    """Whether face j's box is farther from the box of the leaf's lights than the longest
+    reach among them (so none of them passes `_in_reach`'s range test)."""
+    gx = max(bmin[j, 0] - reach[leaf, 3], 0.0, reach[leaf, 0] - bmax[j, 0])
+    gy = max(bmin[j, 1] - reach[leaf, 4], 0.0, reach[leaf, 1] - bmax[j, 1])
+    gz = max(bmin[j, 2] - reach[leaf, 5], 0.0, reach[leaf, 2] - bmax[j, 2])
+    return gx * gx + gy * gy + gz * gz > reach[leaf, 6] * reach[leaf, 6] * (1.0 + 1e-9)
+
+
+@njit(cache=True, nogil=True)
+def _reach_columns(L, rows):
+    """What `_in_reach` reads of the lights `rows`, one compact row each: position, reach
+    squared, patch normal, 1 for patches (area and bounce emitters)."""
+    out = np.empty((rows.shape[0], 8))
+    for q in range(rows.shape[0]):
+        li = rows[q]
+        out[q, 0] = L[li, L_X]
+        out[q, 1] = L[li, L_Y]
+        out[q, 2] = L[li, L_Z]
+        out[q, 3] = L[li, L_FADEDIST] * L[li, L_FADEDIST]
+        out[q, 4] = L[li, L_NX]
+        out[q, 5] = L[li, L_NY]
+        out[q, 6] = L[li, L_NZ]
+        f = L[li, L_FORMULA]
+        out[q, 7] = 1.0 if f == F_AREA or f == F_BOUNCE else 0.0
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _in_reach(cols, q, bmin, bmax, normal, fdist, j):
+    """`_light_may_reach` but the PVS test, on `_reach_columns` row q, the range first (it
+    turns most lights away)."""
+    x = cols[q, 0]
+    y = cols[q, 1]
+    z = cols[q, 2]
+    x0 = bmin[j, 0]
+    y0 = bmin[j, 1]
+    z0 = bmin[j, 2]
+    x1 = bmax[j, 0]
+    y1 = bmax[j, 1]
+    z1 = bmax[j, 2]
+    dx = max(x0 - x, 0.0, x - x1)
+    dy = max(y0 - y, 0.0, y - y1)
+    dz = max(z0 - z, 0.0, z - z1)
+    if dx * dx + dy * dy + dz * dz > cols[q, 3]:
+        return False
+    if normal[j, 0] * x + normal[j, 1] * y + normal[j, 2] * z - fdist[j] <= 0.0:
+        return False
+    if cols[q, 7] != 0.0:
+        # some corner of the face's box must be in front of the patch
+        nx = cols[q, 4]
+        ny = cols[q, 5]
+        nz = cols[q, 6]
+        for k in range(8):
+            cx = x1 if k & 4 else x0
+            cy = y1 if k & 2 else y0
+            cz = z1 if k & 1 else z0
+            if nx * (cx - x) + ny * (cy - y) + nz * (cz - z) > 0.0:
+                return True
+        return False
+    return True
 
 
 @njit(cache=True, nogil=True)
