@@ -901,6 +901,8 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
         sn = np.empty(2 * STACK_DEPTH, np.int32)
         sf = np.empty(2 * STACK_DEPTH, np.float64)
         rays = 0
+        own = self_head[j]
+        models = own >= 0 or shadow_heads.shape[0] > 0
         for si in range(suns.shape[0]):
             vx = suns[si, S_X]
             vy = suns[si, S_Y]
@@ -919,9 +921,14 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                 py = pos[i, 1]
                 pz = pos[i, 2]
                 rays += 1
-                c, _fr, _pl = occluder(tree, head, shadow_heads, self_head[j], px, py, pz,
-                                  px + vx * skydist, py + vy * skydist, pz + vz * skydist,
-                                  sn, sf)
+                # the world's walk inline, as in `gather`
+                ex = px + vx * skydist
+                ey = py + vy * skydist
+                ez = pz + vz * skydist
+                c, fr, pl = first_hit(tree, head, px, py, pz, ex, ey, ez, sn, sf)
+                if models and (c == 0 or c == SKY):
+                    c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, ex, ey, ez, sn,
+                                           sf, c, fr, pl)
                 if c != SKY:
                     continue
                 add = add0
@@ -945,6 +952,8 @@ def dirt_occlusion(order, g_first, g_count, normal, pos, vectors, depth, tree, h
         j = order[oi]
         sn = np.empty(2 * STACK_DEPTH, np.int32)
         sf = np.empty(2 * STACK_DEPTH, np.float64)
+        own = self_head[j]
+        models = own >= 0 or shadow_heads.shape[0] > 0
         for i in range(g_first[j], g_first[j] + g_count[j]):
             nx = normal[i, 0]
             ny = normal[i, 1]
@@ -972,8 +981,14 @@ def dirt_occlusion(order, g_first, g_count, normal, pos, vectors, depth, tree, h
                 dx = rx * a + ux * b + nx * c
                 dy = ry * a + uy * b + ny * c
                 dz = rz * a + uz * b + nz * c
-                hit, fr, _pl = occluder(tree, head, shadow_heads, self_head[j], px, py, pz,
-                                   px + dx * depth, py + dy * depth, pz + dz * depth, sn, sf)
+                # the world's walk inline, as in `gather`
+                ex = px + dx * depth
+                ey = py + dy * depth
+                ez = pz + dz * depth
+                hit, fr, pl = first_hit(tree, head, px, py, pz, ex, ey, ez, sn, sf)
+                if models and (hit == 0 or hit == SKY):
+                    hit, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, ex, ey, ez,
+                                             sn, sf, hit, fr, pl)
                 if hit == SOLID:
                     total += fr * depth
                 else:
@@ -1192,7 +1207,7 @@ def light_at_points(points, L, suns, skydist, tree, head, shadow_heads, out):
             if add <= 0.0:
                 continue
             c, _fr, _pl = occluder(tree, head, shadow_heads, no_self, px, py, pz, L[li, L_X],
-                              L[li, L_Y], L[li, L_Z], sn, sf)
+                                   L[li, L_Y], L[li, L_Z], sn, sf)
             if c != 0:
                 continue
             slot = int(L[li, L_SLOT])
@@ -1203,8 +1218,9 @@ def light_at_points(points, L, suns, skydist, tree, head, shadow_heads, out):
             vx = suns[si, S_X]
             vy = suns[si, S_Y]
             vz = suns[si, S_Z]
-            c, _fr, _pl = occluder(tree, head, shadow_heads, no_self, px, py, pz, px + vx * skydist,
-                              py + vy * skydist, pz + vz * skydist, sn, sf)
+            c, _fr, _pl = occluder(tree, head, shadow_heads, no_self, px, py, pz,
+                                   px + vx * skydist, py + vy * skydist, pz + vz * skydist,
+                                   sn, sf)
             if c != -6:
                 continue
             slot = int(suns[si, S_SLOT])
