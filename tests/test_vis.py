@@ -118,6 +118,56 @@ def test_fast_is_a_superset_of_full(tmp_path):
         assert pvs_full[i, j] and pvs_full[j, i]
 
 
+def _sight_lines(cells: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """Pairs of cells whose centres are joined by a segment that stays inside the level's
+    cells, more than half a unit from any side with no cell beyond it."""
+    inside = set(cells)
+    pairs = []
+    for i, a in enumerate(cells):
+        for j, b in enumerate(cells):
+            if i >= j:
+                continue
+            pa = (np.array(a) + 0.5) * S
+            pb = (np.array(b) + 0.5) * S
+            clear = True
+            for t in np.linspace(0.0, 1.0, 801):
+                x, y = pa + (pb - pa) * t
+                near = {(int((x + dx) // S), int((y + dy) // S))
+                        for dx in (-0.5, 0.5) for dy in (-0.5, 0.5)}
+                if not near <= inside:
+                    clear = False
+                    break
+            if clear:
+                pairs.append((i, j))
+    return pairs
+
+
+def test_target_checks_and_narrowed_rows_keep_every_line_of_sight(tmp_path, monkeypatch):
+    """Both only cut chains that can add nothing: the PVS with them is inside the PVS
+    without them, and still holds every straight line between cell centres."""
+    # a hall with pillars, a corridor round a bend and a side room: chains of many portals
+    cells = ([(x, y) for x in range(7) for y in range(5) if (x, y) not in
+              ((2, 1), (4, 1), (2, 3), (4, 3))]
+             + [(7, 2), (8, 2), (9, 2), (9, 3), (9, 4), (9, 5), (8, 5), (7, 5), (7, 6)])
+    path = cell_level(tmp_path, cells)
+    monkeypatch.setattr(vis, "TARGET_RATIO", 0.0)
+    monkeypatch.setattr(vis, "narrow", lambda g, portals, mightsee, *rest: mightsee[portals])
+    vis_bsp(path, threads=1)
+    plain = pvs_of(path)
+    monkeypatch.undo()
+    monkeypatch.setattr(vis, "TARGET_RATIO", 1e9)   # narrow every frame of every chain
+    vis_bsp(path, threads=1)
+    pruned = pvs_of(path)
+    assert (pruned <= plain).all()
+    lines = _sight_lines(cells)
+    assert len(lines) > 100
+    for i, j in lines:
+        assert pruned[i, j] and pruned[j, i], (cells[i], cells[j])
+    # the hall's far corner cannot see round the bend of the corridor
+    far, end = cells.index((0, 0)), cells.index((7, 6))
+    assert not pruned[far, end] and not plain[far, end]
+
+
 def test_compression_round_trip_and_sharing():
     n = 700
     rng = np.random.default_rng(5)

@@ -65,11 +65,14 @@ DEEP_CLIP_PORTALS = 10_000
 # row: about a second's work. Only lattices of tiny leaves (detail brushes compiled as
 # structure) come near it.
 STEP_BUDGET = 1_000_000
+# Target checks (see kernels.portal_flow): at most this many per neighbour test.
+TARGET_RATIO = 0.5
 # The full vis runs in waves over its order: a portal's chains are bounded by the finished
 # rows of earlier waves only, never by rows that happen to be done at the time, so every
-# thread or worker count (and a resumed run) gives the same rows.
-WAVES = 8
-WAVE_MIN = 64
+# thread or worker count (and a resumed run) gives the same rows. Short waves let more
+# finished rows bound each flow: on lq_e3m4, waves of 64 portals instead of 8 waves in all
+# took 3.8 M chain steps instead of 5.4 M (one portal per wave: 3.7 M).
+WAVE_SIZE = 64
 
 
 # ---------------------------------------------------------------------------------------
@@ -170,10 +173,12 @@ def build_graph(prt: PortalFile) -> PortalGraph:
 class _Flow:
     """A process's view of the graph and the shared rows, plus its flow workspace."""
 
-    def __init__(self, g: PortalGraph, mightsee: np.ndarray, visbits: np.ndarray,
-                 status: np.ndarray, final: np.ndarray, level: int) -> None:
+    def __init__(self, g: PortalGraph, mightsee: np.ndarray, bound: np.ndarray,
+                 visbits: np.ndarray, status: np.ndarray, final: np.ndarray,
+                 level: int) -> None:
         self.g = g
         self.mightsee = mightsee
+        self.bound = bound      # the row that bounds a portal's own flow (see narrow)
         self.visbits = visbits
         self.status = status
         self.final = final      # rows of earlier waves: what a chain may be bounded by
@@ -181,9 +186,10 @@ class _Flow:
         self.onstack = np.zeros(g.num_nodes + 1, np.uint8)
         self.vis = np.zeros(g.nwords, np.uint64)
         self.depth = 64
-        self.ws = K.make_workspace(self.depth, g.nwords)
+        self.ws = K.make_workspace(self.depth, g.nwords, g.num_portals)
         self.stats = np.zeros(8, np.int64)
         self.budget = STEP_BUDGET
+        self.ratio = TARGET_RATIO
 
     def base(self, todo: np.ndarray) -> None:
         g = self.g
@@ -199,18 +205,19 @@ class _Flow:
         while True:
             count = K.portal_flow(p, g.normals, g.dists, g.origins, g.radii, g.pleaf, g.wpts,
                                   g.wstart, g.wcount, g.leaf_first, g.leaf_portals,
-                                  self.mightsee, self.visbits, done, level, self.budget,
-                                  self.onstack, self.vis, *self.ws, self.stats)
+                                  self.mightsee, self.bound, self.visbits, done, level,
+                                  self.budget,
+                                  self.ratio, self.onstack, self.vis, *self.ws, self.stats)
             if count == -1:
                 self.depth *= 2
-                self.ws = K.make_workspace(self.depth, g.nwords)
+                self.ws = K.make_workspace(self.depth, g.nwords, g.num_portals)
             elif count == -2 and level < 4:
                 # too many chains: clipping the source too prunes them harder
                 level = 4
             else:
                 break
         if count == -2:
-            self.visbits[p] = self.mightsee[p]
+            self.visbits[p] = self.bound[p]
         else:
             self.visbits[p] = self.vis
         self.status[p] = 1
@@ -224,8 +231,7 @@ def _worker_init(g: PortalGraph, folder: str, shape: tuple[int, int], level: int
                  parent: int) -> None:
     global _WORKER
     die_with_parent(parent)
-    mightsee, visbits, status, final = _open_shared(folder, shape, "r+")
-    _WORKER = _Flow(g, mightsee, visbits, status, final, level)
+    _WORKER = _Flow(g, *_open_shared(folder, shape, "r+"), level)
 
 
 def _worker_base(todo: np.ndarray) -> int:
@@ -246,10 +252,11 @@ def _open_shared(folder: str, shape: tuple[int, int], mode: str):
     P, W = shape
     rows = (max(P, 1), W)
     mightsee = np.memmap(os.path.join(folder, "mightsee"), np.uint64, mode, shape=rows)
+    bound = np.memmap(os.path.join(folder, "bound"), np.uint64, mode, shape=rows)
     visbits = np.memmap(os.path.join(folder, "visbits"), np.uint64, mode, shape=rows)
     status = np.memmap(os.path.join(folder, "status"), np.uint8, mode, shape=(max(P, 1),))
     final = np.memmap(os.path.join(folder, "final"), np.uint8, mode, shape=(max(P, 1),))
-    return mightsee, visbits, status, final
+    return mightsee, bound, visbits, status, final
 
 
 def _start_method() -> str:
@@ -267,9 +274,11 @@ def warm_up() -> None:
     g = build_graph(prt)
     P = g.num_portals
     rows = (np.zeros((P, g.nwords), np.uint64), np.zeros((P, g.nwords), np.uint64),
-            np.zeros(P, np.uint8), np.zeros(P, np.uint8))
+            np.zeros((P, g.nwords), np.uint64), np.zeros(P, np.uint8), np.zeros(P, np.uint8))
     f = _Flow(g, *rows, DEFAULT_LEVEL)
     f.base(np.arange(P, dtype=np.int64))
+    f.bound[:] = f.mightsee
+    narrow(g, np.arange(P, dtype=np.int64), f.mightsee, f.visbits, f.final)
     for p in range(P):
         f.flow(p)
     K.compress_rows(np.zeros((1, 1), np.uint8), np.zeros(4, np.uint8), np.zeros(2, np.int64))
@@ -385,9 +394,23 @@ class VisResult:
     summary: Summary = field(default_factory=lambda: Summary("vis"))
 
 
+def narrow(g: PortalGraph, portals: np.ndarray, mightsee: np.ndarray, visbits: np.ndarray,
+           final: np.ndarray) -> np.ndarray:
+    """The might-see rows of `portals` less the leaves that cannot see back into each
+    portal's own leaf, as the rows of the finished waves (`final`) tell: the row each of
+    those portals' flows starts from. A function of the finished rows only, so of the wave,
+    never of the thread or worker count."""
+    out = np.empty((len(portals), g.nwords), np.uint64)
+    seen = np.empty((g.num_nodes, g.nwords), np.uint64)
+    K.narrow_rows(np.ascontiguousarray(portals, np.int64), g.owner, g.leaf_first,
+                  g.leaf_portals, np.ascontiguousarray(mightsee), np.asarray(visbits),
+                  np.asarray(final), seen, out)
+    return out
+
+
 def waves(count: int) -> np.ndarray:
     """Bounds of the waves over `count` portals in flow order (a function of the count only)."""
-    n = max(1, min(WAVES, count // WAVE_MIN))
+    n = max(1, count // WAVE_SIZE)
     return np.linspace(0, count, n + 1).round().astype(np.int64)
 
 
@@ -467,17 +490,19 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
             cluster, opened = open_cluster(cluster)
             remote = RemoteFlow(cluster, g, level)
         if folder is not None:
-            for name, size in (("mightsee", max(P, 1) * W * 8), ("visbits", max(P, 1) * W * 8),
-                               ("status", max(P, 1)), ("final", max(P, 1))):
+            for name, size in (("mightsee", max(P, 1) * W * 8), ("bound", max(P, 1) * W * 8),
+                               ("visbits", max(P, 1) * W * 8), ("status", max(P, 1)),
+                               ("final", max(P, 1))):
                 with open(os.path.join(folder, name), "wb") as fh:
                     fh.truncate(size)
-            mightsee, visbits, status, final = _open_shared(folder, (P, W), "r+")
+            mightsee, bound, visbits, status, final = _open_shared(folder, (P, W), "r+")
         else:
             mightsee = np.zeros((P, W), np.uint64)
+            bound = np.zeros((P, W), np.uint64)
             visbits = np.zeros((P, W), np.uint64)
             status = np.zeros(P, np.uint8)
             final = np.zeros(P, np.uint8)
-        local = _Flow(g, mightsee, visbits, status, final, level)
+        local = _Flow(g, mightsee, bound, visbits, status, final, level)
         if use_pool:
             warm_up()
             ctx = multiprocessing.get_context(_start_method())
@@ -523,14 +548,16 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
             last_save = time.perf_counter()
             over_budget = 0
             bounds = waves(len(order))
-            size = max(1, min(8, len(order) // (threads * 64)))  # even tail
+            size = max(1, WAVE_SIZE // (threads * 16))  # an even end to each wave
             try:
                 for w in range(len(bounds) - 1):
                     final[order[:bounds[w]]] = 1
                     wave = order[bounds[w]:bounds[w + 1]]
                     todo = wave[status[wave] == 0]
+                    if len(todo):
+                        bound[todo] = narrow(g, todo, mightsee_np, visbits, final)
                     if remote is not None:
-                        results = remote.flow(todo, visbits, status)
+                        results = remote.flow(todo, visbits, status, bound[todo])
                     elif pool is not None:
                         results = pool.imap(_worker_flow, _chunks(todo, size))
                     else:

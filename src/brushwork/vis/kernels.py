@@ -33,6 +33,28 @@ def _set(rows, r, i):
     rows[r, i >> 6] |= np.uint64(1) << np.uint64(i & 63)
 
 
+M1 = np.uint64(0x5555555555555555)
+M2 = np.uint64(0x3333333333333333)
+M4 = np.uint64(0x0F0F0F0F0F0F0F0F)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _row_count(rows, r):
+    """Bits set in row r (a popcount by halves: no multiply, so no wrap-around outside
+    numba either)."""
+    total = 0
+    for w in range(rows.shape[1]):
+        x = rows[r, w]
+        x = x - ((x >> np.uint64(1)) & M1)
+        x = (x & M2) + ((x >> np.uint64(2)) & M2)
+        x = (x + (x >> np.uint64(4))) & M4
+        x = x + (x >> np.uint64(8))
+        x = x + (x >> np.uint64(16))
+        x = x + (x >> np.uint64(32))
+        total += int(x & np.uint64(127))
+    return total
+
+
 # ---------------------------------------------------------------------------------------
 # windings: W[slot, i, xyz]; plane sets: PL[set, k, (nx, ny, nz, dist)]
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -194,6 +216,15 @@ def _separators(W, si, ns, pi, npas, flip, PL, k, eps):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
+def _sphere_behind(PL, k, count, cx, cy, cz, r, eps):
+    """Is the sphere (cx, cy, cz, r) wholly behind one of the planes of PL[k]?"""
+    for c in range(count):
+        if cx * PL[k, c, 0] + cy * PL[k, c, 1] + cz * PL[k, c, 2] - PL[k, c, 3] + r <= eps:
+            return True
+    return False
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _clip_by_planes(W, wi, n, PL, k, count, cx, cy, cz, r, ti, d, eps):
     """Clip W[wi] by each plane of PL[k] in turn; (cx, cy, cz, r) is a sphere around it,
     which settles most planes without looking at the points."""
@@ -279,30 +310,164 @@ def base_vis(todo, normals, dists, origins, radii, pleaf, wpts, wstart, wcount, 
 
 # ---------------------------------------------------------------------------------------
 # full vis: flow through chains of portals, clipped by the antipenumbra
-def make_workspace(depth: int, nwords: int) -> tuple:
+def make_workspace(depth: int, nwords: int, nportals: int) -> tuple:
     """Stack buffers for `portal_flow`; grow `depth` when it reports an overflow.
     Winding slots: 0..depth-1 sources, depth..2*depth-1 passes, then 4 scratch slots.
-    Plane sets: 2 per frame (cached separators), then 1 scratch set."""
+    Plane sets: 2 per frame (cached separators), then 1 scratch set. Then the target
+    checks' per-frame flags and estimates, two portal bit rows and a leaf row."""
     return (np.empty((2 * depth + 4, MAXP + 1, 3)), np.zeros(depth, np.int64),
             np.zeros(depth, np.int64), np.empty((depth, 4)),
             np.empty((depth, nwords), np.uint64), np.zeros(depth, np.int64),
             np.zeros(depth, np.int64), np.empty((2 * depth + 1, MAXSEP + 1, 4)),
-            np.zeros((depth, 2), np.int64), np.empty(MAXP + 2))
+            np.zeros((depth, 2), np.int64), np.empty(MAXP + 2),
+            np.zeros(depth, np.int64), np.zeros(depth, np.int64),
+            np.zeros((2, max(nportals, 1)), np.uint8), np.zeros(nwords, np.uint64))
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _target_checks(k, src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount, level,
+                   W, fns, fnp, fplane, fmight, PL, fnsep, d, fchecked, fexpect, pbits, local):
+    """Narrow the might-see rows of the chain's frames 1..k (the ones not narrowed yet) to
+    the leaves with a portal that can be seen through the frame's source and pass, testing
+    every portal directly rather than only the neighbours of the chain's leaf: a long chain
+    then stops as soon as its window can no longer reach what its rows still promise.
+
+    Whatever a chain through frame j reaches, it enters by a portal seen through frame j's
+    source and pass, so the narrowed row still bounds it. A portal that fails for frame j
+    fails for every frame after it (their windows lie inside j's); a portal into a leaf
+    already marked is not tested, and is kept for the next frame. Returns the portals
+    tested."""
+    eps = ON_EPSILON
+    flip = np.bool_(True)
+    no_flip = np.bool_(False)
+    depth = fns.shape[0]
+    PASS = depth
+    TGT = 2 * depth
+    TSRC = TGT + 1
+    TMP = TGT + 2
+    SCR = 2 * depth
+    nwords = local.shape[0]
+    nportals = normals.shape[0]
+    s0x, s0y, s0z, s0d = normals[src, 0], normals[src, 1], normals[src, 2], dists[src]
+    scx, scy, scz, sr = origins[src, 0], origins[src, 1], origins[src, 2], radii[src]
+    cur = 0                       # pbits[cur]: the portals still possible
+    for q in range(nportals):
+        pbits[cur, q] = 1
+    checks = 0
+    for j in range(1, k + 1):
+        if fchecked[j]:
+            continue
+        nxt = 1 - cur
+        for w in range(nwords):
+            local[w] = 0
+        if fnsep[j, 0] < 0:
+            fnsep[j, 0] = _separators(W, j, fns[j], PASS + j, fnp[j], no_flip, PL, 2 * j, eps)
+        if fnsep[j, 1] < 0:
+            fnsep[j, 1] = _separators(W, PASS + j, fnp[j], j, fns[j], flip, PL, 2 * j + 1, eps)
+        qx, qy, qz, qd = fplane[j, 0], fplane[j, 1], fplane[j, 2], fplane[j, 3]
+        for p in range(nportals):
+            if pbits[cur, p] == 0:
+                pbits[nxt, p] = 0
+                continue
+            nl = pleaf[p]
+            word = nl >> 6
+            bit = np.uint64(1) << np.uint64(nl & 63)
+            if local[word] & bit:
+                pbits[nxt, p] = 1     # its leaf is in already: kept untested
+                continue
+            pbits[nxt, p] = 0
+            if fmight[j, word] & bit == 0:
+                continue
+            px, py, pz, pd = normals[p, 0], normals[p, 1], normals[p, 2], dists[p]
+            if abs(px + qx) < 1e-6 and abs(py + qy) < 1e-6 and abs(pz + qz) < 1e-6:
+                continue
+            checks += 1
+            tcx, tcy, tcz, tr = origins[p, 0], origins[p, 1], origins[p, 2], radii[p]
+            dc0 = tcx * s0x + tcy * s0y + tcz * s0z - s0d
+            if dc0 + tr <= eps:
+                continue
+            dcs = scx * px + scy * py + scz * pz - pd
+            if dcs - sr >= -eps:
+                continue
+            dcq = tcx * qx + tcy * qy + tcz * qz - qd
+            if dcq + tr <= eps:
+                continue
+            if (_sphere_behind(PL, 2 * j, fnsep[j, 0], tcx, tcy, tcz, tr, eps)
+                    or _sphere_behind(PL, 2 * j + 1, fnsep[j, 1], tcx, tcy, tcz, tr, eps)):
+                continue
+            a = wstart[p]
+            nt = min(wcount[p], MAXP)
+            for i in range(nt):
+                W[TGT, i, 0] = wpts[a + i, 0]
+                W[TGT, i, 1] = wpts[a + i, 1]
+                W[TGT, i, 2] = wpts[a + i, 2]
+            if dc0 - tr < -eps:
+                nt = _clip_inplace(W, TGT, nt, s0x, s0y, s0z, s0d, TMP, d, eps)
+                if nt == 0:
+                    continue
+            if dcq - tr < -eps:
+                nt = _clip_inplace(W, TGT, nt, qx, qy, qz, qd, TMP, d, eps)
+                if nt == 0:
+                    continue
+            ns = fns[j]
+            for i in range(ns):
+                W[TSRC, i, 0] = W[j, i, 0]
+                W[TSRC, i, 1] = W[j, i, 1]
+                W[TSRC, i, 2] = W[j, i, 2]
+            if dcs + sr > eps:
+                ns = _clip_inplace(W, TSRC, ns, -px, -py, -pz, -pd, TMP, d, eps)
+                if ns == 0:
+                    continue
+            for direction in range(2):
+                nt = _clip_by_planes(W, TGT, nt, PL, 2 * j + direction, fnsep[j, direction],
+                                     tcx, tcy, tcz, tr, TMP, d, eps)
+                if nt == 0:
+                    break
+            if nt == 0:
+                continue
+            if level > 2:
+                c = _separators(W, TGT, nt, PASS + j, fnp[j], no_flip, PL, SCR, eps)
+                ns = _clip_by_planes(W, TSRC, ns, PL, SCR, c, scx, scy, scz, sr, TMP, d, eps)
+                if ns == 0:
+                    continue
+            if level > 3:
+                c = _separators(W, PASS + j, fnp[j], TGT, nt, flip, PL, SCR, eps)
+                ns = _clip_by_planes(W, TSRC, ns, PL, SCR, c, scx, scy, scz, sr, TMP, d, eps)
+                if ns == 0:
+                    continue
+            local[word] |= bit
+            pbits[nxt, p] = 1
+        for w in range(nwords):
+            fmight[j, w] = local[w]
+            if j < k:
+                fmight[j + 1, w] &= local[w]
+        fchecked[j] = 1
+        fexpect[j] = 0
+        cur = nxt
+    return checks
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount, leaf_first,
-                leaf_portals, mightsee, visbits, done, level, budget, onstack, vis,
-                W, fns, fnp, fplane, fmight, fleaf, fit, PL, fnsep, d, stats):
+                leaf_portals, mightsee, bound, visbits, done, level, budget, ratio, onstack,
+                vis,
+                W, fns, fnp, fplane, fmight, fleaf, fit, PL, fnsep, d, fchecked, fexpect,
+                pbits, local, stats):
     """The leaves seen through portal `src`, into `vis` (zeroed here). Returns the number of
     leaves, -1 when the chain got deeper than the workspace (grow it and call again), or -2
     when it took more than `budget` steps (the caller then falls back on the might-see row:
     a lattice of tiny leaves can have more chains through it than anyone can wait for).
 
-    `done[q]` marks portals whose `visbits` row is final: their row bounds what a chain
-    through them can add, otherwise their `mightsee` row does. `level` 2 clips each next
-    portal by the separating planes in both directions; 3 and 4 also clip the source by
-    them (tighter, fewer chains)."""
+    `bound[src]` bounds the whole flow (the source's might-see row, narrowed by
+    `narrow_rows`). `done[q]` marks portals whose `visbits` row is final: their row bounds
+    what a chain through them can add, otherwise their `mightsee` row does. `level` 2 clips
+    each next portal by the separating planes in both directions; 3 and 4 also clip the
+    source by them (tighter, fewer chains).
+
+    With `ratio` > 0 the chain's might-see rows are narrowed by `_target_checks` whenever
+    the portals tested so far, times `ratio`, pass the target checks done so far plus the
+    estimate for the frames not yet narrowed (the bits of their rows): at most about
+    `ratio` target checks per neighbour test, spent where chains run long."""
     eps = ON_EPSILON
     # typed bool, not the literals True and False: each literal is a compile of its own
     flip = np.bool_(True)
@@ -331,7 +496,7 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
     fplane[0, 2] = s0z
     fplane[0, 3] = s0d
     for w in range(nwords):
-        fmight[0, w] = mightsee[src, w]
+        fmight[0, w] = bound[src, w]
     # a sphere around the source (and every clipped piece of it)
     scx, scy, scz, sr = origins[src, 0], origins[src, 1], origins[src, 2], radii[src]
     count = 0
@@ -344,6 +509,10 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
     vis[first >> 6] |= np.uint64(1) << np.uint64(first & 63)
     fnsep[0, 0] = -1
     fnsep[0, 1] = -1
+    fchecked[0] = 1     # frame 0 has no pass: nothing to narrow
+    fexpect[0] = 0
+    checks = 0
+    tchecks = 0
     count += 1
     overflow = False
     steps = 0
@@ -388,28 +557,6 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
             dcq = tcx * qx + tcy * qy + tcz * qz - qd
             if dcq + tr <= eps:
                 continue
-            # ... and inside the antipenumbra of this frame's source and pass. The planes
-            # are made once per frame from its source (before any clipping by p): planes
-            # of a larger source still hold every line from the smaller one.
-            if fnsep[prev, 0] < 0:
-                stats[2] += 1
-                fnsep[prev, 0] = _separators(W, prev, fns[prev], ppass, npass, no_flip, PL,
-                                             2 * prev, eps)
-                fnsep[prev, 1] = _separators(W, ppass, npass, prev, fns[prev], flip, PL,
-                                             2 * prev + 1, eps)
-            hidden = False
-            for direction in range(2):
-                kk = 2 * prev + direction
-                for c in range(fnsep[prev, direction]):
-                    dc = (tcx * PL[kk, c, 0] + tcy * PL[kk, c, 1] + tcz * PL[kk, c, 2]
-                          - PL[kk, c, 3])
-                    if dc + tr <= eps:
-                        hidden = True
-                        break
-                if hidden:
-                    break
-            if hidden:
-                continue
         # what could a chain through p still add?
         more = np.uint64(0)
         if done[p]:
@@ -424,7 +571,24 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
                 more |= m & ~vis[w]
         if more == 0 and vis[word] & bit != 0:
             continue
+        # ... and inside the antipenumbra of this frame's source and pass. The planes
+        # are made once per frame from its source (before any clipping by p): planes of a
+        # larger source still hold every line from the smaller one. Each direction's set
+        # is made when a target first gets that far (after the cheaper tests above).
+        if havepass:
+            if fnsep[prev, 0] < 0:
+                stats[2] += 1
+                fnsep[prev, 0] = _separators(W, prev, fns[prev], ppass, npass, no_flip, PL,
+                                             2 * prev, eps)
+            if _sphere_behind(PL, 2 * prev, fnsep[prev, 0], tcx, tcy, tcz, tr, eps):
+                continue
+            if fnsep[prev, 1] < 0:
+                fnsep[prev, 1] = _separators(W, ppass, npass, prev, fns[prev], flip, PL,
+                                             2 * prev + 1, eps)
+            if _sphere_behind(PL, 2 * prev + 1, fnsep[prev, 1], tcx, tcy, tcz, tr, eps):
+                continue
         stats[0] += 1
+        checks += 1
         # now the windings: p's, in front of the source portal's plane
         a = wstart[p]
         nt = min(wcount[p], MAXP)
@@ -502,6 +666,15 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
         if steps > budget:
             overflow = True
             break
+        fchecked[k] = 0
+        fexpect[k] = fexpect[prev] + _row_count(fmight, k)
+        if ratio > 0.0 and checks * ratio >= tchecks + fexpect[k]:
+            c = _target_checks(k, src, normals, dists, origins, radii, pleaf, wpts, wstart,
+                               wcount, level, W, fns, fnp, fplane, fmight, PL, fnsep, d,
+                               fchecked, fexpect, pbits, local)
+            tchecks += c
+            stats[3] += c
+            stats[4] += 1
         k += 1
         fleaf[k] = nl
         fit[k] = leaf_first[nl]
@@ -511,6 +684,42 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
             onstack[fleaf[i]] = 0
         return -2 if steps > budget else -1
     return count
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def narrow_rows(portals, owner, leaf_first, leaf_portals, mightsee, visbits, final, seen, out):
+    """Into out[i]: the might-see row of portals[i] without the leaves that cannot see the
+    portal's own leaf. Lines of sight run both ways: if leaf B cannot see leaf L, nothing
+    seen out of L can be B. What B can see is bounded by its portals' rows (`visbits` where
+    `final`, else `mightsee`), gathered into `seen` (one row per leaf) first."""
+    nleafs = leaf_first.shape[0] - 1
+    nwords = mightsee.shape[1]
+    for b in range(nleafs):
+        for w in range(nwords):
+            seen[b, w] = 0
+        for k in range(leaf_first[b], leaf_first[b + 1]):
+            q = leaf_portals[k]
+            if final[q]:
+                for w in range(nwords):
+                    seen[b, w] |= visbits[q, w]
+            else:
+                for w in range(nwords):
+                    seen[b, w] |= mightsee[q, w]
+        seen[b, b >> 6] |= np.uint64(1) << np.uint64(b & 63)
+    for i in range(portals.shape[0]):
+        p = portals[i]
+        own = owner[p]
+        ow = own >> 6
+        obit = np.uint64(1) << np.uint64(own & 63)
+        for w in range(nwords):
+            m = mightsee[p, w]
+            keep = np.uint64(0)
+            if m != 0:
+                for j in range(64):
+                    bit = np.uint64(1) << np.uint64(j)
+                    if m & bit and seen[w * 64 + j, ow] & obit:
+                        keep |= bit
+            out[i, w] = keep
 
 
 # ---------------------------------------------------------------------------------------

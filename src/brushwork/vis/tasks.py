@@ -50,13 +50,16 @@ class RemoteFlow:
     def set_mightsee(self, mightsee: np.ndarray) -> None:
         self.mightsee = self.cluster.share(np.ascontiguousarray(mightsee))
 
-    def flow(self, todo: np.ndarray, visbits: np.ndarray, status: np.ndarray):
+    def flow(self, todo: np.ndarray, visbits: np.ndarray, status: np.ndarray,
+             bound: np.ndarray):
         """Flow the portals of one wave into `visbits` (marking `status`, which the state
-        file saves); yield (portals done, portals over the step budget) per task."""
-        parts = self._split(todo)
+        file saves), each from its row of `bound`; yield (portals done, portals over the
+        step budget) per task."""
+        n = max(1, min(len(todo), TASKS_PER_WORKER * self.workers))
+        parts = [(todo[i::n], bound[i::n]) for i in range(n)]
         self.tasks += len(parts)
         for part, rows, over in self.cluster.map(
-                _flow_task, [(p,) for p in parts],
+                _flow_task, parts,
                 (self.token, self.g, self.mightsee, self.level, list(self.waves))):
             visbits[part] = rows
             status[part] = 1
@@ -80,7 +83,7 @@ class _State:
 
         P, W = g.num_portals, g.nwords
         self.final = np.zeros(max(P, 1), np.uint8)
-        self.flow = _Flow(g, mightsee, np.zeros((max(P, 1), W), np.uint64),
+        self.flow = _Flow(g, mightsee, mightsee.copy(), np.zeros((max(P, 1), W), np.uint64),
                           np.zeros(max(P, 1), np.uint8), self.final, level)
         self.applied: set[int] = set()
         self.lock = threading.Lock()
@@ -99,7 +102,7 @@ def _base_task(token: str, g, portals: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def _flow_task(token: str, g, mightsee: np.ndarray, level: int, waves: list,
-               portals: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+               portals: np.ndarray, bound: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     portals = np.array(portals, np.int64)
     state = cached(token, lambda: _State(g, mightsee, level))
     with state.lock:
@@ -112,6 +115,7 @@ def _flow_task(token: str, g, mightsee: np.ndarray, level: int, waves: list,
         state.final[:] = 0
         for _, done, _ in waves:
             state.final[done] = 1
+        f.bound[portals] = bound
         over = 0
         for p in portals:
             over += f.flow(int(p)) < 0
