@@ -893,7 +893,7 @@ def test_bundle_walks_answer_as_the_rays_would():
     """One walk of the hull of a light and a box of samples stands for all their rays in
     the gather kernel: it may only say "all clear" or "all stopped" when first_hit says so
     for every ray (same bytes as ray by ray)."""
-    from brushwork.geometry.raytrace import STACK_DEPTH, first_hit
+    from brushwork.geometry.raytrace import STACK_DEPTH, common_node, first_hit
     from brushwork.light import kernels as LK
 
     g = np.zeros((9, 9, 5), int)
@@ -908,9 +908,14 @@ def test_bundle_walks_answer_as_the_rays_would():
     sf = np.empty(2 * STACK_DEPTH)
     corners = np.empty((8, 3))
     none = np.zeros(0, np.int64)
-    told = {"clear": 0, "dark": 0, "neither": 0}
+    told = {"clear": 0, "dark": 0, "neither": 0, "deeper": 0}
     for tree, head, light, b0, b1, points in _walk_cases(bsp, 3, 1500):
         hits = [first_hit(tree, head, *p, *light, sn, sf) for p in points]
+        # walks from the node where the segments part give the same answers
+        start = common_node(tree, head, *light, *(b0 + b1) / 2, *(b1 - b0) / 2,
+                            LK.BUNDLE_MARGIN)
+        assert [first_hit(tree, start, *p, *light, sn, sf) for p in points] == hits
+        told["deeper"] = told.get("deeper", 0) + (start != head)
         for (c, frac, plane), p in zip(hits, points):
             if c != 0 and plane >= 0:   # the ray enters the blocking leaf across `plane`
                 x = p + frac * (light - p)

@@ -186,3 +186,30 @@ def points_blocked(tree, head, points, margin, stack_node):
             return True
         sp -= 1
         node = stack_node[sp]
+
+
+@njit(cache=True, nogil=True)
+def common_node(tree, head, px, py, pz, cx, cy, cz, hx, hy, hz, margin):
+    """Where every segment from the point p to a point of the box (centre c, half sizes h)
+    leaves the way down from `head` that they all share: the first node whose plane comes
+    within `margin` of the hull of p and the box (or the leaf that holds it all). Above it
+    `first_hit` sends each such segment whole to one side, so its walk from here gives the
+    same answer as from `head`."""
+    node_plane, node_children, pnormal, pdist, contents = tree
+    node = head
+    while node >= 0:
+        p = node_plane[node]
+        nx = pnormal[p, 0]
+        ny = pnormal[p, 1]
+        nz = pnormal[p, 2]
+        d = pdist[p]
+        dp = nx * px + ny * py + nz * pz - d
+        dc = nx * cx + ny * cy + nz * cz - d
+        r = abs(nx) * hx + abs(ny) * hy + abs(nz) * hz
+        if min(dp, dc - r) > margin:
+            node = node_children[node, 0]
+        elif max(dp, dc + r) < -margin:
+            node = node_children[node, 1]
+        else:
+            return node
+    return node

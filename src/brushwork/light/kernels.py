@@ -17,7 +17,13 @@ from numba import njit
 
 from brushwork.formats.contents import SKY, SOLID
 from brushwork.geometry.bsputil import decode_row, leaf_at, luxel_span
-from brushwork.geometry.raytrace import STACK_DEPTH, box_clear, first_hit, points_blocked
+from brushwork.geometry.raytrace import (
+    STACK_DEPTH,
+    box_clear,
+    common_node,
+    first_hit,
+    points_blocked,
+)
 
 # Columns of the light table -----------------------------------------------------------------
 L_X, L_Y, L_Z = 0, 1, 2          # origin (or patch centre)
@@ -830,7 +836,12 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
             probe_lit = False
             clear = False
             dark = False
+            # the walks start below the nodes that all these segments pass on one side of
+            start = head
             if need >= BUNDLE_MIN:
+                start = common_node(tree, head, lx, ly, lz, 0.5 * (bx0 + bx1),
+                                    0.5 * (by0 + by1), 0.5 * (bz0 + bz1), 0.5 * (bx1 - bx0),
+                                    0.5 * (by1 - by0), 0.5 * (bz1 - bz0), BUNDLE_MARGIN)
                 k = need // 2
                 for i in range(g0, g0 + g_count[j]):
                     if adds[i - g0] == adds[i - g0]:
@@ -841,16 +852,16 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                 px = pos[probe, 0]
                 py = pos[probe, 1]
                 pz = pos[probe, 2]
-                c, fr, pl = first_hit(tree, head, px, py, pz, lx, ly, lz, sn, sf)
+                c, fr, pl = first_hit(tree, start, px, py, pz, lx, ly, lz, sn, sf)
                 if models and (c == 0 or c == SKY):
                     c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, lx, ly, lz, sn,
                                            sf, c, fr, pl)
                 probe_lit = c == 0
                 if probe_lit:
-                    clear = bundle_clear(tree, head, shadow_heads, own, lx, ly, lz, bx0, by0,
+                    clear = bundle_clear(tree, start, shadow_heads, own, lx, ly, lz, bx0, by0,
                                           bz0, bx1, by1, bz1, sn)
                 elif pl >= 0:
-                    dark = bundle_dark(tree, head, pl, lx, ly, lz, bx0, by0, bz0, bx1, by1,
+                    dark = bundle_dark(tree, start, pl, lx, ly, lz, bx0, by0, bz0, bx1, by1,
                                         bz1, sn, corners)
             if dark:
                 continue
@@ -866,7 +877,7 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                     px = pos[i, 0]
                     py = pos[i, 1]
                     pz = pos[i, 2]
-                    c, fr, pl = first_hit(tree, head, px, py, pz, lx, ly, lz, sn, sf)
+                    c, fr, pl = first_hit(tree, start, px, py, pz, lx, ly, lz, sn, sf)
                     if models and (c == 0 or c == SKY):
                         c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, lx, ly, lz,
                                                sn, sf, c, fr, pl)
