@@ -105,7 +105,7 @@ def make_portals(tree: Tree, reporter: Reporter, step: str = "portals") -> Node:
     everyone = [*nodes, outside]
     # A portal between two opaque leaves (structural solid, sky) is never crossed by a
     # flood, never makes a face (neither side is seen) and never reaches the .prt: it is
-    # not made (on e1m1 about half of them).
+    # not made (on e1m1 about a quarter of them).
     rows = tree.node_rows
     c = rows[:, _N_CONTENTS]
     opaque = (rows[:, _N_PLANE] < 0) & (((c == C.SOLID) & (rows[:, _N_DETAIL] == 0))
