@@ -193,3 +193,33 @@ def test_a_small_level_compiled_again_and_again_compiles_its_kernels_in_the_end(
     with tiers.running(forced):
         pass
     assert tiers.paid("light") == 0.0   # a forced tier is not the model's choice
+
+
+def test_the_viewer_runs_its_kernels_as_python_until_they_are_cached(tmp_path):
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"),
+               PYTHONPATH=str(ROOT / "src"))
+    env.pop(tiers.ENV, None)
+    res = subprocess.run([sys.executable, "-c", "from brushwork import tiers; "
+                          "print(tiers.view_choice().tier)"], env=env, capture_output=True,
+                         text=True, check=True)
+    assert res.stdout.split() == ["python"]
+
+
+def test_the_viewer_draws_the_same_picture_in_both_tiers(tmp_path, monkeypatch):
+    pytest.importorskip("moderngl", reason="moderngl is not installed (pip install -e '.[view]')")
+    from brushwork.cli import main
+    from brushwork.viewer.headless import NoGLContext, create_context
+
+    try:
+        create_context().release()
+    except NoGLContext as exc:
+        pytest.skip(f"no OpenGL context: {exc}")
+    src = _level("example", tmp_path)
+    bsp = compile_level(src, CompileOptions(kernels="python")).bsp_path
+    shots = []
+    for tier in ("compiled", "python"):
+        monkeypatch.setenv(tiers.ENV, tier)
+        out = tmp_path / f"{tier}.png"
+        assert main(["view", str(bsp), "--screenshot", str(out), "--size", "160x120"]) == 0
+        shots.append(out.read_bytes())
+    assert shots[0] == shots[1]

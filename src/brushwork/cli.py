@@ -201,6 +201,11 @@ def main(argv: list[str] | None = None) -> int:
         source = getattr(args, "map", None) or getattr(args, "bsp", None)
         if command in ("bsp", "vis", "light") and source is not None and Path(source).is_file():
             code = _run_stage(command, module, args, Path(source), reporter)
+        elif command == "view":
+            from brushwork import tiers
+
+            with tiers.running(tiers.view_choice()):
+                code = int(module.run(args, reporter) or 0)
         else:
             code = int(module.run(args, reporter) or 0)
         failed = False

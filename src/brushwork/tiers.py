@@ -277,6 +277,35 @@ def message(choice: Choice, first: bool = True) -> str:
             " the first larger level compiles them, or `brushwork kernels` now")
 
 
+# the viewer ------------------------------------------------------------------------------
+
+# what the viewer calls: a leaf lookup a frame, the lightmap extents once a level
+VIEW_KERNELS = ("brushwork.geometry.bsputil:leaf_at",
+                "brushwork.geometry.bsputil:lightmap_extents")
+
+
+def _has_cache_entry(kernel: str) -> bool:
+    from brushwork.kernelcache import STALE, _dispatcher
+
+    try:
+        disp = _dispatcher(kernel)
+        return bool(disp._cache._cache_file._load_index())
+    except (*STALE, AttributeError, OSError):
+        return True  # numba's cache not as expected: leave numba to it
+
+
+def view_choice(want: str = "auto") -> Choice:
+    """The viewer's tier. Its kernels do a few microseconds of work a frame and one pass
+    over the faces a level, always less as Python than their compile (about a second of
+    a cold start): so they run compiled only once the cache holds them."""
+    want = forced(want if want != "auto" else None)
+    if want != "auto":
+        return Choice("view", want, 0, 0.0, 0.0, "forced")
+    cached = all(_has_cache_entry(k) for k in VIEW_KERNELS)
+    return Choice("view", "compiled" if cached else "python", 0, 0.0, 0.0,
+                  "cached" if cached else "viewer")
+
+
 # the Python tier -------------------------------------------------------------------------
 
 def _kernel_modules(stage: str) -> set[str]:
@@ -325,7 +354,7 @@ def running(choice: Choice) -> Iterator[None]:
     """The stage's block, in the tier chosen for it; the ledger hears of a stage the cost
     model ran as Python (a forced tier is not its choice, and books nothing)."""
     if not choice.python:
-        if choice.reason in ("cached", "large", "beyond", "paid"):
+        if choice.reason in ("cached", "large", "beyond", "paid") and choice.stage in RATE:
             _book(choice.stage, None)
         yield
         return
