@@ -16,14 +16,14 @@ pytestmark = pytest.mark.skipif(not Path("/proc/self/smaps").exists(),
 # library, then a kernel's answer (a unit square's area through clip_winding and is_tiny).
 PROBE = """
 import numpy as np
-from brushwork.resident import LIBRARY, load_kernels
+from brushwork.resident import load_kernels
 
 def llvm_kb():
     kb, mine = 0, False
     for line in open("/proc/self/smaps"):
         head = line.split()[0]
         if not head.endswith(":"):
-            mine = LIBRARY in line
+            mine = "libllvmlite" in line
         elif mine and head == "Rss:":
             kb += int(line.split()[1])
     return kb

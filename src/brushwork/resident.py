@@ -8,7 +8,8 @@ straight to its own code), yet the pages stay counted in the process's resident 
 as long as it lives. `drop_code_pages` unmaps them; they are file pages that the system
 keeps in its page cache, so a later need (a kernel that has to compile) maps them again
 from there. Only pages that no relocation wrote are dropped: those are identical to the
-file.
+file. The same goes for OpenSSL's libcrypto, which numba's cache needs only to find the
+kernels.
 
 glibc's malloc serves a block of 128 KiB or more as a mapping of its own, unmapped when it
 is freed, but it raises that threshold to the largest such block freed so far (up to
@@ -29,13 +30,16 @@ MADV_DONTNEED = 4
 M_MMAP_THRESHOLD = -3
 STAGE_THRESHOLD = 128 * 1024          # glibc's own starting threshold
 AFTER_THRESHOLD = 32 * 1024 * 1024    # the most it would have raised it to
-LIBRARY = "libllvmlite"
+# the libraries only kernel loading runs: LLVM's, and OpenSSL's crypto (numba hashes the
+# entries of its cache index with it)
+LIBRARIES = ("libllvmlite", "libcrypto")
 _LOADED: set[str] = set()   # the stages whose kernels this process has loaded
 
 
-def _clean_mappings(name: str) -> list[tuple[int, int]]:
-    """(start, end) of this process's read-only mappings of the library `name` that hold
-    no page of their own (no relocated data, nothing written)."""
+def _clean_mappings(names: tuple[str, ...]) -> list[tuple[int, int]]:
+    """(start, end) of this process's read-only mappings of the libraries whose file names
+    start with one of `names` that hold no page of their own (no relocated data, nothing
+    written)."""
     out = []
     cur = None
     with open("/proc/self/smaps") as f:
@@ -45,7 +49,7 @@ def _clean_mappings(name: str) -> list[tuple[int, int]]:
                 parts = line.split()
                 path = parts[5] if len(parts) > 5 else ""
                 cur = None
-                if name in path.rsplit("/", 1)[-1] and "w" not in parts[1]:
+                if path.rsplit("/", 1)[-1].startswith(names) and "w" not in parts[1]:
                     a, b = (int(x, 16) for x in parts[0].split("-"))
                     cur = [a, b, True]
                     out.append(cur)
@@ -55,13 +59,13 @@ def _clean_mappings(name: str) -> list[tuple[int, int]]:
     return [(a, b) for a, b, clean in out if clean]
 
 
-def drop_code_pages(name: str = LIBRARY) -> int:
-    """Unmap the clean pages of library `name` from this process (Linux; elsewhere nothing).
-    Returns the bytes of the mappings given back."""
+def drop_code_pages(names: tuple[str, ...] = LIBRARIES) -> int:
+    """Unmap the clean pages of the libraries `names` from this process (Linux; elsewhere
+    nothing). Returns the bytes of the mappings given back."""
     if not sys.platform.startswith("linux"):
         return 0
     try:
-        spans = _clean_mappings(name)
+        spans = _clean_mappings(names)
         libc = ctypes.CDLL(None, use_errno=True)
         madvise = libc.madvise
         madvise.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
