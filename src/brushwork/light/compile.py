@@ -22,7 +22,9 @@ the reference on purpose (and where brushwork offers its own way):
 
 Shadows come from rays through the BSP tree (brushwork.geometry.raytrace) and the trees of
 brush models with `_shadow`; the PVS, when the level has one, decides which lights a face
-considers.
+considers. Where one walk of the tree shows that nothing can stand between a light and any
+of a face's samples, or that solid stands across all of those rays, it answers them all, as
+the rays one by one would (light.kernels.gather).
 """
 
 from __future__ import annotations
