@@ -127,6 +127,64 @@ def test_the_cost_model_compiles_a_vis_that_is_too_costly_as_python():
     assert tiers.decide("light", 4000, *_table_cost("light"), passes=1).tier == "python"
 
 
+def test_light_is_weighed_by_its_lights_not_only_its_luxels(tmp_path):
+    """A small level with hundreds of lights, a sun dome or bounce costs minutes as Python
+    (d5_start's 30k luxels and 202 lights: two minutes): light weighs the lights, suns,
+    glowing faces and bounces it will trace, so such a level compiles its kernels."""
+    from brushwork.formats.bspfile import parse_entities, unparse_entities, write_bsp
+
+    src = _level("light_pillar", tmp_path)
+    result = compile_level(src, CompileOptions(kernels="python"))
+    path = result.bsp_path
+    cpu, n = _table_cost("light")
+    plain = tiers.choose("light", path)
+    plain = tiers.decide("light", plain.size, cpu, n,
+                         passes=tiers.light_passes(read_bsp(path), bsp_path=path))
+    assert plain.tier == "python", plain
+
+    def with_entities(change) -> tiers.Choice:
+        bsp = read_bsp(path)
+        ents = [dict(e) for e in parse_entities(bsp.entities)]
+        change(ents)
+        bsp.entities = unparse_entities(ents)
+        write_bsp(path, bsp)
+        bsp = read_bsp(path)
+        return tiers.decide("light", tiers.luxel_count(bsp), cpu, n,
+                            passes=tiers.light_passes(bsp, bsp_path=path))
+
+    def many_lights(ents):   # 3000 lights in and around the room
+        ents += [{"classname": "light", "origin": f"{x} 256 {z}", "light": "200"}
+                 for x in range(-300, 300, 2) for z in range(16, 256, 24)]
+
+    crowded = with_entities(many_lights)
+    assert crowded.tier == "compiled" and crowded.python_s > 50 * plain.python_s, crowded
+
+    def dome(ents):
+        del ents[1:]
+        ents[0].update({"_sunlight": "200", "_sunlight2": "1"})
+
+    sky = with_entities(dome)   # a dome of suns: rays that no range culls
+    assert sky.python_s > 10 * plain.python_s, sky
+    bsp = read_bsp(path)
+    assert tiers.light_sources(bsp, path, parse_entities(bsp.entities))[1] >= 64
+    bounced = tiers.light_passes(bsp, bounce=1, bsp_path=path)
+    assert bounced > tiers.light_passes(bsp, bounce=0, bsp_path=path)
+
+
+def test_light_of_d5_compiles_its_kernels():
+    """d5_start: 30k luxels, as small as the example by its luxels, but 202 lights and
+    two sun domes: two minutes as Python, so its light compiles."""
+    path = CORPUS / "reference_bsp" / "ericw" / "d5_start.unlit.bsp"
+    if not path.exists():
+        pytest.skip(f"{path} is absent (../shared/corpus)")
+    bsp = read_bsp(path)
+    size = tiers.luxel_count(bsp)
+    assert size < tiers.LIMITS["light"]
+    choice = tiers.decide("light", size, *_table_cost("light"),
+                          passes=tiers.light_passes(bsp, bsp_path=path))
+    assert choice.tier == "compiled" and choice.python_s > 30, choice
+
+
 def test_a_tier_can_be_forced(tmp_path, monkeypatch):
     monkeypatch.setenv(tiers.ENV, "compiled")
     assert tiers.decide("bsp", 10, 30.0, 14, want=tiers.forced()).tier == "compiled"

@@ -16,7 +16,8 @@ The cost model, per stage, in seconds of wall time on this machine:
   --tiers` prints model and measurement side by side): bsp by the brush sides of the
   .map, vis by its portals (the work grows with their square and more: a rate times
   portals^2.5), light by its luxels (from the faces' texture extents, as light sizes its
-  lightmaps) times the samples per luxel and the passes.
+  lightmaps) times what a luxel costs with this level's samples, lights, suns, surface
+  lights and bounces (`light_passes`).
 
 Past the largest size the rates were measured on (`LIMITS`) a stage is always compiled:
 there the Python form's cost grows faster than any rate fitted below it, and guessing wrong
@@ -221,20 +222,84 @@ def _missing(stage: str) -> tuple[float, int]:
     return sum(e.cost for e in rows), len(rows)
 
 
-def light_passes(bsp, *, extra: bool = False, extra4: bool = False,
-                 bounce: int | None = None) -> float:
-    """How many times light's per-luxel work is done: the samples a luxel takes (-extra 4,
-    -extra4 16) for direct light, and once more for each bounce."""
-    samples = 16 if extra4 else 4 if extra else 1
-    if bounce is None:
-        from brushwork.formats.bspfile import parse_entities
+# Light's Python cost per luxel sample, in seconds (from `bench/bench_cold.py --tiers`
+# and light run as Python on the example, light_pillar and d1-d5): the per-luxel work that
+# does not depend on the lights, each point light (most are culled by range or the PVS
+# before a ray is traced), each ray that no range culls (a sun's, a dirt vector's, one to a
+# bounce emitter: one emitter a lit face). A pass of RATE["light"] is the unit.
+LUXEL_S = 6e-5
+POINT_S = 2e-6
+RAY_S = 1.5e-5
+DIRT_RAYS = 16
+SURFACE_PIECE = 128.0
 
-        try:
-            ents = parse_entities(bsp.entities)
+
+def _face_areas(bsp, faces: np.ndarray) -> np.ndarray:
+    if not len(faces):
+        return np.zeros(0)
+    corners, count = bsp.face_polygons(faces)
+    starts = np.concatenate(([0], np.cumsum(count)[:-1])).astype(np.int64)
+    first = np.repeat(corners[starts], count, axis=0)
+    nxt = np.roll(corners, -1, axis=0)
+    cross = np.cross(corners - first, nxt - first)
+    ends = np.cumsum(count) - 1
+    cross[ends] = 0.0   # the last corner's triangle would reach into the next face
+    return 0.5 * np.linalg.norm(np.add.reduceat(cross, starts, axis=0), axis=1)
+
+
+def light_sources(bsp, bsp_path: str | os.PathLike | None = None,
+                  ents: list | None = None) -> tuple[int, int, int]:
+    """(point lights, rays a luxel sample traces that no range culls, lit faces) as light
+    will find them: its entity lights, suns (a penumbra or a dome is many), ambient
+    occlusion, and the surface lights its `_surface` templates and glowing textures put on
+    every 128-unit piece of a face with their texture."""
+    from brushwork.light.lights import parse_lights
+    from brushwork.light.surfaces import texture_names
+    from brushwork.progress import Reporter
+
+    lv = parse_lights(ents, Reporter())
+    points = len(lv.lights)
+    rays = len(lv.suns) + (DIRT_RAYS if lv.dirt_used else 0)
+    glowing = {t.texture.lower() for t in lv.templates}
+    if bsp_path is not None:
+        from brushwork.formats.radfile import lights_for_level
+
+        glowing |= {n.lower() for n, g in lights_for_level(bsp_path).items()
+                    if g.intensity > 0}
+    faces = bsp.faces
+    lit = 0
+    if len(faces) and len(bsp.texinfo):
+        ti = faces["texinfo"].astype(np.int64)
+        lit = int(((bsp.texinfo["flags"][ti] & 1) == 0).sum())
+        if glowing:
+            names = [n.lower() for n in texture_names(bsp)]
+            tex = np.array([n in glowing for n in names] + [False], bool)
+            mt = bsp.texinfo["miptex"][ti].astype(np.int64)
+            hit = np.flatnonzero(tex[np.where((mt >= 0) & (mt < len(names)), mt,
+                                              len(names))])
+            area = _face_areas(bsp, hit)
+            points += int(np.maximum(1, np.ceil(area / SURFACE_PIECE ** 2)).sum())
+    return points, rays, lit
+
+
+def light_passes(bsp, *, extra: bool = False, extra4: bool = False,
+                 bounce: int | None = None, bsp_path: str | os.PathLike | None = None) -> float:
+    """Light's per-luxel work in passes of RATE["light"]: the samples a luxel takes (-extra
+    4, -extra4 16) times what each sample costs with this level's lights, and each
+    bounce's rays to every lit face."""
+    from brushwork.formats.bspfile import parse_entities
+
+    samples = 16 if extra4 else 4 if extra else 1
+    try:
+        ents = parse_entities(bsp.entities)
+        if bounce is None:
             bounce = int(float(ents[0].get("_bounce", "0"))) if ents else 0
-        except Exception:  # the stage itself reports a bad key; the model only guesses
-            bounce = 0
-    return samples + max(0, bounce)
+        points, rays, lit = light_sources(bsp, bsp_path, ents)
+    except Exception:  # the stage itself reports a bad key or file; the model only guesses
+        return float("inf")   # so it compiles: the safe side when the size is unknown
+    per_luxel = samples * (LUXEL_S + POINT_S * points + RAY_S * rays)
+    per_luxel += max(0, bounce) * RAY_S * lit
+    return per_luxel / RATE["light"]
 
 
 def choose(stage: str, source: str | os.PathLike, *, want: str = "auto", extra: bool = False,
@@ -254,7 +319,8 @@ def choose(stage: str, source: str | os.PathLike, *, want: str = "auto", extra: 
         try:
             bsp = read_bsp(source)
             size = luxel_count(bsp)
-            passes = light_passes(bsp, extra=extra, extra4=extra4, bounce=bounce)
+            passes = light_passes(bsp, extra=extra, extra4=extra4, bounce=bounce,
+                                  bsp_path=source)
         except Exception:  # a bad file is the stage's to report, in its own words
             size = 0
     return decide(stage, size, cpu, n, passes=passes, want=want, cores=cores,
