@@ -214,7 +214,7 @@ def tiers_table(levels: list[Path]) -> None:
             sizes = {"bsp": tiers.map_size(work / level.name),
                      "vis": tiers.prt_size(work / f"{level.stem}.prt"),
                      "light": tiers.luxel_count(bsp)}
-            passes = {"light": tiers.light_passes(bsp)}
+            passes = {"light": tiers.light_passes(bsp, bsp_path=work / f"{level.stem}.bsp")}
             for stage, size in sizes.items():
                 rows = [e for e in table if stage in e.stages]
                 c = tiers.decide(stage, size, sum(e.cost for e in rows), len(rows),
