@@ -65,8 +65,10 @@ DEEP_CLIP_PORTALS = 10_000
 # row: about a second's work. Only lattices of tiny leaves (detail brushes compiled as
 # structure) come near it.
 STEP_BUDGET = 1_000_000
-# Target checks (see kernels.portal_flow): at most this many per neighbour test.
-TARGET_RATIO = 0.5
+# Target checks (see kernels.portal_flow): at most this many per neighbour test. On
+# lq_e3m6 (2 threads, quiet machine) 0.5, the C++ tool's default, took 432.8 s of CPU and
+# 1.5 took 359.1 s, for the same PVS size within 0.02%.
+TARGET_RATIO = 1.5
 # The full vis runs in waves over its order: a portal's chains are bounded by the finished
 # rows of earlier waves only, never by rows that happen to be done at the time, so every
 # thread or worker count (and a resumed run) gives the same rows. Short waves let more
