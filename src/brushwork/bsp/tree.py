@@ -288,17 +288,21 @@ def _live_points(f: int, frags, sides, moved, mark: bool, pts, out, nout: int) -
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _pending_rows(d: int, stack, depth: int, extra) -> tuple[int, int]:
+    """(first, end) rows of `lists` for the d-th group of pieces still to be split: the
+    nodes on the stack (d < depth), then the ranges of `extra`."""
+    if d < depth:
+        return stack[d, 1], stack[d, 1] + stack[d, 2]
+    return extra[d - depth, 0], extra[d - depth, 1]
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
 def _visit_live(mark: bool, pts, out, nout: int, moved, sides, frags, lists, stack,
                 depth: int, extra) -> int:
     """`_live_points` of every piece still to be split: the lists of the nodes on the stack
     and the ranges of `extra` (first, end) rows."""
     for d in range(depth + extra.shape[0]):
-        if d < depth:
-            a = stack[d, 1]
-            b = a + stack[d, 2]
-        else:
-            a = extra[d - depth, 0]
-            b = extra[d - depth, 1]
+        a, b = _pending_rows(d, stack, depth, extra)
         for i in range(a, b):
             nout = _live_points(lists[i], frags, sides, moved, mark, pts, out, nout)
     return nout
@@ -344,12 +348,7 @@ def _compact_sides(sides, ns: int, need: int, frags, nf: int, lists, stack, dept
     split piece's sides are never read again. Returns (table, rows used)."""
     live = np.int64(0)
     for d in range(depth + extra.shape[0]):
-        if d < depth:
-            a = stack[d, 1]
-            b = a + stack[d, 2]
-        else:
-            a = extra[d - depth, 0]
-            b = extra[d - depth, 1]
+        a, b = _pending_rows(d, stack, depth, extra)
         for i in range(a, b):
             live += frags[lists[i], 2]
     for li in range(nleaves):
@@ -364,12 +363,7 @@ def _compact_sides(sides, ns: int, need: int, frags, nf: int, lists, stack, dept
         for i in range(a, a + nodes[leaves[li], _N_COUNT]):
             n = _keep_sides(lists[i], frags, sides, moved, out, n)
     for d in range(depth + extra.shape[0]):
-        if d < depth:
-            a = stack[d, 1]
-            b = a + stack[d, 2]
-        else:
-            a = extra[d - depth, 0]
-            b = extra[d - depth, 1]
+        a, b = _pending_rows(d, stack, depth, extra)
         for i in range(a, b):
             n = _keep_sides(lists[i], frags, sides, moved, out, n)
     return out, n
