@@ -183,6 +183,23 @@ def _occupant_leaf(rows, node: int, point: np.ndarray, planes: PlaneTable) -> in
     return node
 
 
+@njit(cache=True, nogil=True, no_cpython_wrapper=True)
+def _flood(first, links, opaque, seen, queue, tail: int) -> None:
+    """Mark `seen` every node the first `tail` entries of `queue` reach across the
+    portal graph (`links[first[u]:first[u + 1]]` are u's neighbours) without entering an
+    opaque one."""
+    head = 0
+    while head < tail:
+        u = queue[head]
+        head += 1
+        for k in range(first[u], first[u + 1]):
+            v = links[k]
+            if not seen[v] and not opaque[v]:
+                seen[v] = True
+                queue[tail] = v
+                tail += 1
+
+
 @njit(cache=True, nogil=True)
 def seal_hull(rows, ends, occupied, flood: bool):
     """Flood, fill and prune a hull's tree (node rows of the tree kernel; `ends` the
@@ -224,17 +241,7 @@ def seal_hull(rows, ends, occupied, flood: bool):
         queue = np.empty(nn + 1, np.int64)
         seen[nn] = True
         queue[0] = nn
-        head = 0
-        tail = 1
-        while head < tail:
-            u = queue[head]
-            head += 1
-            for k in range(first[u], first[u + 1]):
-                v = links[k]
-                if not seen[v] and not opaque[v]:
-                    seen[v] = True
-                    queue[tail] = v
-                    tail += 1
+        _flood(first, links, opaque, seen, queue, 1)
         leaked = False
         for o in occupied:
             if seen[o]:
@@ -249,16 +256,8 @@ def seal_hull(rows, ends, occupied, flood: bool):
                     seen[o] = True
                     queue[tail] = o
                     tail += 1
-            head = 0
-            while head < tail:
-                u = queue[head]
-                head += 1
-                for k in range(first[u], first[u + 1]):
-                    v = links[k]
-                    if not seen[v] and v != nn and not opaque[v]:
-                        seen[v] = True
-                        queue[tail] = v
-                        tail += 1
+            opaque[nn] = True   # this flood does not pass through the void
+            _flood(first, links, opaque, seen, queue, tail)
             for i in range(nn):
                 if leaf[i] and not seen[i] and not opaque[i]:
                     contents[i] = C.SOLID
