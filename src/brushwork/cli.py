@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from pathlib import Path
 
@@ -143,8 +144,46 @@ def _run_stage(command: str, module, args: argparse.Namespace, source: Path,
         return int(module.run(args, reporter) or 0)
 
 
+def _exit_now(code: int) -> None:
+    """End the process without the interpreter's teardown, which frees every module and
+    object one by one (numba's and LLVM's are many: some 0.15 s of CPU after a stage has
+    done its work). The exit handlers still run and the standard streams are flushed; with
+    a thread still running this returns, for the ordinary exit to wait for it."""
+    import threading
+
+    if any(t is not threading.main_thread() and t.is_alive() and not t.daemon
+           for t in threading.enumerate()):
+        return
+    import atexit
+
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            code = code or 120   # as Python exits when it cannot flush stdout
+    os._exit(code)
+
+
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    """The command line. Without `argv` (the installed command, `python -m brushwork`) it
+    takes sys.argv and ends the process itself once done (see _exit_now); with `argv` it
+    returns the exit status."""
+    if argv is None:
+        try:
+            code = _main(sys.argv[1:])
+        except SystemExit as exc:   # argparse's --help and usage errors
+            if exc.code is None or isinstance(exc.code, int):
+                code = exc.code or 0
+            else:
+                print(exc.code, file=sys.stderr)
+                code = 1
+        _exit_now(code)
+        return code
+    return _main(argv)
+
+
+def _main(argv: list[str]) -> int:
     parser = build_parser()
     # Only the chosen command's module is imported, so `brushwork bsp` never loads Qt or GL.
     command = next((a for a in argv if not a.startswith("-")), None)

@@ -8,11 +8,37 @@ machine code calls; a kernel that has to be compiled still gets the refresh, fro
 compiler itself. `lean_cache_loads()` makes cache loads take that short way. Of the
 modules the refresh imports, only `numba.cpython.hashing` gives machine code a symbol (the
 hash secret); it is imported when a cached kernel names it.
+
+numba's own import also imports scipy, only to check its version, and yaml, only to read a
+`.numba_config.yaml` where the command runs; `quiet_numba_import()` imports numba without
+them when neither is needed (some 20 ms of CPU at every start).
 """
 
 from __future__ import annotations
 
+import os
+import sys
+
 HASH_SECRET = b"_numba_hashsecret_"
+
+
+def quiet_numba_import() -> None:
+    """Import numba for a process that runs one stage, hiding scipy (no brushwork kernel
+    calls it) and, with no `.numba_config.yaml` here, yaml while it imports. Either stays
+    importable afterwards, and one imported already is left as it is."""
+    if "numba" in sys.modules:
+        return
+    hidden = [name for name in ("scipy", "yaml") if name not in sys.modules]
+    if "yaml" in hidden and os.path.exists(".numba_config.yaml"):
+        hidden.remove("yaml")
+    for name in hidden:
+        sys.modules[name] = None   # its import fails: numba goes on without it
+    try:
+        import numba  # noqa: F401
+    finally:
+        for name in hidden:
+            if name in sys.modules and sys.modules[name] is None:
+                del sys.modules[name]
 
 
 def _mentions(obj, needle: bytes, depth: int = 3) -> bool:
@@ -28,6 +54,7 @@ def lean_cache_loads() -> bool:
     """Make numba's cache loads skip the registry refresh (for the command line, whose
     process runs one stage). Returns False, leaving numba as it is, when its cache is not
     built the way this expects."""
+    quiet_numba_import()
     from numba.core import caching
     from numba.core.runtime import rtsys
 
