@@ -145,6 +145,9 @@ def intervals(marks: list, wall: float, cpu: float) -> list[tuple[str, float, fl
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--min", action="store_true",
+                    help="the least of the runs for each step (on a busy machine the least "
+                    "is the nearest to what the step costs alone), not the median")
     ap.add_argument("command", nargs=argparse.REMAINDER)
     a = ap.parse_args()
     argv = a.command[1:] if a.command[:1] == ["--"] else a.command
@@ -153,22 +156,24 @@ def main() -> int:
     for _ in range(a.runs):
         runs.append(one_run(argv, out))
     out.unlink(missing_ok=True)
+    pick = min if a.min else statistics.median
     tables = [intervals(m, w, c) for m, _, w, c in runs]
-    print(f"load {os.getloadavg()[0]:.2f}; {a.runs} runs: brushwork {' '.join(argv)}")
+    print(f"load {os.getloadavg()[0]:.2f}; {'least' if a.min else 'median'} of {a.runs} "
+          f"runs: brushwork {' '.join(argv)}")
     print("| step | wall s | CPU s |\n|---|---:|---:|")
     labels = [r[0] for r in tables[0]]
     for i, label in enumerate(labels):
         ws = [t[i][1] for t in tables if i < len(t) and t[i][0] == label]
         cs = [t[i][2] for t in tables if i < len(t) and t[i][0] == label]
-        print(f"| {label} | {statistics.median(ws):.3f} | {statistics.median(cs):.3f} |")
+        print(f"| {label} | {pick(ws):.3f} | {pick(cs):.3f} |")
     for key in runs[0][1]:
         ws = [r[1][key][0] for r in runs if key in r[1]]
         cs = [r[1][key][1] for r in runs if key in r[1]]
         n = runs[0][1][key][2]
-        print(f"| (inside the above) {key}, {n} calls | {statistics.median(ws):.3f} | "
-              f"{statistics.median(cs):.3f} |")
-    print(f"| **whole command** | {statistics.median(r[2] for r in runs):.3f} | "
-          f"{statistics.median(r[3] for r in runs):.3f} |")
+        print(f"| (inside the above) {key}, {n} calls | {pick(ws):.3f} | "
+              f"{pick(cs):.3f} |")
+    print(f"| **whole command** | {pick(r[2] for r in runs):.3f} | "
+          f"{pick(r[3] for r in runs):.3f} |")
     return 0
 
 
