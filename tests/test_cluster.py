@@ -3,10 +3,13 @@ local run, a worker killed mid-vis, a stopped cluster run resumed, bad addresses
 
 from __future__ import annotations
 
+import operator
 import os
 import shutil
 import signal
+import time
 
+import numpy as np
 import pytest
 from stopping import StopAfter
 
@@ -108,6 +111,22 @@ def test_a_worker_killed_mid_vis_changes_nothing(cluster, level, tmp_path):
     assert pids[0] not in cluster.client.run(os.getpid).values()
 
 
+def test_shared_data_that_died_with_its_worker_is_sent_again(cluster):
+    """Scattered data has no recipe: when its only holder dies, Dask cancels every task
+    that needs it. The run must send it again and finish, not stop."""
+    _wait_for_two(cluster)
+    handle = cluster.share(np.arange(1000) * 3, broadcast=False)  # on one worker only
+    holder = cluster.client.who_has([handle])[handle.key][0]
+    os.kill(cluster.client.run(os.getpid, workers=[holder])[holder], signal.SIGKILL)
+    deadline = time.monotonic() + 60
+    while handle.status == "finished" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert handle.status == "cancelled"  # the cluster has lost it
+    results = cluster.map(operator.getitem, [(i,) for i in range(40)], (handle,))
+    assert sorted(results) == [3 * i for i in range(40)]
+    assert handle.status == "finished"
+
+
 def test_a_stopped_cluster_run_resumes_where_it_stopped(cluster, level, tmp_path):
     _wait_for_two(cluster)
     path = _fresh(level, tmp_path)
@@ -138,6 +157,11 @@ def test_bad_address_on_the_command_line(level, tmp_path, capsys):
     assert path.read_bytes() == level["unvised"]
 
 
+class _Handle:
+    def __init__(self, value) -> None:
+        self.key, self.value = "handle", value
+
+
 class _FlakyClient:
     """A client whose first scatters fail as they do when a worker dies mid-send."""
 
@@ -151,7 +175,7 @@ class _FlakyClient:
         self.calls += 1
         if self.calls <= self.failures:
             raise CommClosedError("in <TCP (closed) ConnectionPool.update_data local=...>")
-        return ("handle", value)
+        return _Handle(value)
 
     def scheduler_info(self, n_workers=-1):
         return {"workers": {"tcp://127.0.0.1:1": {}}}
@@ -159,14 +183,14 @@ class _FlakyClient:
 
 def _with_client(client) -> Cluster:
     c = Cluster.__new__(Cluster)
-    c.address, c._local, c.client = "local:2", None, client
+    c.address, c._local, c.client, c._sent = "local:2", None, client, {}
     return c
 
 
 def test_a_share_broken_by_a_dying_worker_is_sent_again(monkeypatch):
     monkeypatch.setattr("brushwork.cluster.time.sleep", lambda s: None)
     client = _FlakyClient(failures=2)
-    assert _with_client(client).share(b"portals") == ("handle", b"portals")
+    assert _with_client(client).share(b"portals").value == b"portals"
     assert client.calls == 3
 
 

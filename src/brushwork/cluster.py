@@ -7,7 +7,11 @@ worker once (`share`), runs a list of tasks that refer to it (`map`), hands each
 as it arrives (for the progress bar) and counts the workers that did something.
 
 A task is a plain function of its arguments, so a task whose worker dies is simply run
-again on another one: the result does not depend on where or how often it ran.
+again on another one: the result does not depend on where or how often it ran. Data that
+`share` sent has no recipe Dask could rerun: when the only worker holding it dies (a worker
+killed between receiving a scatter and passing it on), the scheduler cancels every task that
+needs it. The values sent are therefore kept here while their handles live, sent again under
+the same key, and the cancelled tasks resubmitted.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import os
 import threading
 import time
 import uuid
+import weakref
 from collections.abc import Callable, Iterator
 from typing import Any, Self
 
@@ -29,6 +34,8 @@ _CACHE_LOCK = threading.Lock()
 
 # tries of a scatter that a dying worker broke
 SHARE_ATTEMPTS = 5
+# times one task is resubmitted after the cluster cancelled it for lost shared data
+RESUBMITS = 3
 
 
 def add_argument(parser) -> None:
@@ -90,6 +97,8 @@ class Cluster:
                 raise BrushworkError(f"--cluster {address}: the scheduler has no "
                                      "workers") from exc
         self.took_part: set[str] = set()
+        # key -> (value, broadcast) of what `share` sent, while its handle lives
+        self._sent: dict[str, tuple[Any, bool]] = {}
 
     @property
     def workers(self) -> int:
@@ -112,10 +121,22 @@ class Cluster:
         closed connection; the scheduler drops the dead worker within moments, so the
         scatter is tried again, on the workers that are left, a few times before the run
         gives up."""
+        handle = self._scatter(value, broadcast)
+        # Dask scatters a list's or tuple's items one by one, each under its own key
+        pairs = zip(handle, value) if type(value) in (list, tuple) else [(handle, value)]
+        for one, item in pairs:
+            self._sent[one.key] = (item, broadcast)
+            weakref.finalize(one, self._sent.pop, one.key, None)
+        return handle
+
+    def _scatter(self, value: Any, broadcast: bool, key: str | None = None):
+        """One scatter (under `key` when given), tried again while dying workers break it."""
         attempt = 1
         while True:
             try:
-                return self.client.scatter(value, broadcast=broadcast, hash=False)
+                if key is None:
+                    return self.client.scatter(value, broadcast=broadcast, hash=False)
+                return self.client.scatter({key: value}, broadcast=broadcast)[key]
             except (OSError, TimeoutError) as exc:  # CommClosedError is an OSError
                 if attempt == SHARE_ATTEMPTS:
                     raise BrushworkError(f"--cluster {self.address}: could not send the "
@@ -125,30 +146,60 @@ class Cluster:
             if self.workers == 0:
                 self.client.wait_for_workers(1, timeout=20.0)
 
+    def _send_lost(self) -> None:
+        """Send again, under their own keys, the shared values the cluster lost; the
+        callers' handles then point at live data again."""
+        lost = [key for key in list(self._sent)
+                if (state := self.client.futures.get(key)) is not None
+                and state.status != "finished"]
+        for key in lost:
+            value, broadcast = self._sent[key]
+            self._scatter(value, broadcast, key=key)
+
     def map(self, fn: Callable, tasks: list[tuple], shared: tuple = ()) -> Iterator[Any]:
         """Run `fn(*shared, *task)` for every task; yield results as they complete.
 
         A worker that dies has its tasks run again elsewhere (Dask reschedules them); a task
-        that fails for any other reason stops the run with its error."""
+        cancelled because shared data died with a worker is run again once that data is sent
+        again; a task that fails for any other reason stops the run with its error."""
         import dask
         import distributed
 
         if not tasks:
             return
-        columns = [[value] * len(tasks) for value in (fn, *shared)]
-        columns += [list(c) for c in zip(*tasks)]
         run = uuid.uuid4().hex
-        with dask.config.set({"distributed.admin.large-graph-warning-threshold": "1GB"}):
-            futures = self.client.map(_run_task, *columns, pure=False,
-                                      key=[f"brushwork-{fn.__name__}-{run}-{i}"
-                                           for i in range(len(tasks))])
+        args = [(fn, *shared, *task) for task in tasks]
+
+        def submit(indices: list[int], attempt: int) -> list:
+            with dask.config.set({"distributed.admin.large-graph-warning-threshold": "1GB"}):
+                return self.client.map(
+                    _run_task, *zip(*(args[i] for i in indices)), pure=False,
+                    key=[f"brushwork-{fn.__name__}-{run}-{i}-{attempt}" for i in indices])
+
+        current = submit(list(range(len(tasks))), 0)
+        index = {future.key: i for i, future in enumerate(current)}
+        tries = [0] * len(tasks)
+        pending = distributed.as_completed(current)
         try:
-            for future in distributed.as_completed(futures):
+            for future in pending:
+                i = index[future.key]
+                if future is not current[i]:
+                    continue  # an earlier submission of a task that was sent again
                 try:
                     worker, result = future.result()
                 except distributed.client.FutureCancelledError as exc:
-                    raise BrushworkError(f"--cluster {self.address}: the cluster cancelled "
-                                         "a task") from exc
+                    if tries[i] == RESUBMITS:
+                        raise BrushworkError(f"--cluster {self.address}: the cluster "
+                                             "cancelled a task") from exc
+                    self._send_lost()
+                    again = [j for j, f in enumerate(current)
+                             if f.status == "cancelled" and tries[j] < RESUBMITS]
+                    for j, new in zip(again, submit(again, tries[i] + 1)):
+                        tries[j] += 1
+                        current[j] = new
+                        index[new.key] = j
+                        pending.add(new)
+                    continue
                 except Exception as exc:
                     if type(exc).__name__ == "KilledWorker":
                         raise BrushworkError(f"--cluster {self.address}: a task killed "
@@ -157,7 +208,7 @@ class Cluster:
                 self.took_part.add(worker)
                 yield result
         finally:
-            left = [f for f in futures if not f.done()]
+            left = [f for f in current if not f.done()]
             if left:
                 self.client.cancel(left)
 
