@@ -188,7 +188,7 @@ class _Flow:
         self.onstack = np.zeros(g.num_nodes + 1, np.uint8)
         self.vis = np.zeros(g.nwords, np.uint64)
         self.depth = 64
-        self.ws = K.make_workspace(self.depth, g.nwords, g.num_portals)
+        self.ws = K.make_workspace(self.depth, g.nwords, g.pleaf, g.num_nodes)
         self.stats = np.zeros(8, np.int64)
         self.budget = STEP_BUDGET
         self.ratio = TARGET_RATIO
@@ -212,7 +212,7 @@ class _Flow:
                                   self.ratio, self.onstack, self.vis, *self.ws, self.stats)
             if count == -1:
                 self.depth *= 2
-                self.ws = K.make_workspace(self.depth, g.nwords, g.num_portals)
+                self.ws = K.make_workspace(self.depth, g.nwords, g.pleaf, g.num_nodes)
             elif count == -2 and level < 4:
                 # too many chains: clipping the source too prunes them harder
                 level = 4

@@ -36,6 +36,9 @@ def _set(rows, r, i):
 M1 = np.uint64(0x5555555555555555)
 M2 = np.uint64(0x3333333333333333)
 M4 = np.uint64(0x0F0F0F0F0F0F0F0F)
+LOW8 = np.uint64(0xFF)
+EIGHT = np.uint64(8)
+ONE = np.uint64(1)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -310,23 +313,105 @@ def base_vis(todo, normals, dists, origins, radii, pleaf, wpts, wstart, wcount, 
 
 # ---------------------------------------------------------------------------------------
 # full vis: flow through chains of portals, clipped by the antipenumbra
-def make_workspace(depth: int, nwords: int, nportals: int) -> tuple:
+def make_workspace(depth: int, nwords: int, pleaf: np.ndarray, nleafs: int) -> tuple:
     """Stack buffers for `portal_flow`; grow `depth` when it reports an overflow.
     Winding slots: 0..depth-1 sources, depth..2*depth-1 passes, then 4 scratch slots.
     Plane sets: 2 per frame (cached separators), then 1 scratch set. Then the target
-    checks' per-frame flags and estimates, two portal bit rows and a leaf row."""
+    checks' per-frame flags and estimates, their per-portal marks, a leaf row, and the
+    portals leading into each leaf (CSR, by portal number within a leaf)."""
+    nportals = pleaf.shape[0]
+    into = np.argsort(pleaf, kind="stable").astype(np.int64)
+    into_first = np.zeros(nleafs + 1, np.int64)
+    np.add.at(into_first, np.asarray(pleaf, np.int64) + 1, 1)
+    into_first = np.cumsum(into_first)
     return (np.empty((2 * depth + 4, MAXP + 1, 3)), np.zeros(depth, np.int64),
             np.zeros(depth, np.int64), np.empty((depth, 4)),
             np.empty((depth, nwords), np.uint64), np.zeros(depth, np.int64),
             np.zeros(depth, np.int64), np.empty((2 * depth + 1, MAXSEP + 1, 4)),
             np.zeros((depth, 2), np.int64), np.empty(MAXP + 2),
             np.zeros(depth, np.int64), np.zeros(depth, np.int64),
-            np.zeros((2, max(nportals, 1)), np.uint8), np.zeros(nwords, np.uint64))
+            np.zeros(nportals + 1, np.int64), np.zeros(nwords, np.uint64), into_first,
+            into)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _target_sees(p, j, src, s0x, s0y, s0z, s0d, scx, scy, scz, sr, qx, qy, qz, qd, normals,
+                 dists, origins, radii, wpts, wstart, wcount, level, W, fns, fnp, PL, fnsep,
+                 d):
+    """Can portal p be seen through frame j's source and pass? 2: yes; 1: no; 0: no, and
+    not counted as a test (p lies in the pass's plane, turned round)."""
+    eps = ON_EPSILON
+    flip = np.bool_(True)
+    no_flip = np.bool_(False)
+    depth = fns.shape[0]
+    PASS = depth
+    TGT = 2 * depth
+    TSRC = TGT + 1
+    TMP = TGT + 2
+    SCR = 2 * depth
+    px, py, pz, pd = normals[p, 0], normals[p, 1], normals[p, 2], dists[p]
+    if abs(px + qx) < 1e-6 and abs(py + qy) < 1e-6 and abs(pz + qz) < 1e-6:
+        return 0
+    tcx, tcy, tcz, tr = origins[p, 0], origins[p, 1], origins[p, 2], radii[p]
+    dc0 = tcx * s0x + tcy * s0y + tcz * s0z - s0d
+    if dc0 + tr <= eps:
+        return 1
+    dcs = scx * px + scy * py + scz * pz - pd
+    if dcs - sr >= -eps:
+        return 1
+    dcq = tcx * qx + tcy * qy + tcz * qz - qd
+    if dcq + tr <= eps:
+        return 1
+    if (_sphere_behind(PL, 2 * j, fnsep[j, 0], tcx, tcy, tcz, tr, eps)
+            or _sphere_behind(PL, 2 * j + 1, fnsep[j, 1], tcx, tcy, tcz, tr, eps)):
+        return 1
+    a = wstart[p]
+    nt = min(wcount[p], MAXP)
+    for i in range(nt):
+        W[TGT, i, 0] = wpts[a + i, 0]
+        W[TGT, i, 1] = wpts[a + i, 1]
+        W[TGT, i, 2] = wpts[a + i, 2]
+    if dc0 - tr < -eps:
+        nt = _clip_inplace(W, TGT, nt, s0x, s0y, s0z, s0d, TMP, d, eps)
+        if nt == 0:
+            return 1
+    if dcq - tr < -eps:
+        nt = _clip_inplace(W, TGT, nt, qx, qy, qz, qd, TMP, d, eps)
+        if nt == 0:
+            return 1
+    ns = fns[j]
+    for i in range(ns):
+        W[TSRC, i, 0] = W[j, i, 0]
+        W[TSRC, i, 1] = W[j, i, 1]
+        W[TSRC, i, 2] = W[j, i, 2]
+    if dcs + sr > eps:
+        ns = _clip_inplace(W, TSRC, ns, -px, -py, -pz, -pd, TMP, d, eps)
+        if ns == 0:
+            return 1
+    for direction in range(2):
+        nt = _clip_by_planes(W, TGT, nt, PL, 2 * j + direction, fnsep[j, direction],
+                             tcx, tcy, tcz, tr, TMP, d, eps)
+        if nt == 0:
+            break
+    if nt == 0:
+        return 1
+    if level > 2:
+        c = _separators(W, TGT, nt, PASS + j, fnp[j], no_flip, PL, SCR, eps)
+        ns = _clip_by_planes(W, TSRC, ns, PL, SCR, c, scx, scy, scz, sr, TMP, d, eps)
+        if ns == 0:
+            return 1
+    if level > 3:
+        c = _separators(W, PASS + j, fnp[j], TGT, nt, flip, PL, SCR, eps)
+        ns = _clip_by_planes(W, TSRC, ns, PL, SCR, c, scx, scy, scz, sr, TMP, d, eps)
+        if ns == 0:
+            return 1
+    return 2
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _target_checks(k, src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount, level,
-                   W, fns, fnp, fplane, fmight, PL, fnsep, d, fchecked, fexpect, pbits, local):
+                   W, fns, fnp, fplane, fmight, PL, fnsep, d, fchecked, fexpect, pfail, local,
+                   into_first, into):
     """Narrow the might-see rows of the chain's frames 1..k (the ones not narrowed yet) to
     the leaves with a portal that can be seen through the frame's source and pass, testing
     every portal directly rather than only the neighbours of the chain's leaf: a long chain
@@ -340,24 +425,18 @@ def _target_checks(k, src, normals, dists, origins, radii, pleaf, wpts, wstart, 
     eps = ON_EPSILON
     flip = np.bool_(True)
     no_flip = np.bool_(False)
-    depth = fns.shape[0]
-    PASS = depth
-    TGT = 2 * depth
-    TSRC = TGT + 1
-    TMP = TGT + 2
-    SCR = 2 * depth
+    PASS = fns.shape[0]
     nwords = local.shape[0]
     nportals = normals.shape[0]
     s0x, s0y, s0z, s0d = normals[src, 0], normals[src, 1], normals[src, 2], dists[src]
     scx, scy, scz, sr = origins[src, 0], origins[src, 1], origins[src, 2], radii[src]
-    cur = 0                       # pbits[cur]: the portals still possible
-    for q in range(nportals):
-        pbits[cur, q] = 1
+    # pfail[p] == mark: p failed for an earlier frame of this call (so for the rest)
+    pfail[nportals] += 1
+    mark = pfail[nportals]
     checks = 0
     for j in range(1, k + 1):
         if fchecked[j]:
             continue
-        nxt = 1 - cur
         for w in range(nwords):
             local[w] = 0
         if fnsep[j, 0] < 0:
@@ -365,85 +444,42 @@ def _target_checks(k, src, normals, dists, origins, radii, pleaf, wpts, wstart, 
         if fnsep[j, 1] < 0:
             fnsep[j, 1] = _separators(W, PASS + j, fnp[j], j, fns[j], flip, PL, 2 * j + 1, eps)
         qx, qy, qz, qd = fplane[j, 0], fplane[j, 1], fplane[j, 2], fplane[j, 3]
-        for p in range(nportals):
-            if pbits[cur, p] == 0:
-                pbits[nxt, p] = 0
-                continue
-            nl = pleaf[p]
-            word = nl >> 6
-            bit = np.uint64(1) << np.uint64(nl & 63)
-            if local[word] & bit:
-                pbits[nxt, p] = 1     # its leaf is in already: kept untested
-                continue
-            pbits[nxt, p] = 0
-            if fmight[j, word] & bit == 0:
-                continue
-            px, py, pz, pd = normals[p, 0], normals[p, 1], normals[p, 2], dists[p]
-            if abs(px + qx) < 1e-6 and abs(py + qy) < 1e-6 and abs(pz + qz) < 1e-6:
-                continue
-            checks += 1
-            tcx, tcy, tcz, tr = origins[p, 0], origins[p, 1], origins[p, 2], radii[p]
-            dc0 = tcx * s0x + tcy * s0y + tcz * s0z - s0d
-            if dc0 + tr <= eps:
-                continue
-            dcs = scx * px + scy * py + scz * pz - pd
-            if dcs - sr >= -eps:
-                continue
-            dcq = tcx * qx + tcy * qy + tcz * qz - qd
-            if dcq + tr <= eps:
-                continue
-            if (_sphere_behind(PL, 2 * j, fnsep[j, 0], tcx, tcy, tcz, tr, eps)
-                    or _sphere_behind(PL, 2 * j + 1, fnsep[j, 1], tcx, tcy, tcz, tr, eps)):
-                continue
-            a = wstart[p]
-            nt = min(wcount[p], MAXP)
-            for i in range(nt):
-                W[TGT, i, 0] = wpts[a + i, 0]
-                W[TGT, i, 1] = wpts[a + i, 1]
-                W[TGT, i, 2] = wpts[a + i, 2]
-            if dc0 - tr < -eps:
-                nt = _clip_inplace(W, TGT, nt, s0x, s0y, s0z, s0d, TMP, d, eps)
-                if nt == 0:
+        # the leaves of the frame's row, and the portals into each (a leaf is in as soon as
+        # one of them passes)
+        for w0 in range(nwords):
+            m = fmight[j, w0]
+            nl = w0 * 64 - 1
+            while m != 0:
+                if m & LOW8 == 0:
+                    m >>= EIGHT
+                    nl += 8
                     continue
-            if dcq - tr < -eps:
-                nt = _clip_inplace(W, TGT, nt, qx, qy, qz, qd, TMP, d, eps)
-                if nt == 0:
+                nl += 1
+                low = m & ONE
+                m >>= ONE
+                if low == 0:
                     continue
-            ns = fns[j]
-            for i in range(ns):
-                W[TSRC, i, 0] = W[j, i, 0]
-                W[TSRC, i, 1] = W[j, i, 1]
-                W[TSRC, i, 2] = W[j, i, 2]
-            if dcs + sr > eps:
-                ns = _clip_inplace(W, TSRC, ns, -px, -py, -pz, -pd, TMP, d, eps)
-                if ns == 0:
-                    continue
-            for direction in range(2):
-                nt = _clip_by_planes(W, TGT, nt, PL, 2 * j + direction, fnsep[j, direction],
-                                     tcx, tcy, tcz, tr, TMP, d, eps)
-                if nt == 0:
-                    break
-            if nt == 0:
-                continue
-            if level > 2:
-                c = _separators(W, TGT, nt, PASS + j, fnp[j], no_flip, PL, SCR, eps)
-                ns = _clip_by_planes(W, TSRC, ns, PL, SCR, c, scx, scy, scz, sr, TMP, d, eps)
-                if ns == 0:
-                    continue
-            if level > 3:
-                c = _separators(W, PASS + j, fnp[j], TGT, nt, flip, PL, SCR, eps)
-                ns = _clip_by_planes(W, TSRC, ns, PL, SCR, c, scx, scy, scz, sr, TMP, d, eps)
-                if ns == 0:
-                    continue
-            local[word] |= bit
-            pbits[nxt, p] = 1
+                word = nl >> 6
+                bit = np.uint64(1) << np.uint64(nl & 63)
+                for t in range(into_first[nl], into_first[nl + 1]):
+                    p = into[t]
+                    if pfail[p] == mark:
+                        continue
+                    seen = _target_sees(p, j, src, s0x, s0y, s0z, s0d, scx, scy, scz, sr, qx,
+                                        qy, qz, qd, normals, dists, origins, radii, wpts,
+                                        wstart, wcount, level, W, fns, fnp, PL, fnsep, d)
+                    if seen > 0:
+                        checks += 1
+                    if seen == 2:
+                        local[word] |= bit
+                        break
+                    pfail[p] = mark
         for w in range(nwords):
             fmight[j, w] = local[w]
             if j < k:
                 fmight[j + 1, w] &= local[w]
         fchecked[j] = 1
         fexpect[j] = 0
-        cur = nxt
     return checks
 
 
@@ -452,7 +488,7 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
                 leaf_portals, mightsee, bound, visbits, done, level, budget, ratio, onstack,
                 vis,
                 W, fns, fnp, fplane, fmight, fleaf, fit, PL, fnsep, d, fchecked, fexpect,
-                pbits, local, stats):
+                pfail, local, into_first, into, stats):
     """The leaves seen through portal `src`, into `vis` (zeroed here). Returns the number of
     leaves, -1 when the chain got deeper than the workspace (grow it and call again), or -2
     when it took more than `budget` steps (the caller then falls back on the might-see row:
@@ -671,7 +707,7 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
         if ratio > 0.0 and checks * ratio >= tchecks + fexpect[k]:
             c = _target_checks(k, src, normals, dists, origins, radii, pleaf, wpts, wstart,
                                wcount, level, W, fns, fnp, fplane, fmight, PL, fnsep, d,
-                               fchecked, fexpect, pbits, local)
+                               fchecked, fexpect, pfail, local, into_first, into)
             tchecks += c
             stats[3] += c
             stats[4] += 1
