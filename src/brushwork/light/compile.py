@@ -899,15 +899,19 @@ def _assemble(bsp: Bsp, sm: Samples, lux: np.ndarray, styles: list[int], rangesc
     for slot in range(nslots):
         if slot == 0:
             cand = np.arange(ng)
+            n = sm.lcount
+            c = finish_colors(lux[0], rangescale, gamma)   # every face: the luxels in order
         else:
-            hot = (lux[slot] > 0.0).any(axis=1)
-            cand = np.flatnonzero(np.logical_or.reduceat(hot, sm.lfirst))
-        if len(cand) == 0:
-            continue
-        n = sm.lcount[cand]
-        c = finish_colors(lux[slot, np.repeat(sm.lfirst[cand], n) + _ramp(n)], rangescale,
-                          gamma)
-        bright = c.mean(axis=1)
+            # the faces with a luxel above 0 (the channels of a face's luxels are one run)
+            hot = np.fmax.reduceat(lux[slot].reshape(-1), 3 * sm.lfirst) > 0.0
+            cand = np.flatnonzero(hot)
+            if len(cand) == 0:
+                continue
+            n = sm.lcount[cand]
+            c = finish_colors(lux[slot, np.repeat(sm.lfirst[cand], n) + _ramp(n)],
+                              rangescale, gamma)
+        # the channels' mean and largest, summed in the order numpy's mean(axis=1) sums
+        bright = (c[:, 0] + c[:, 1] + c[:, 2]) / 3.0
         starts = np.cumsum(n) - n
         maxb[slot, cand] = np.maximum.reduceat(bright, starts)
         avgb[slot, cand] = np.add.reduceat(bright, starts) / n
@@ -944,16 +948,22 @@ def _assemble(bsp: Bsp, sm: Samples, lux: np.ndarray, styles: list[int], rangesc
         src = np.repeat(where[faces_with], n) + _ramp(n)
         dst = np.repeat(ofs[faces_with] + rank * sm.lcount[faces_with], n) + _ramp(n)
         c = col[src]
-        peak = c.max(axis=1, keepdims=True)
+        peak = _channel_max(c)[:, None]
         c = np.where(peak > 255.0, c * (255.0 / np.maximum(peak, 1e-9)), c) + 1e-4
         out_rgb[dst] = np.clip(c, 0, 255).astype(np.uint8)
-        out_mono[dst] = np.clip(c.max(axis=1), 0, 255).astype(np.uint8)
+        out_mono[dst] = np.clip(_channel_max(c), 0, 255).astype(np.uint8)
     bsp.faces["styles"] = face_styles
     lightofs = np.full(nf, -1, np.int64)
     has = nstyles > 0
     lightofs[sm.faces[has]] = ofs[has]
     bsp.faces["lightofs"] = lightofs
     return out_mono.tobytes(), out_rgb
+
+
+def _channel_max(c: np.ndarray) -> np.ndarray:
+    """The largest of each row's three channels (numpy's max(axis=1) walks rows of three
+    some ten times slower)."""
+    return np.maximum(np.maximum(c[:, 0], c[:, 1]), c[:, 2])
 
 
 def _ramp(n: np.ndarray) -> np.ndarray:
