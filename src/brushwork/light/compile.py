@@ -575,8 +575,8 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
         reporter.warning(f"{too_big} faces have lightmaps wider than 18 luxels, which "
                          f"classic engines refuse")
     sm = sample_grid(geo, tree, head, oversample,
-                     np.stack([bsp.faces["planenum"], bsp.faces["side"]], axis=1))
-    vis = face_visibility(bsp, sm, tree, head)
+                     np.stack([bsp.faces["planenum"], bsp.faces["side"]], axis=1), threads)
+    vis = face_visibility(bsp, sm, tree, head, threads)
     smooth = smoothing(bsp, bsp_path, ents, geo, reporter)
     shadow_heads = np.array([int(bsp.models[i]["headnode"][0])
                              for i in np.flatnonzero(mk.shadow)], np.int64)

@@ -90,6 +90,46 @@ def _c(a, dtype) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=dtype)
 
 
+def _split(weights: np.ndarray, threads: int) -> list[slice]:
+    """At most `threads` runs of the items, about equal in total weight (one run when the
+    work is small: a thread costs more than it saves)."""
+    n = len(weights)
+    total = int(weights.sum()) if n else 0
+    parts = max(1, min(threads, n, total // 8000))
+    if parts == 1:
+        return [slice(0, n)]
+    cuts = np.searchsorted(np.cumsum(weights), total * np.arange(1, parts) / parts)
+    edges = [0, *sorted(set(int(c) + 1 for c in cuts if 0 <= c < n - 1)), n]
+    return [slice(a, b) for a, b in zip(edges, edges[1:]) if b > a]
+
+
+def _run_parts(call, parts: list[slice]) -> None:
+    """`call(part)` for each part: the kernels release the interpreter, so the parts after
+    the first run in threads of their own beside this one (each writes only its own
+    items' outputs: the same bytes at any thread count)."""
+    if len(parts) == 1:
+        call(parts[0])
+        return
+    import threading
+
+    errors: list[BaseException] = []
+
+    def guarded(part: slice) -> None:
+        try:
+            call(part)
+        except BaseException as exc:   # raised again in the calling thread
+            errors.append(exc)
+
+    others = [threading.Thread(target=guarded, args=(p,)) for p in parts[1:]]
+    for t in others:
+        t.start()
+    guarded(parts[0])
+    for t in others:
+        t.join()
+    if errors:
+        raise errors[0]
+
+
 def face_geometry(bsp: Bsp, tree: tuple, names: list[str]) -> FaceGeometry:
     """Every face's geometry and whether it gets a lightmap: not a special texture, not
     `trigger` or `skip` (as the reference leaves them), a usable texture mapping, three
@@ -149,8 +189,9 @@ def shared_edges(geo: FaceGeometry, planes: np.ndarray) -> np.ndarray:
 
 
 def sample_grid(geo: FaceGeometry, tree: tuple, head: int, oversample: int,
-                planes: np.ndarray) -> Samples:
-    """Luxel (and, with oversampling, sample) points of every lightmapped face."""
+                planes: np.ndarray, threads: int = 1) -> Samples:
+    """Luxel (and, with oversampling, sample) points of every lightmapped face, the faces
+    shared among `threads` threads."""
     faces = np.flatnonzero(geo.lightmapped).astype(np.int64)
     ex = geo.extents[faces]
     lcount = ((ex[:, 0] + 1) * (ex[:, 1] + 1)).astype(np.int64)
@@ -160,23 +201,30 @@ def sample_grid(geo: FaceGeometry, tree: tuple, head: int, oversample: int,
     lpos = np.zeros((nlux, 3))
     buried = np.zeros(nlux, np.uint8)
     shared = shared_edges(geo, planes)
-    K.place_samples(faces, lfirst, geo.texmins, geo.extents, geo.inv, geo.dist, geo.tex_vecs,
-                    geo.f_texinfo, geo.f_firstedge, geo.f_numedges, geo.surfedges, geo.edge_v,
-                    geo.verts, shared, 1, tree, head, lpos, buried)
+    parts = _split(lcount * oversample * oversample, threads)
+    inside = np.zeros(nlux, np.uint8)
+
+    def luxels(p: slice) -> None:
+        K.place_samples(faces[p], lfirst[p], geo.texmins, geo.extents, geo.inv, geo.dist,
+                        geo.tex_vecs, geo.f_texinfo, geo.f_firstedge, geo.f_numedges,
+                        geo.surfedges, geo.edge_v, geo.verts, shared, 1, tree, head, lpos,
+                        buried)
+        K.inside_face(faces[p], lfirst[p], geo.texmins, geo.extents, geo.f_firstedge,
+                      geo.f_numedges, geo.f_texinfo, geo.surfedges, geo.edge_v, geo.verts,
+                      geo.tex_vecs, inside)
+
+    _run_parts(luxels, parts)
     if oversample > 1:
         scount = lcount * oversample * oversample
         sfirst = lfirst * oversample * oversample
         spos = np.zeros((int(scount.sum()), 3))
-        K.place_samples(faces, sfirst, geo.texmins, geo.extents, geo.inv, geo.dist,
-                        geo.tex_vecs, geo.f_texinfo, geo.f_firstedge, geo.f_numedges,
-                        geo.surfedges, geo.edge_v, geo.verts, shared, oversample, tree, head,
-                        spos,
-                        np.zeros(len(spos), np.uint8))
+        unused = np.zeros(len(spos), np.uint8)
+        _run_parts(lambda p: K.place_samples(
+            faces[p], sfirst[p], geo.texmins, geo.extents, geo.inv, geo.dist, geo.tex_vecs,
+            geo.f_texinfo, geo.f_firstedge, geo.f_numedges, geo.surfedges, geo.edge_v,
+            geo.verts, shared, oversample, tree, head, spos, unused), parts)
     else:
         scount, sfirst, spos = lcount, lfirst, lpos
-    inside = np.zeros(nlux, np.uint8)
-    K.inside_face(faces, lfirst, geo.texmins, geo.extents, geo.f_firstedge, geo.f_numedges,
-                  geo.f_texinfo, geo.surfedges, geo.edge_v, geo.verts, geo.tex_vecs, inside)
     if nlux:
         bmin = np.minimum.reduceat(lpos, lfirst, axis=0) - 8.0
         bmax = np.maximum.reduceat(lpos, lfirst, axis=0) + 8.0
@@ -189,7 +237,8 @@ def sample_grid(geo: FaceGeometry, tree: tuple, head: int, oversample: int,
                    dist=_c(geo.dist[faces], np.float64))
 
 
-def face_visibility(bsp: Bsp, sm: Samples, tree: tuple, head: int) -> Visibility:
+def face_visibility(bsp: Bsp, sm: Samples, tree: tuple, head: int,
+                    threads: int = 1) -> Visibility:
     """The PVS of each face (the union of its luxels' leaves' rows). Faces in liquid see
     every light: the PVS does not look through a liquid surface, light does."""
     liquid_leaf = np.isin(bsp.leaves["contents"], (WATER, SLIME, LAVA))
@@ -199,7 +248,8 @@ def face_visibility(bsp: Bsp, sm: Samples, tree: tuple, head: int) -> Visibility
         return Visibility(False, nvis, np.zeros((max(ng, 1), 1), np.uint8),
                           np.ones(max(ng, 1), np.uint8), liquid_leaf)
     sleaf = np.zeros(sm.nlux, np.int64)
-    K.sample_leaves(sm.lpos, tree, head, sleaf)
+    _run_parts(lambda p: K.sample_leaves(sm.lpos[p], tree, head, sleaf[p]),
+               _split(np.ones(sm.nlux, np.int64), threads))
     bits = np.zeros((ng, (len(bsp.leaves) + 8) // 8), np.uint8)
     sees_all = np.zeros(ng, np.uint8)
     K.face_visibility(sm.lfirst, sm.lcount, sleaf, np.frombuffer(bsp.visibility, np.uint8),
