@@ -444,12 +444,19 @@ def _subdivide(poly: np.ndarray, size: float, out: list[np.ndarray]) -> None:
 def _centroid(poly: np.ndarray) -> np.ndarray:
     """Area-weighted centre of a convex polygon."""
     a0 = poly[0]
+    # the fan's triangles at once: the same products as one cross product each
+    u = poly[1:-1] - a0
+    v = poly[2:] - a0
+    cross = np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
+                      u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
+                      u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]], axis=1)
+    w = [0.5 * math.sqrt(float(c @ c)) for c in cross]   # np.linalg.norm's dot
+    corners = a0 + poly[1:-1] + poly[2:]
     total = 0.0
     acc = np.zeros(3)
-    for k in range(1, len(poly) - 1):
-        w = 0.5 * np.linalg.norm(np.cross(poly[k] - a0, poly[k + 1] - a0))
-        acc += w * (a0 + poly[k] + poly[k + 1]) / 3.0
-        total += w
+    for k, wk in enumerate(w):
+        acc += wk * corners[k] / 3.0
+        total += wk
     return acc / total if total > 0 else poly.mean(axis=0)
 
 
@@ -468,17 +475,21 @@ def surface_lights(bsp: Bsp, templates: list[SurfaceTemplate], names: list[str],
     out: list[Light] = []
     # the faces the leaves list (with the leaf they face), as the reference walks them, and
     # world faces no leaf lists
-    order: list[tuple[int, bool]] = []
-    seen = np.zeros(len(bsp.faces), bool)
     liquid_leaf = np.isin(bsp.leaves["contents"], (-3, -4, -5))
-    for leaf in range(len(bsp.leaves)):
-        first = int(bsp.leaves[leaf]["firstmarksurface"])
-        count = int(bsp.leaves[leaf]["nummarksurfaces"])
-        for f in bsp.marksurfaces[first:first + count]:
-            f = int(f)
-            if f < len(bsp.faces) and not seen[f]:
-                seen[f] = True
-                order.append((f, bool(liquid_leaf[leaf])))
+    count = bsp.leaves["nummarksurfaces"].astype(np.int64)
+    at = np.repeat(bsp.leaves["firstmarksurface"].astype(np.int64), count)
+    at += np.arange(len(at)) - np.repeat(np.cumsum(count) - count, count)
+    leaf_of = np.repeat(np.arange(len(bsp.leaves)), count)
+    # the leaves' lists in leaf order, each face where it is first listed
+    keep = at < len(bsp.marksurfaces)
+    listed = bsp.marksurfaces[at[keep]].astype(np.int64)
+    leaf_of = leaf_of[keep]
+    keep = listed < len(bsp.faces)
+    listed, leaf_of = listed[keep], leaf_of[keep]
+    firsts = np.sort(np.unique(listed, return_index=True)[1])
+    order = list(zip(listed[firsts].tolist(), liquid_leaf[leaf_of[firsts]].tolist()))
+    seen = np.zeros(len(bsp.faces), bool)
+    seen[listed] = True
     m0 = bsp.models[0]
     for f in range(int(m0["firstface"]), int(m0["firstface"]) + int(m0["numfaces"])):
         if not seen[f]:
