@@ -170,12 +170,22 @@ def _run_stage(command: str, module, args: argparse.Namespace, source: Path,
                           bounce=getattr(args, "bounce", None))
     if choice.python or choice.reason == "paid":
         reporter.info(tiers.message(choice))
+    loading = None
     if not choice.python:
         from brushwork.kernelcache import ensure_compiled
 
         ensure_compiled([command], reporter, getattr(args, "threads", None))
-    with tiers.running(choice):
-        return int(module.run(args, reporter) or 0)
+        order = getattr(module, "KERNEL_ORDER", ())
+        if order:
+            from brushwork.kernelload import load_in_background
+
+            loading = load_in_background(command, order)
+    try:
+        with tiers.running(choice):
+            return int(module.run(args, reporter) or 0)
+    finally:
+        if loading is not None:
+            loading.join()
 
 
 def _exit_now(code: int) -> None:

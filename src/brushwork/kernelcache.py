@@ -16,8 +16,8 @@ still works, it is only compiled at its first call as before.
 
 from __future__ import annotations
 
+import functools
 import importlib
-import multiprocessing
 import os
 import sys
 import threading
@@ -58,6 +58,7 @@ def _stale_errors() -> tuple[type[BaseException], ...]:
 STALE = _stale_errors()
 
 
+@functools.cache
 def _types_namespace() -> dict:
     from numba.core import types
 
@@ -72,8 +73,15 @@ def _dispatcher(kernel: str):
     return getattr(importlib.import_module(module), name)
 
 
+_SIGNATURES: dict[str, tuple] = {}
+
+
 def _signature(sig: str, ns: dict) -> tuple:
-    return tuple(eval(sig, ns))
+    """The numba types a row's text names (kept: the tiers, the compile check and the
+    kernels' loading read the same rows in one run)."""
+    if sig not in _SIGNATURES:
+        _SIGNATURES[sig] = tuple(eval(sig, ns))
+    return _SIGNATURES[sig]
 
 
 def _is_cached(disp, sig: tuple) -> bool:
@@ -165,6 +173,8 @@ def _warm_compiler() -> None:
 
 
 def _start_method() -> str:
+    import multiprocessing
+
     if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
         return "fork"
     return "spawn"
@@ -201,6 +211,8 @@ class Compiling:
         method = _start_method()
         if method == "fork" and workers:
             _warm_compiler()  # once here, inherited by every worker instead of paid in each
+        import multiprocessing  # here: a run whose kernels are all cached never needs it
+
         ctx = multiprocessing.get_context(method)
         self.next_index = ctx.Value("i", 0, lock=False)
         self.lock = ctx.Lock()

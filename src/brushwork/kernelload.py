@@ -9,6 +9,11 @@ compiler itself. `lean_cache_loads()` makes cache loads take that short way. Of 
 modules the refresh imports, only `numba.cpython.hashing` gives machine code a symbol (the
 hash secret); it is imported when a cached kernel names it.
 
+`load_in_background(stage, order)` loads a stage's cached kernels in a thread of their own
+while the stage reads its input: LLVM's linking runs without the interpreter's lock, and a
+kernel loaded for the argument types it is called with is called without numba typing the
+arguments in Python first.
+
 numba's own import also imports scipy, only to check its version, and yaml, only to read a
 `.numba_config.yaml` where the command runs; `quiet_numba_import()` imports numba without
 them when neither is needed (some 20 ms of CPU at every start).
@@ -39,6 +44,34 @@ def quiet_numba_import() -> None:
         for name in hidden:
             if name in sys.modules and sys.modules[name] is None:
                 del sys.modules[name]
+
+
+def load_in_background(stage: str, order: tuple[str, ...]):
+    """Start loading the cached kernels `order` names (in that order: the order the stage
+    first calls them) of the table's rows for `stage`; returns the thread, to join once the
+    stage is done, or None when there is nothing to load. A kernel not loaded here, or that
+    fails to, is loaded or compiled at its first call as before."""
+    import threading
+
+    from brushwork.kernelcache import STALE, cached_kernels
+
+    rank = {name: i for i, name in enumerate(order)}
+    kernels = sorted(((d, sig) for d, sig in cached_kernels(stage)
+                      if d.py_func.__name__ in rank),
+                     key=lambda k: rank[k[0].py_func.__name__])
+    if not kernels:
+        return None
+
+    def load() -> None:
+        for disp, sig in kernels:
+            try:
+                disp.compile(sig)
+            except STALE:
+                continue
+
+    thread = threading.Thread(target=load, name="kernel loads", daemon=True)
+    thread.start()
+    return thread
 
 
 def _mentions(obj, needle: bytes, depth: int = 3) -> bool:
