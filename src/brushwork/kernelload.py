@@ -9,6 +9,11 @@ compiler itself. `lean_cache_loads()` makes cache loads take that short way. Of 
 modules the refresh imports, only `numba.cpython.hashing` gives machine code a symbol (the
 hash secret); it is imported when a cached kernel names it.
 
+A cached kernel's entry holds its machine code and, for kernels compiled later that call
+it, its LLVM bitcode. numba parses that bitcode at every load, only to list the symbols the
+machine code defines (a third of a load's time); the cache loads here read those from the
+machine code's own symbol table and parse the bitcode only when a compile links against it.
+
 `load_in_background(stage, order)` loads a stage's cached kernels in a thread of their own
 while the stage reads its input: LLVM's linking runs without the interpreter's lock, and a
 kernel loaded for the argument types it is called with is called without numba typing the
@@ -83,17 +88,88 @@ def _mentions(obj, needle: bytes, depth: int = 3) -> bool:
     return False
 
 
+def elf_symbols(obj: bytes) -> set[str] | None:
+    """The names of the symbols a 64-bit little-endian ELF relocatable object defines (all
+    bindings, files and sections left out), or None when it is not such an object."""
+    import struct
+
+    try:
+        if obj[:6] != b"\x7fELF\x02\x01":
+            return None
+        shoff, = struct.unpack_from("<Q", obj, 0x28)
+        shentsize, shnum = struct.unpack_from("<HH", obj, 0x3A)
+        sections = [struct.unpack_from("<IIQQQQIIQQ", obj, shoff + i * shentsize)
+                    for i in range(shnum)]
+        names: set[str] = set()
+        for _, kind, _, _, offset, size, link, _, _, entsize in sections:
+            if kind != 2 or entsize == 0:   # SHT_SYMTAB
+                continue
+            strings = sections[link][4]
+            for k in range(size // entsize):
+                name, info, _, shndx = struct.unpack_from("<IBBH", obj, offset + k * entsize)
+                if name == 0 or shndx == 0 or (info & 15) in (3, 4):   # undefined, section, file
+                    continue
+                end = obj.index(b"\0", strings + name)
+                names.add(obj[strings + name:end].decode())
+        return names
+    except (struct.error, ValueError, IndexError, UnicodeDecodeError):
+        return None
+
+
+def _lazy_bitcode(codegen) -> bool:
+    """Make object-code cache entries load without parsing their bitcode (see above)."""
+    import llvmlite.binding as ll
+
+    lib_class = codegen.CPUCodeLibrary
+    if getattr(lib_class._get_module_for_linking, "lean", False):
+        return True
+    if not all(hasattr(lib_class, n) for n in ("_unserialize", "_get_module_for_linking",
+                                               "enable_object_caching",
+                                               "_set_compiled_object",
+                                               "_finalize_final_module")):
+        return False
+    numba_unserialize = lib_class._unserialize.__func__
+    numba_linking = lib_class._get_module_for_linking
+
+    def unserialize(cls, cg, state):
+        name, kind, data = state
+        names = elf_symbols(data[0]) if kind == "object" else None
+        engine = getattr(cg, "_engine", None)
+        if names is None or not hasattr(engine, "_defined_symbols"):
+            return numba_unserialize(cls, cg, state)
+        self = cg.create_library(name)
+        self.enable_object_caching()
+        self._set_compiled_object(data[0])
+        self._brushwork_bitcode = data[1]
+        self._finalize_final_module()
+        engine._defined_symbols |= names
+        return self
+
+    def get_module_for_linking(self):
+        bitcode = getattr(self, "_brushwork_bitcode", None)
+        if bitcode is not None and self._shared_module is None:
+            self._shared_module = ll.parse_bitcode(bitcode)
+            self._brushwork_bitcode = None
+        return numba_linking(self)
+
+    get_module_for_linking.lean = True
+    lib_class._unserialize = classmethod(unserialize)
+    lib_class._get_module_for_linking = get_module_for_linking
+    return True
+
+
 def lean_cache_loads() -> bool:
     """Make numba's cache loads skip the registry refresh (for the command line, whose
     process runs one stage). Returns False, leaving numba as it is, when its cache is not
     built the way this expects."""
     quiet_numba_import()
-    from numba.core import caching
+    from numba.core import caching, codegen
     from numba.core.runtime import rtsys
 
     cache = caching.Cache
     if getattr(cache.load_overload, "lean", False):
         return True
+    _lazy_bitcode(codegen)
     if not all(hasattr(cache, n) for n in ("_load_overload", "_index_key",
                                            "_guard_against_spurious_io_errors")):
         return False
