@@ -14,6 +14,18 @@ it, its LLVM bitcode. numba parses that bitcode at every load, only to list the 
 machine code defines (a third of a load's time); the cache loads here read those from the
 machine code's own symbol table and parse the bitcode only when a compile links against it.
 
+A loaded kernel's environments name the modules their code came from, numba's own among
+them (`numba.np.arrayobj` for the arrays a kernel allocates, ...), and numba imports each
+to hand its globals to the environment: `numba.np.arrayobj` alone costs some 50 ms. Only
+object-mode code reads those globals (numba's pylowering); a nopython kernel reads only its
+environment's constants. An environment with no constants of a numba module not imported
+yet gets a dictionary with the module's name only.
+
+numba also compiles its runtime's own LLVM module (reference counts, atomics) at every
+start, some 25 ms; `_cached_runtime` keeps its machine code beside the kernels (in
+$NUMBA_CACHE_DIR when set), keyed by numba's and llvmlite's versions and the CPU, and loads
+it as a kernel is loaded.
+
 `load_in_background(stage, order)` loads a stage's cached kernels in a thread of their own
 while the stage reads its input: LLVM's linking runs without the interpreter's lock, and a
 kernel loaded for the argument types it is called with is called without numba typing the
@@ -158,18 +170,102 @@ def _lazy_bitcode(codegen) -> bool:
     return True
 
 
+def _light_environments(environment) -> bool:
+    """Environments of numba modules not imported yet, with no constants, built without
+    importing the module (see above)."""
+    if getattr(environment._rebuild_env, "lean", False):
+        return True
+    if not all(hasattr(environment, n) for n in ("lookup_environment", "Environment")):
+        return False
+    numba_rebuild = environment._rebuild_env
+    env_class = environment.Environment
+
+    def rebuild_env(modname, consts, env_name):
+        env = environment.lookup_environment(env_name)
+        if env is not None:
+            return env
+        if consts or not str(modname).startswith("numba.") or modname in sys.modules:
+            return numba_rebuild(modname, consts, env_name)
+        env = env_class({"__name__": modname})
+        env.env_name = env_name
+        env_class._memo[env_name] = env
+        return env
+
+    rebuild_env.lean = True
+    environment._rebuild_env = rebuild_env
+    return True
+
+
+def _runtime_cache_path(codegen) -> str | None:
+    import hashlib
+
+    import llvmlite
+    import numba
+
+    try:
+        magic = repr(codegen.magic_tuple())
+    except Exception:   # noqa: BLE001  (a codegen without one: numba compiles it)
+        return None
+    key = hashlib.sha256(f"{numba.__version__} {llvmlite.__version__} {magic}".encode())
+    folder = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(os.path.dirname(__file__),
+                                                               "__pycache__")
+    return os.path.join(folder, f"numba-runtime-{key.hexdigest()[:16]}.bin")
+
+
+def _cached_runtime(nrtdynmod) -> bool:
+    """numba's runtime module from the machine code kept by an earlier start (see above)."""
+    import pickle
+
+    if getattr(nrtdynmod.compile_nrt_functions, "lean", False):
+        return True
+    if not hasattr(nrtdynmod, "create_nrt_module"):
+        return False
+    numba_compile = nrtdynmod.compile_nrt_functions
+
+    def compile_nrt_functions(ctx):
+        cg = ctx.codegen()
+        path = _runtime_cache_path(cg)
+        if path is None:
+            return numba_compile(ctx)
+        try:
+            with open(path, "rb") as fh:
+                state = pickle.load(fh)
+            return cg._library_class._unserialize(cg, state)
+        except Exception:   # noqa: BLE001  (absent or unreadable: compiled and kept anew)
+            pass
+        ir_mod, library = nrtdynmod.create_nrt_module(ctx)
+        library.enable_object_caching()
+        library.add_ir_module(ir_mod)
+        library.finalize()
+        try:
+            data = pickle.dumps(library.serialize_using_object_code())
+            tmp = f"{path}.{os.getpid()}"
+            with open(tmp, "wb") as fh:
+                fh.write(data)
+            os.replace(tmp, path)
+        except Exception:   # noqa: BLE001  (a read-only cache: compiled at every start)
+            pass
+        return library
+
+    compile_nrt_functions.lean = True
+    nrtdynmod.compile_nrt_functions = compile_nrt_functions
+    return True
+
+
 def lean_cache_loads() -> bool:
     """Make numba's cache loads skip the registry refresh (for the command line, whose
     process runs one stage). Returns False, leaving numba as it is, when its cache is not
     built the way this expects."""
     quiet_numba_import()
-    from numba.core import caching, codegen
-    from numba.core.runtime import rtsys
+    from numba.core import caching, codegen, environment
+    from numba.core.runtime import nrtdynmod, rtsys
 
     cache = caching.Cache
     if getattr(cache.load_overload, "lean", False):
         return True
     _lazy_bitcode(codegen)
+    _light_environments(environment)
+    _cached_runtime(nrtdynmod)
     if not all(hasattr(cache, n) for n in ("_load_overload", "_index_key",
                                            "_guard_against_spurious_io_errors")):
         return False
