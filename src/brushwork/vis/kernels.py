@@ -190,11 +190,24 @@ def _separators(W, si, ns, pi, npas, flip, PL, k, eps):
                 ny = -ny
                 nz = -nz
                 dist = -dist
-            # every pass point must be in front (or on), one at least in front
-            nfront = 0
+            # every pass point must be in front (or on), one at least in front. The pass
+            # lies inside the cone its edges span at vertex j: if both neighbours of j are in
+            # front so is every point, and a plane that fails mostly fails at one of them,
+            # so they go first (the verdict does not depend on the order)
+            jn = j + 1 if j + 1 < npas else 0
+            jp = j - 1 if j > 0 else npas - 1
+            dd = W[pi, jn, 0] * nx + W[pi, jn, 1] * ny + W[pi, jn, 2] * nz - dist
+            if dd < -eps:
+                continue
+            nfront = 1 if dd > eps else 0
+            dd = W[pi, jp, 0] * nx + W[pi, jp, 1] * ny + W[pi, jp, 2] * nz - dist
+            if dd < -eps:
+                continue
+            if dd > eps:
+                nfront += 1
             ok = True
             for m in range(npas):
-                if m == j:
+                if m == j or m == jn or m == jp:
                     continue
                 dd = W[pi, m, 0] * nx + W[pi, m, 1] * ny + W[pi, m, 2] * nz - dist
                 if dd < -eps:
