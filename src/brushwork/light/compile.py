@@ -90,12 +90,12 @@ DIRT_ELEVATION_STEPS = 3
 CHUNKS = 24           # progress-bar steps per pass
 HITS_BYTES = 1 << 24  # a light list's (face, light) bits: at most this many bytes per block
 LIST_BLOCKS = 16      # blocks of faces the light lists are made in (the threads share them)
-# the kernels every level calls, in the order of their first call: the command line loads
-# them while the level is read (kernelload.load_in_background); the sun's, the brush
-# models' minimum light and those of levels without vis load when first called
+# the kernels a level calls, in the order of their first call: the command line loads them
+# while the level is read (kernelload.load_in_background; one a level does not call costs
+# some 3 ms, one called before it is loaded has numba type its arguments in Python)
 KERNEL_ORDER = ("lightmap_extents", "decode_row", "face_geometry", "place_samples",
                 "inside_face", "sample_leaves", "face_visibility", "light_lists_pvs",
-                "hits_to_lists", "gather", "flood_fill")
+                "hits_to_lists", "gather", "gather_sun", "light_at_points", "flood_fill")
 
 
 @dataclass
