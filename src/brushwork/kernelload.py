@@ -31,9 +31,11 @@ while the stage reads its input: LLVM's linking runs without the interpreter's l
 kernel loaded for the argument types it is called with is called without numba typing the
 arguments in Python first.
 
-numba's own import also imports scipy, only to check its version, and yaml, only to read a
-`.numba_config.yaml` where the command runs; `quiet_numba_import()` imports numba without
-them when neither is needed (some 20 ms of CPU at every start).
+numba's own import also imports scipy, only to check its version, yaml, only to read a
+`.numba_config.yaml` where the command runs, and `importlib.metadata`, only to run the
+entry points of numba extensions before a first compile; `quiet_numba_import()` imports
+numba without the first two when they are not needed and with its entry-point module
+standing in until that first compile (some 40 ms of CPU at every start in all).
 """
 
 from __future__ import annotations
@@ -55,12 +57,52 @@ def quiet_numba_import() -> None:
         hidden.remove("yaml")
     for name in hidden:
         sys.modules[name] = None   # its import fails: numba goes on without it
+    stub = None
+    if "importlib.metadata" not in sys.modules:
+        stub = _entry_points_stub()
+        sys.modules.setdefault(ENTRY_POINTS, stub)
     try:
         import numba  # noqa: F401
     finally:
         for name in hidden:
             if name in sys.modules and sys.modules[name] is None:
                 del sys.modules[name]
+    core = sys.modules.get("numba.core")
+    if stub is not None and core is not None and sys.modules.get(ENTRY_POINTS) is stub:
+        core.entrypoints = stub   # `import numba.core.entrypoints` names it so
+
+
+ENTRY_POINTS = "numba.core.entrypoints"
+
+
+def _entry_points_stub():
+    """Stands in for numba's entry-point module: its `init_all` imports the real one (and
+    with it importlib.metadata) and runs it, as numba does before its first compile."""
+    import types
+
+    stub = types.ModuleType(ENTRY_POINTS, "stands in for numba's until its first use")
+
+    def real():
+        import importlib.machinery
+        import importlib.util
+
+        core = sys.modules["numba.core"]
+        if sys.modules.get(ENTRY_POINTS) is stub:
+            spec = importlib.machinery.PathFinder.find_spec(ENTRY_POINTS, core.__path__)
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[ENTRY_POINTS] = module
+            spec.loader.exec_module(module)
+            core.entrypoints = module
+        return sys.modules[ENTRY_POINTS]
+
+    def attribute(name: str):
+        if name.startswith("__"):   # the import system's and repr's questions
+            raise AttributeError(name)
+        return getattr(real(), name)
+
+    stub.init_all = lambda: real().init_all()
+    stub.__getattr__ = attribute
+    return stub
 
 
 def load_in_background(stage: str, order: tuple[str, ...]):
@@ -79,14 +121,21 @@ def load_in_background(stage: str, order: tuple[str, ...]):
     if not kernels:
         return None
 
-    def load() -> None:
-        for disp, sig in kernels:
+    def load(todo) -> None:
+        for disp, sig in todo:
             try:
                 disp.compile(sig)
             except STALE:
                 continue
 
-    thread = threading.Thread(target=load, name="kernel loads", daemon=True)
+    # the first here: the stage calls it soon, and a call that found it not loaded yet
+    # would run numba's compile preamble (the extensions' entry points, Python typing)
+    load(kernels[:1])
+    kernels = kernels[1:]
+    if not kernels:
+        return None
+
+    thread = threading.Thread(target=load, args=(kernels,), name="kernel loads", daemon=True)
     thread.start()
     return thread
 
