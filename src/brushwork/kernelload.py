@@ -26,6 +26,9 @@ start, some 25 ms; `_cached_runtime` keeps its machine code beside the kernels (
 $NUMBA_CACHE_DIR when set), keyed by numba's and llvmlite's versions and the CPU, and loads
 it as a kernel is loaded.
 
+As the stage's modules are imported, numba makes sure of its cache folder once for each
+kernel (created, writable: a temporary file made and removed there); here once a folder.
+
 `load_in_background(stage, order)` loads a stage's cached kernels in a thread of their own
 while the stage reads its input: LLVM's linking runs without the interpreter's lock, and a
 kernel loaded for the argument types it is called with is called without numba typing the
@@ -301,6 +304,26 @@ def _cached_runtime(nrtdynmod) -> bool:
     return True
 
 
+def _checked_folders_once(caching) -> None:
+    """numba makes sure of its cache folder (created, writable: a temporary file made and
+    removed there) for every kernel it is given, as the module that defines it is imported;
+    a folder found writable once in this process is taken as such for its other kernels."""
+    locator = getattr(caching, "_CacheLocator", None)
+    if locator is None or getattr(locator.ensure_cache_path, "lean", False):
+        return
+    numba_ensure = locator.ensure_cache_path
+    checked: set[str] = set()
+
+    def ensure_cache_path(self):
+        path = self.get_cache_path()
+        if path not in checked:
+            numba_ensure(self)
+            checked.add(path)
+
+    ensure_cache_path.lean = True
+    locator.ensure_cache_path = ensure_cache_path
+
+
 def lean_cache_loads() -> bool:
     """Make numba's cache loads skip the registry refresh (for the command line, whose
     process runs one stage). Returns False, leaving numba as it is, when its cache is not
@@ -315,6 +338,7 @@ def lean_cache_loads() -> bool:
     _lazy_bitcode(codegen)
     _light_environments(environment)
     _cached_runtime(nrtdynmod)
+    _checked_folders_once(caching)
     if not all(hasattr(cache, n) for n in ("_load_overload", "_index_key",
                                            "_guard_against_spurious_io_errors")):
         return False
