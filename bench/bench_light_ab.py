@@ -1,0 +1,77 @@
+"""Whole `light` commands of several source trees (and the C++ tool) on one bsp, alternated.
+
+    python bench/bench_light_ab.py LEVEL.bsp TREE [TREE ...] [--runs 5] [--ref-bin DIR]
+
+Each TREE is a brushwork checkout (its `src` goes on PYTHONPATH); `--ref-bin DIR` adds the
+reference's `DIR/light -threads 2`. Every run lights a fresh copy of LEVEL.bsp in a fresh
+process (`light -threads 2 -bounce 0`: direct light, as the reference's default), the
+commands taking turns so that a busy machine weighs on all alike. Printed per command: the
+least and the median CPU seconds (user + sys of the process and its children) and wall
+seconds, and each median's ratio to the reference's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def one(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime), wall
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("level", type=Path)
+    ap.add_argument("trees", type=Path, nargs="*")
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--ref-bin", type=Path)
+    a = ap.parse_args()
+    commands: dict[str, tuple[list[str], dict[str, str]]] = {}
+    work = Path(tempfile.mkdtemp(prefix="light_ab_"))
+    if a.ref_bin:
+        commands["reference"] = ([str(a.ref_bin / "light"), "-threads", "2"], dict(os.environ))
+    for tree in a.trees:
+        env = dict(os.environ, PYTHONPATH=str(tree.resolve() / "src"))
+        commands[str(tree)] = ([sys.executable, "-m", "brushwork", "light", "-threads", "2",
+                                "-bounce", "0", "-q", "-nolog"], env)
+    got: dict[str, list[tuple[float, float]]] = {name: [] for name in commands}
+    try:
+        for _ in range(a.runs):
+            for i, (name, (cmd, env)) in enumerate(commands.items()):
+                level = work / f"run{i}.bsp"
+                shutil.copyfile(a.level, level)
+                got[name].append(one([*cmd, str(level)], env))
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    print(f"{a.level.name}: {a.runs} runs each, load {os.getloadavg()[0]:.2f}")
+    ref = statistics.median(c for c, _ in got["reference"]) if "reference" in got else None
+    ref_wall = statistics.median(w for _, w in got["reference"]) if ref else None
+    for name, runs in got.items():
+        cpu = [c for c, _ in runs]
+        wall = [w for _, w in runs]
+        line = (f"{name:32s} CPU least {min(cpu):.3f} median {statistics.median(cpu):.3f}   "
+                f"wall least {min(wall):.3f} median {statistics.median(wall):.3f}")
+        if ref:
+            line += (f"   x{statistics.median(cpu) / ref:.2f} CPU, "
+                     f"x{statistics.median(wall) / ref_wall:.2f} wall")
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
