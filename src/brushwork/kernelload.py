@@ -81,22 +81,30 @@ ENTRY_POINTS = "numba.core.entrypoints"
 def _entry_points_stub():
     """Stands in for numba's entry-point module: its `init_all` imports the real one (and
     with it importlib.metadata) and runs it, as numba does before its first compile."""
+    import threading
     import types
 
     stub = types.ModuleType(ENTRY_POINTS, "stands in for numba's until its first use")
+    lock = threading.Lock()
+    loaded = []
 
     def real():
-        import importlib.machinery
-        import importlib.util
+        """The real module, imported once (threads that first compile at once wait for it
+        to be complete; it is named in sys.modules only then)."""
+        with lock:
+            if not loaded:
+                import importlib.machinery
+                import importlib.util
 
-        core = sys.modules["numba.core"]
-        if sys.modules.get(ENTRY_POINTS) is stub:
-            spec = importlib.machinery.PathFinder.find_spec(ENTRY_POINTS, core.__path__)
-            module = importlib.util.module_from_spec(spec)
-            sys.modules[ENTRY_POINTS] = module
-            spec.loader.exec_module(module)
-            core.entrypoints = module
-        return sys.modules[ENTRY_POINTS]
+                core = sys.modules["numba.core"]
+                spec = importlib.machinery.PathFinder.find_spec(ENTRY_POINTS, core.__path__)
+                module = importlib.util.module_from_spec(spec)
+                spec.loader.exec_module(module)
+                loaded.append(module)
+                if sys.modules.get(ENTRY_POINTS) is stub:
+                    sys.modules[ENTRY_POINTS] = module
+                    core.entrypoints = module
+        return loaded[0]
 
     def attribute(name: str):
         if name.startswith("__"):   # the import system's and repr's questions
