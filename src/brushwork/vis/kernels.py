@@ -149,8 +149,11 @@ def _separators(W, si, ns, pi, npas, flip, PL, k, eps):
     of them. With `flip` each plane is turned round (for the pass -> source order).
     Returns the count (at most one plane per source edge)."""
     count = 0
+    eps2 = (eps * (1.0 + 1e-6)) ** 2
     for i in range(ns):
         l = i + 1 if i + 1 < ns else 0
+        # the first source vertex off the edge (the one the side test below looks at first)
+        m0 = 0 if i > 0 and l > 0 else (2 if i == 0 else 1)
         ax, ay, az = W[si, i, 0], W[si, i, 1], W[si, i, 2]
         v1x = W[si, l, 0] - ax
         v1y = W[si, l, 1] - ay
@@ -166,6 +169,22 @@ def _separators(W, si, ns, pi, npas, flip, PL, k, eps):
             length = nx * nx + ny * ny + nz * nz
             if length < ON_EPSILON:
                 continue
+            # A verdict before normalising: if the source's first vertex off the edge and a
+            # neighbour of j lie on the same side of the plane, both past eps with room to
+            # spare for rounding, the tests below would turn the plane down too. (Distances
+            # from q, the point the tests below measure from: the cross product is not quite
+            # square to the edge, so from the edge's end they could be off by more.)
+            tol = eps2 * length
+            du = (W[si, m0, 0] - qx) * nx + (W[si, m0, 1] - qy) * ny + (W[si, m0, 2] - qz) * nz
+            if du * du > tol:
+                jn = j + 1 if j + 1 < npas else 0
+                dn = (W[pi, jn, 0] - qx) * nx + (W[pi, jn, 1] - qy) * ny + (W[pi, jn, 2] - qz) * nz
+                if du * dn > 0.0 and dn * dn > tol:
+                    continue
+                jp = j - 1 if j > 0 else npas - 1
+                dn = (W[pi, jp, 0] - qx) * nx + (W[pi, jp, 1] - qy) * ny + (W[pi, jp, 2] - qz) * nz
+                if du * dn > 0.0 and dn * dn > tol:
+                    continue
             length = 1.0 / np.sqrt(length)
             nx *= length
             ny *= length
