@@ -494,15 +494,20 @@ def surface_lights(bsp: Bsp, templates: list[SurfaceTemplate], names: list[str],
     for f in range(int(m0["firstface"]), int(m0["firstface"]) + int(m0["numfaces"])):
         if not seen[f]:
             order.append((f, False))
-    for f, in_liquid in order:
-        mt = int(bsp.texinfo["miptex"][bsp.faces[f]["texinfo"]])
-        name = names[mt].lower() if 0 <= mt < len(names) else ""
-        if name not in by_tex:
-            continue
+    mts = bsp.texinfo["miptex"][bsp.faces["texinfo"]].tolist() if len(bsp.faces) else []
+    lower = [n.lower() for n in names]
+    order = [(f, liquid) for f, liquid in order
+             if (lower[mts[f]] if 0 <= mts[f] < len(names) else "") in by_tex]
+    # the emitting faces' polygons in one pass
+    corners, ncorner = bsp.face_polygons(np.array([f for f, _ in order], np.int64))
+    starts = (np.cumsum(ncorner) - ncorner).tolist()
+    for k, (f, in_liquid) in enumerate(order):
+        mt = mts[f]
+        name = lower[mt] if 0 <= mt < len(names) else ""
         face = bsp.faces[f]
         pl = bsp.planes[face["planenum"]]
         normal = pl["normal"].astype(float) * (-1.0 if face["side"] else 1.0)
-        poly = bsp.face_vertices(f)
+        poly = corners[starts[k]:starts[k] + int(ncorner[k])]
         if len(poly) < 3:
             continue
         if name.startswith("*") and (in_liquid
