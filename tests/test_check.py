@@ -213,6 +213,16 @@ def test_faces_on_their_nodes(level):
     assert (Part.FACES, Kind.NODE_FACES) in kinds(broken(level, other_plane))
 
 
+def test_a_face_naming_another_plane_it_lies_on_is_sound(level):
+    """The C++ qbsp leaves slivers whose plane is not their node's though every corner lies
+    on the node's plane; engines draw them right, so light and vis must take such files."""
+    def same_plane_twice(b):
+        i = int(np.flatnonzero(b.nodes["numfaces"])[0])
+        b.planes = np.concatenate([b.planes, b.planes[[b.nodes["planenum"][i]]]])
+        b.faces["planenum"][b.nodes["firstface"][i]] = len(b.planes) - 1
+    assert broken(level, same_plane_twice) == []
+
+
 def test_leaf_contents_engines_know(level):
     def change(b):
         b.leaves["contents"][1] = -40

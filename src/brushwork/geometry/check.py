@@ -428,7 +428,7 @@ def _check_bsp(bsp: Bsp, lit: np.ndarray | None) -> list[Problem]:
 
     node_faces_ok = not (nff + nfc > nf).any() and not bad_plane.any()
     if node_faces_ok and nn and nf:
-        _node_faces(p, bsp)
+        _node_faces(p, bsp, verts_ok if faces_ok else None)
 
     # node trees -----------------------------------------------------------------------------
     heads_ok = len(md) and ((mhead[:, 0] >= 0) & (mhead[:, 0] < nn)).all()
@@ -540,9 +540,12 @@ def _face_geometry(p: _Problems, bsp: Bsp, lit, verts_ok, texinfo_ok) -> None:
               "(a .lit from another compile?)")
 
 
-def _node_faces(p: _Problems, bsp: Bsp) -> None:
+def _node_faces(p: _Problems, bsp: Bsp, verts_ok: np.ndarray | None) -> None:
     """Engines draw a face from the node it lies on: no face on two nodes, and each on its
-    node's plane. (A face on no node is only never drawn; hand-made test levels have them.)"""
+    node's plane. (A face on no node is only never drawn; hand-made test levels have them.)
+    A face may name another plane and still lie on its node's: the C++ qbsp leaves such
+    slivers (collinear corners where two planes meet on the node), and engines draw them
+    right, so when the faces' corners can be read (`verts_ok`) they decide."""
     nf = len(bsp.faces)
     first = bsp.nodes["firstface"].astype(np.int64)
     count = bsp.nodes["numfaces"].astype(np.int64)
@@ -552,11 +555,33 @@ def _node_faces(p: _Problems, bsp: Bsp) -> None:
            lambda i: f"face {i}, on {on[i]}")
     node = np.repeat(np.arange(len(count)), count)
     wrong = bsp.faces["planenum"][faces] != bsp.nodes["planenum"][node]
+    if wrong.any() and verts_ok is not None:
+        wrong[wrong] = _off_node_plane(bsp, faces[wrong], node[wrong], verts_ok)
     if wrong.any():
         k = int(np.flatnonzero(wrong)[0])
         p.add(Part.FACES, Kind.NODE_FACES, f"{int(wrong.sum())} faces are not on their node's "
               f"plane: face {faces[k]} (plane {bsp.faces['planenum'][faces[k]]}) on node "
               f"{node[k]} (plane {bsp.nodes['planenum'][node[k]]})", int(wrong.sum()))
+
+
+def _off_node_plane(bsp: Bsp, faces: np.ndarray, nodes: np.ndarray,
+                    verts_ok: np.ndarray) -> np.ndarray:
+    """Whether each face has a corner more than ON_PLANE units off its node's plane (or a
+    corner that is not a finite point)."""
+    f = bsp.faces[faces]
+    count = f["numedges"].astype(np.int64)
+    first = np.cumsum(count) - count
+    se = bsp.surfedges[ranges(f["firstedge"], count)].astype(np.int64)
+    ev = bsp.edges["v"].astype(np.int64)
+    corner = np.where(se >= 0, ev[np.abs(se), 0], ev[np.abs(se), 1])
+    fid = np.repeat(np.arange(len(faces)), count)
+    plane = bsp.nodes["planenum"].astype(np.int64)[nodes][fid]
+    pos = np.where(verts_ok[corner, None],
+                   bsp.vertices["point"][corner].astype(np.float64), np.inf)
+    with np.errstate(invalid="ignore", over="ignore"):
+        off = np.abs(np.einsum("ij,ij->i", pos, bsp.planes["normal"][plane].astype(np.float64))
+                     - bsp.planes["dist"][plane].astype(np.float64))
+    return ~(np.maximum.reduceat(off, first) <= ON_PLANE)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
