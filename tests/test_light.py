@@ -892,8 +892,11 @@ def _walk_cases(bsp: Bsp, seed: int, trials: int):
 def test_bundle_walks_answer_as_the_rays_would():
     """One walk of the hull of a light and a box of samples stands for all their rays in
     the gather kernel: it may only say "all clear" or "all stopped" when first_hit says so
-    for every ray (same bytes as ray by ray)."""
-    from brushwork.geometry.raytrace import STACK_DEPTH, common_node, first_hit
+    for every ray (same bytes as ray by ray). Boxes are axis-aligned or turned as a face's
+    (kernels.face_axes); the pool is once plain water, once sealed (rays stop at its
+    surface), where the dark walk also counts leaves of the other medium than the light's."""
+    from brushwork.geometry.bsputil import leaf_at
+    from brushwork.geometry.raytrace import SEALED_LIQUID, STACK_DEPTH, common_node, first_hit
     from brushwork.light import kernels as LK
 
     g = np.zeros((9, 9, 5), int)
@@ -908,27 +911,44 @@ def test_bundle_walks_answer_as_the_rays_would():
     sf = np.empty(2 * STACK_DEPTH)
     corners = np.empty((8, 3))
     none = np.zeros(0, np.int64)
-    told = {"clear": 0, "dark": 0, "neither": 0, "deeper": 0}
-    for tree, head, light, b0, b1, points in _walk_cases(bsp, 3, 1500):
-        hits = [first_hit(tree, head, *p, *light, sn, sf) for p in points]
-        # walks from the node where the segments part give the same answers
-        start = common_node(tree, head, *light, *(b0 + b1) / 2, *(b1 - b0) / 2,
-                            LK.BUNDLE_MARGIN)
-        assert [first_hit(tree, start, *p, *light, sn, sf) for p in points] == hits
-        told["deeper"] = told.get("deeper", 0) + (start != head)
-        for (c, frac, plane), p in zip(hits, points):
-            if c != 0 and plane >= 0:   # the ray enters the blocking leaf across `plane`
-                x = p + frac * (light - p)
-                assert abs(bsp.planes["normal"][plane] @ x - bsp.planes["dist"][plane]) < 1e-6
-        if LK.bundle_clear(tree, head, none, -1, *light, *b0, *b1, sn):
-            assert all(c == 0 for c, _f, _p in hits)
-            told["clear"] += 1
-            continue
-        c, _f, plane = hits[-1]
-        if c != 0 and plane >= 0 and LK.bundle_dark(tree, head, plane, *light, *b0, *b1, sn,
-                                                    corners):
-            assert all(c != 0 for c, _f, _p in hits)
-            told["dark"] += 1
-            continue
-        told["neither"] += 1
+    rng = np.random.default_rng(5)
+    told = {"clear": 0, "dark": 0, "neither": 0, "deeper": 0, "turned": 0, "sealed dark": 0}
+    for sealed in (False, True):
+        for tree, head, light, b0, b1, _points in _walk_cases(bsp, 3 + sealed, 1500):
+            if sealed:
+                contents = tree[4].copy()
+                contents[contents == WATER] = SEALED_LIQUID
+                tree = (*tree[:4], contents)
+            axes = np.eye(3)
+            if rng.random() < 0.5:
+                LK.face_axes(*rng.normal(size=3), axes)
+                told["turned"] += 1
+            centre = (b0 + b1) / 2
+            half = np.abs(axes @ (b1 - b0)) / 2
+            signs = np.array([[(k >> a) & 1 for a in range(3)] for k in range(8)]) * 2 - 1
+            local = np.concatenate([signs, rng.uniform(-1, 1, (24, 3)), [[0, 0, 0]]]) * half
+            points = centre + local @ axes
+            hits = [first_hit(tree, head, *p, *light, sn, sf) for p in points]
+            # walks from the node where the segments part give the same answers
+            start = common_node(tree, head, *light, centre, axes, half, LK.BUNDLE_MARGIN)
+            assert [first_hit(tree, start, *p, *light, sn, sf) for p in points] == hits
+            told["deeper"] += start != head
+            for (c, frac, plane), p in zip(hits, points):
+                if c != 0 and plane >= 0:   # the ray enters the blocking leaf across `plane`
+                    x = p + frac * (light - p)
+                    assert abs(bsp.planes["normal"][plane] @ x - bsp.planes["dist"][plane]) \
+                        < 1e-6
+            if LK.bundle_clear(tree, start, none, -1, *light, centre, axes, half, sn, sf):
+                assert all(c == 0 for c, _f, _p in hits)
+                told["clear"] += 1
+                continue
+            c, _f, plane = hits[-1]
+            medium = LK._medium(tree[4][leaf_at(tree, head, *light)])
+            if c != 0 and plane >= 0 and LK.bundle_dark(tree, start, plane, *light, centre,
+                                                        axes, half, sn, corners, medium):
+                assert all(c != 0 for c, _f, _p in hits)
+                told["dark"] += 1
+                told["sealed dark"] += sealed
+                continue
+            told["neither"] += 1
     assert min(told.values()) > 100, told

@@ -92,23 +92,41 @@ def first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
 
 
 @njit(cache=True, nogil=True)
-def box_clear(tree, head, px, py, pz, cx, cy, cz, hx, hy, hz, margin, stack_node):
-    """Whether no segment from the point p to any point of the box (centre c, half sizes h)
-    can be stopped: True when every leaf that the convex hull of p and the box reaches, or
-    comes within `margin` of, is open (neither solid nor sky) and of one medium (all sealed
-    liquid or none).
+def _box_reach(nx, ny, nz, axes, half):
+    """How far the oriented box (unit `axes` rows, `half` sizes) reaches along the normal."""
+    return (abs(nx * axes[0, 0] + ny * axes[0, 1] + nz * axes[0, 2]) * half[0]
+            + abs(nx * axes[1, 0] + ny * axes[1, 1] + nz * axes[1, 2]) * half[1]
+            + abs(nx * axes[2, 0] + ny * axes[2, 1] + nz * axes[2, 2]) * half[2])
 
-    `first_hit` on such a segment only ever enters leaves of that set (a plane that the hull
-    clears by more than `margin` sends every point of the segment to one side, rounding
-    included), so its answer is (0, 1.0) for all of them: one walk stands for a whole face's
-    rays to one light. False when in doubt (a blocking leaf met, or the walk outgrew its
-    `stack_node`, STACK_DEPTH int32 entries).
+
+@njit(cache=True, nogil=True)
+def hull_clear(tree, head, px, py, pz, centre, axes, half, margin, stack_node, stack_t):
+    """Whether no segment from the point p to any point of the oriented box (`centre`, unit
+    `axes` rows, `half` sizes) can be stopped: True when every leaf that the convex hull of
+    p and the box reaches, or comes within `margin` of, is open (neither solid nor sky) and
+    of one medium (all sealed liquid or none).
+
+    The hull is the points p + t (b - p), t in 0..1, b in the box. A walk that passes a plane
+    keeps on each side only the range of t that can lie there, so a far leaf is reached
+    only by the slice of the hull that gets to it, not by the whole hull. `first_hit` on
+    such a segment only ever enters leaves of that set (a plane that the slice clears by
+    more than `margin` sends every point of it to one side, rounding included), so its
+    answer is (0, 1.0) for all of them: one walk stands for a whole face's rays to one
+    light. False when in doubt (a blocking leaf met, or the walk outgrew its scratch:
+    `stack_node` int32 and `stack_t` float64, two of the latter per entry).
     """
     node_plane, node_children, pnormal, pdist, contents = tree
+    cap = min(stack_node.shape[0], stack_t.shape[0] // 2)
+    cx = centre[0]
+    cy = centre[1]
+    cz = centre[2]
     sp = 0
     node = head
+    t0 = 0.0
+    t1 = 1.0
     medium = -1
     while True:
+        empty = False
         while node >= 0:
             p = node_plane[node]
             nx = pnormal[p, 0]
@@ -117,41 +135,71 @@ def box_clear(tree, head, px, py, pz, cx, cy, cz, hx, hy, hz, margin, stack_node
             d = pdist[p]
             dp = nx * px + ny * py + nz * pz - d
             dc = nx * cx + ny * cy + nz * cz - d
-            r = abs(nx) * hx + abs(ny) * hy + abs(nz) * hz
-            lo = min(dp, dc - r)
-            hi = max(dp, dc + r)
+            r = _box_reach(nx, ny, nz, axes, half)
+            # distance of p + t (b - p) is dp + t (db - dp), db within dc -+ r
+            klo = dc - r - dp
+            khi = dc + r - dp
+            lo = dp + min(t0 * klo, t1 * klo)
+            hi = dp + max(t0 * khi, t1 * khi)
             if lo > margin:
                 node = node_children[node, 0]
             elif hi < -margin:
                 node = node_children[node, 1]
             else:
-                if sp >= stack_node.shape[0]:
-                    return False
-                stack_node[sp] = node_children[node, 1]
-                sp += 1
+                # the t that can lie in front (dp + t khi >= -margin) and behind
+                # (dp + t klo <= margin), a hair wider for rounding
+                f0 = t0
+                f1 = t1
+                if khi > 0.0:
+                    f0 = max(f0, (-margin - dp) / khi - 1e-9)
+                elif khi < 0.0:
+                    f1 = min(f1, (-margin - dp) / khi + 1e-9)
+                b0 = t0
+                b1 = t1
+                if klo > 0.0:
+                    b1 = min(b1, (margin - dp) / klo + 1e-9)
+                elif klo < 0.0:
+                    b0 = max(b0, (margin - dp) / klo - 1e-9)
+                if b0 <= b1:
+                    if sp >= cap:
+                        return False
+                    stack_node[sp] = node_children[node, 1]
+                    stack_t[2 * sp] = b0
+                    stack_t[2 * sp + 1] = b1
+                    sp += 1
+                if f0 > f1:
+                    empty = True
+                    break
                 node = node_children[node, 0]
-        c = contents[-(node + 1)]
-        if c == SOLID or c == SKY:
-            return False
-        sealed = 1 if c == SEALED_LIQUID else 0
-        if medium < 0:
-            medium = sealed
-        elif sealed != medium:
-            return False
+                t0 = f0
+                t1 = f1
+        if not empty:
+            c = contents[-(node + 1)]
+            if c == SOLID or c == SKY:
+                return False
+            sealed = 1 if c == SEALED_LIQUID else 0
+            if medium < 0:
+                medium = sealed
+            elif sealed != medium:
+                return False
         if sp == 0:
             return True
         sp -= 1
         node = stack_node[sp]
+        t0 = stack_t[2 * sp]
+        t1 = stack_t[2 * sp + 1]
 
 
 @njit(cache=True, nogil=True)
-def points_blocked(tree, head, points, margin, stack_node):
+def points_blocked(tree, head, points, margin, stack_node, medium):
     """Whether every leaf that the convex hull of `points` (n, 3) reaches, or comes within
-    `margin` of, is solid or sky: then a segment through any point of that hull meets a
-    blocking leaf there, and `first_hit` says so (its walk enters the leaf of every point
-    it passes, and the margin covers rounding; a walk never holds more entries than the
-    tree is deep, so it drops nothing from trees less than STACK_DEPTH deep). False when in
-    doubt (`stack_node`: STACK_DEPTH int32 entries)."""
+    `margin` of, blocks: solid or sky, or (with `medium` 0 or 1, the medium of the far end
+    of the segments: 1 sealed liquid) open but of the other medium. Then a segment through
+    any point of that hull meets a blocking leaf there, or passes between media, and
+    `first_hit` says so (its walk enters the leaf of every point it passes, and the margin
+    covers rounding; a walk never holds more entries than the tree is deep, so it drops
+    nothing from trees less than STACK_DEPTH deep). False when in doubt (`stack_node`:
+    STACK_DEPTH int32 entries)."""
     node_plane, node_children, pnormal, pdist, contents = tree
     n = points.shape[0]
     sp = 0
@@ -181,7 +229,8 @@ def points_blocked(tree, head, points, margin, stack_node):
                 node = node_children[node, 0]
         c = contents[-(node + 1)]
         if c != SOLID and c != SKY:
-            return False
+            if medium < 0 or (1 if c == SEALED_LIQUID else 0) == medium:
+                return False
         if sp == 0:
             return True
         sp -= 1
@@ -189,8 +238,8 @@ def points_blocked(tree, head, points, margin, stack_node):
 
 
 @njit(cache=True, nogil=True)
-def common_node(tree, head, px, py, pz, cx, cy, cz, hx, hy, hz, margin):
-    """Where every segment from the point p to a point of the box (centre c, half sizes h)
+def common_node(tree, head, px, py, pz, centre, axes, half, margin):
+    """Where every segment from the point p to a point of the oriented box (as `hull_clear`)
     leaves the way down from `head` that they all share: the first node whose plane comes
     within `margin` of the hull of p and the box (or the leaf that holds it all). Above it
     `first_hit` sends each such segment whole to one side, so its walk from here gives the
@@ -204,8 +253,8 @@ def common_node(tree, head, px, py, pz, cx, cy, cz, hx, hy, hz, margin):
         nz = pnormal[p, 2]
         d = pdist[p]
         dp = nx * px + ny * py + nz * pz - d
-        dc = nx * cx + ny * cy + nz * cz - d
-        r = abs(nx) * hx + abs(ny) * hy + abs(nz) * hz
+        dc = nx * centre[0] + ny * centre[1] + nz * centre[2] - d
+        r = _box_reach(nx, ny, nz, axes, half)
         if min(dp, dc - r) > margin:
             node = node_children[node, 0]
         elif max(dp, dc + r) < -margin:

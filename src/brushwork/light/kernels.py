@@ -18,10 +18,11 @@ from numba import njit
 from brushwork.formats.contents import SKY, SOLID
 from brushwork.geometry.bsputil import decode_row, leaf_at, luxel_span
 from brushwork.geometry.raytrace import (
+    SEALED_LIQUID,
     STACK_DEPTH,
-    box_clear,
     common_node,
     first_hit,
+    hull_clear,
     points_blocked,
 )
 
@@ -597,41 +598,39 @@ def models_hit(tree, shadow_heads, self_head, sx, sy, sz, ex, ey, ez, sn, sf, c,
 
 
 BUNDLE_MIN = 2          # samples that need a ray to one light before a bundle is tried
+BUNDLE_SPLIT = 8        # a bundle that neither walk settles is halved down to this many
 BUNDLE_MARGIN = 1e-3    # distance to a plane within which a walk takes both of its sides
 BUNDLE_DEPTH = 0.5      # how far past a stopped ray's entry plane its bundle is cut
+REGION_STACK = 64       # bundles waiting to be tried, per face and light
 
 
 @njit(cache=True, nogil=True)
-def bundle_clear(tree, head, shadow_heads, self_head, lx, ly, lz, x0, y0, z0, x1, y1, z1,
-                  stack):
+def bundle_clear(tree, head, shadow_heads, self_head, lx, ly, lz, centre, axes, half,
+                 stack, stack_t):
     """Whether `occluder` would find nothing in the way of any segment from the light to a
-    point of the box (x0..x1, y0..y1, z0..z1): the world, the shadow-casting brush models
-    and the face's own model all clear (`raytrace.box_clear`)."""
-    cx = 0.5 * (x0 + x1)
-    cy = 0.5 * (y0 + y1)
-    cz = 0.5 * (z0 + z1)
-    hx = 0.5 * (x1 - x0)
-    hy = 0.5 * (y1 - y0)
-    hz = 0.5 * (z1 - z0)
-    if not box_clear(tree, head, lx, ly, lz, cx, cy, cz, hx, hy, hz, BUNDLE_MARGIN, stack):
+    point of the oriented box (`raytrace.hull_clear`): the world, the shadow-casting brush
+    models and the face's own model all clear."""
+    if not hull_clear(tree, head, lx, ly, lz, centre, axes, half, BUNDLE_MARGIN, stack,
+                      stack_t):
         return False
     for k in range(shadow_heads.shape[0]):
-        if not box_clear(tree, shadow_heads[k], lx, ly, lz, cx, cy, cz, hx, hy, hz,
-                         BUNDLE_MARGIN, stack):
+        if not hull_clear(tree, shadow_heads[k], lx, ly, lz, centre, axes, half,
+                          BUNDLE_MARGIN, stack, stack_t):
             return False
     if self_head >= 0:
-        if not box_clear(tree, self_head, lx, ly, lz, cx, cy, cz, hx, hy, hz, BUNDLE_MARGIN,
-                         stack):
+        if not hull_clear(tree, self_head, lx, ly, lz, centre, axes, half, BUNDLE_MARGIN,
+                          stack, stack_t):
             return False
     return True
 
 
 @njit(cache=True, nogil=True)
-def bundle_dark(tree, head, plane, lx, ly, lz, x0, y0, z0, x1, y1, z1, stack, corners):
-    """Whether every segment from the light to a point of the box meets solid or sky in the
-    world: a ray from the box to the light entered solid across `plane`; the section of the
-    hull of the light and the box by that plane moved BUNDLE_DEPTH into the solid must lie
-    in solid or sky leaves only (`raytrace.points_blocked`). Each segment passes through that
+def bundle_dark(tree, head, plane, lx, ly, lz, centre, axes, half, stack, corners, medium):
+    """Whether every segment from the light to a point of the oriented box meets solid or
+    sky in the world, or passes between media: a ray from the box to the light was stopped
+    across `plane`; the section of the hull of the light and the box by that plane moved
+    BUNDLE_DEPTH toward the light must lie in blocking leaves only (`raytrace.points_blocked`;
+    `medium`: the light's leaf's, 1 sealed liquid, or -1). Each segment passes through that
     section, so `first_hit` on it meets a blocking leaf there at the latest."""
     node_plane, node_children, pnormal, pdist, contents = tree
     nx = pnormal[plane, 0]
@@ -648,9 +647,12 @@ def bundle_dark(tree, head, plane, lx, ly, lz, x0, y0, z0, x1, y1, z1, stack, co
     if el <= BUNDLE_MARGIN:
         return False
     for k in range(8):
-        cx = x1 if k & 4 else x0
-        cy = y1 if k & 2 else y0
-        cz = z1 if k & 1 else z0
+        s0 = half[0] if k & 4 else -half[0]
+        s1 = half[1] if k & 2 else -half[1]
+        s2 = half[2] if k & 1 else -half[2]
+        cx = centre[0] + s0 * axes[0, 0] + s1 * axes[1, 0] + s2 * axes[2, 0]
+        cy = centre[1] + s0 * axes[0, 1] + s1 * axes[1, 1] + s2 * axes[2, 1]
+        cz = centre[2] + s0 * axes[0, 2] + s1 * axes[1, 2] + s2 * axes[2, 2]
         ec = nx * cx + ny * cy + nz * cz - q
         if ec >= -BUNDLE_MARGIN:
             return False
@@ -658,7 +660,60 @@ def bundle_dark(tree, head, plane, lx, ly, lz, x0, y0, z0, x1, y1, z1, stack, co
         corners[k, 0] = lx + t * (cx - lx)
         corners[k, 1] = ly + t * (cy - ly)
         corners[k, 2] = lz + t * (cz - lz)
-    return points_blocked(tree, head, corners, BUNDLE_MARGIN, stack)
+    return points_blocked(tree, head, corners, BUNDLE_MARGIN, stack, medium)
+
+
+@njit(cache=True, nogil=True)
+def face_axes(nx, ny, nz, axes):
+    """Unit axes for the boxes of a face's samples: across the face (level on walls), up
+    it, and along the normal (nx, ny, nz), so that a flat face's box is flat."""
+    ln = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if ln < 1e-9:
+        nx, ny, nz, ln = 0.0, 0.0, 1.0, 1.0
+    nx /= ln
+    ny /= ln
+    nz /= ln
+    ux = ny
+    uy = -nx
+    uz = 0.0
+    ul = math.sqrt(ux * ux + uy * uy)
+    if ul < 0.1:
+        ux, uy, uz = 0.0, -nz, ny
+        ul = math.sqrt(uz * uz + uy * uy)
+    ux /= ul
+    uy /= ul
+    uz /= ul
+    axes[0, 0] = ux
+    axes[0, 1] = uy
+    axes[0, 2] = uz
+    axes[1, 0] = ny * uz - nz * uy
+    axes[1, 1] = nz * ux - nx * uz
+    axes[1, 2] = nx * uy - ny * ux
+    axes[2, 0] = nx
+    axes[2, 1] = ny
+    axes[2, 2] = nz
+
+
+@njit(cache=True, nogil=True)
+def samples_box(pos, idx, a, b, axes, lo, hi, centre, half):
+    """The box about samples idx[a:b] along `axes`: its extent lo..hi on each axis, its
+    centre and half sizes (a hair larger, so rounding leaves no sample outside)."""
+    for e in range(3):
+        lo[e] = 1e300
+        hi[e] = -1e300
+    for k in range(a, b):
+        i = idx[k]
+        for e in range(3):
+            v = axes[e, 0] * pos[i, 0] + axes[e, 1] * pos[i, 1] + axes[e, 2] * pos[i, 2]
+            lo[e] = min(lo[e], v)
+            hi[e] = max(hi[e], v)
+    for e in range(3):
+        half[e] = 0.5 * (hi[e] - lo[e]) + 1e-7 * (1.0 + abs(lo[e]) + abs(hi[e]))
+    m0 = 0.5 * (lo[0] + hi[0])
+    m1 = 0.5 * (lo[1] + hi[1])
+    m2 = 0.5 * (lo[2] + hi[2])
+    for e in range(3):
+        centre[e] = m0 * axes[0, e] + m1 * axes[1, e] + m2 * axes[2, e]
 
 
 # Gathering light -------------------------------------------------------------------------------
@@ -698,6 +753,14 @@ def _leaf_sees(pvs, a, b):
 
 
 @njit(cache=True, nogil=True)
+def _medium(c):
+    """A leaf's medium for `first_hit`: -1 blocking (solid, sky), 1 sealed liquid, else 0."""
+    if c == SOLID or c == SKY:
+        return -1
+    return 1 if c == SEALED_LIQUID else 0
+
+
+@njit(cache=True, nogil=True)
 def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
            tree, head, shadow_heads, self_head, twosided, mode, gate, occlusion, s_leaf,
            pvs, out, out_rays):
@@ -710,15 +773,38 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
     A light behind a sample's face adds nothing, whatever its anglescale, except on faces
     with `twosided[j]` (liquid surfaces), lit from either side. With `s_leaf` (each
     sample's leaf) and `pvs` (rows of `leaf_pvs`; both may be empty) no ray is traced
-    to a light in a leaf the sample's own leaf cannot see: a wall is in the way.
+    to a light in a leaf the sample's own leaf cannot see: a wall is in the way; nor to a
+    light whose leaf is of another medium than the sample's (sealed liquid and not), or
+    when either leaf is solid: `first_hit` walks from the sample's leaf (the one
+    `leaf_at` gives) to the light's, so it would stop.
+
+    The samples that need a ray to one light are settled in bundles: one ray from the
+    bundle (its probe), then one walk over the hull of the light and the bundle's box;
+    when the probe is clear and the walk finds nothing in the way (`bundle_clear`), or
+    it is stopped and the walk past its entry plane finds the light's cone all blocked
+    (`bundle_dark`), every ray of the bundle has the probe's answer, as it would have
+    one by one. Else the bundle is halved across its box's longest side, and one of fewer
+    than BUNDLE_SPLIT samples is traced ray by ray.
     """
     use_dirt = occlusion.shape[0] > 0
     use_pvs = pvs.shape[0] > 0
+    contents = tree[4]
     most = 0
     for oi in range(order.shape[0]):
         most = max(most, g_count[order[oi]])
     adds = np.empty(most)
+    idx = np.empty(most, np.int64)      # the samples that need a ray, then their answers:
+    state = np.empty(most, np.int8)     # 0 not yet known, 1 lit, 2 stopped
+    dfac = np.empty(most)               # each sample's dirt factor, once worked out
+    dok = np.zeros(most, np.bool_)
+    fleaves = np.empty(32, np.int64)
+    regs = np.empty(3 * REGION_STACK, np.int64)
     corners = np.empty((8, 3))
+    axes = np.empty((3, 3))
+    centre = np.empty(3)
+    half = np.empty(3)
+    lo3 = np.empty(3)
+    hi3 = np.empty(3)
     sn = np.empty(2 * STACK_DEPTH, np.int32)
     sf = np.empty(2 * STACK_DEPTH, np.float64)
     for oi in range(order.shape[0]):
@@ -728,6 +814,30 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
         own = self_head[j]
         models = own >= 0 or shadow_heads.shape[0] > 0
         g0 = g_first[j]
+        gn = g_count[j]
+        if gn == 0:
+            continue
+        face_axes(normal[g0, 0], normal[g0, 1], normal[g0, 2], axes)
+        for k in range(gn):
+            dok[k] = False
+        dscale0 = np.nan
+        dgain0 = np.nan
+        # the samples' distinct leaves: a light that none of them may be lit by is passed
+        nfl = 0
+        if use_pvs:
+            for i in range(g0, g0 + gn):
+                lf = s_leaf[i]
+                seen = False
+                for e in range(nfl):
+                    if fleaves[e] == lf:
+                        seen = True
+                        break
+                if not seen:
+                    if nfl == fleaves.shape[0]:
+                        nfl = -1
+                        break
+                    fleaves[nfl] = lf
+                    nfl += 1
         for q in range(l_start[j], l_start[j] + l_count[j]):
             li = l_idx[q]
             lx = L[li, L_X]
@@ -741,6 +851,17 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
             cb = L[li, L_B]
             cmax = max(abs(cr), abs(cg), abs(cb))
             lleaf = int(L[li, L_LEAF])
+            lmed = _medium(contents[lleaf]) if lleaf >= 0 else -1
+            if nfl > 0:
+                reach = False
+                if lmed >= 0:
+                    for e in range(nfl):
+                        if _medium(contents[fleaves[e]]) == lmed and \
+                                _leaf_sees(pvs, fleaves[e], lleaf):
+                            reach = True
+                            break
+                if not reach:
+                    continue
             # the light's columns as locals: read once, not again after each store to out
             value = L[li, L_VALUE]
             atten = L[li, L_ATTEN]
@@ -759,12 +880,15 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
             dirt = use_dirt and L[li, L_DIRT] != 0.0
             dscale = L[li, L_DIRTSCALE]
             dgain = L[li, L_DIRTGAIN]
-            # first what each sample would get (nan: nothing, or no ray needed)
+            if dirt and (dscale != dscale0 or dgain != dgain0):
+                # another scale or gain than the factors worked out so far were for
+                for k in range(gn):
+                    dok[k] = False
+                dscale0 = dscale
+                dgain0 = dgain
+            # first what each sample would get, and which need a ray
             need = 0
-            bx0 = by0 = bz0 = 1e300
-            bx1 = by1 = bz1 = -1e300
-            for i in range(g0, g0 + g_count[j]):
-                adds[i - g0] = np.nan
+            for i in range(g0, g0 + gn):
                 px = pos[i, 0]
                 py = pos[i, 1]
                 pz = pos[i, 2]
@@ -808,81 +932,124 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                         base = light_value(formula, value, dist * atten)
                     add = base * angle * spotscale
                 if dirt:
-                    add *= dirt_factor(occlusion[i], dscale, dgain)
+                    if not dok[i - g0]:
+                        dfac[i - g0] = dirt_factor(occlusion[i], dscale, dgain)
+                        dok[i - g0] = True
+                    add *= dfac[i - g0]
                 if abs(add) * cmax < gate:
                     continue
                 if mode == MODE_MAX and (out[slot, i, 0] >= add * cr
                                          and out[slot, i, 1] >= add * cg
                                          and out[slot, i, 2] >= add * cb):
                     continue
-                if use_pvs and not _leaf_sees(pvs, s_leaf[i], lleaf):
-                    continue
-                adds[i - g0] = add
+                if use_pvs:
+                    if not _leaf_sees(pvs, s_leaf[i], lleaf):
+                        continue
+                    sm = _medium(contents[s_leaf[i]])
+                    if sm < 0 or sm != lmed:
+                        continue
+                adds[need] = add
+                idx[need] = i
+                state[need] = 0
                 need += 1
-                bx0 = min(bx0, px)
-                by0 = min(by0, py)
-                bz0 = min(bz0, pz)
-                bx1 = max(bx1, px)
-                by1 = max(by1, py)
-                bz1 = max(bz1, pz)
             if need == 0:
                 continue
             rays += need
-            # One ray first, from the middle one of these samples; when it is clear and one
-            # walk finds nothing in the hull of the light and the samples' box, or it is
-            # stopped and the walk past its entry plane finds the light's cone of the box
-            # all in solid, every sample has that ray's answer, as its own ray would have.
-            probe = -1
-            probe_lit = False
-            clear = False
-            dark = False
-            # the walks start below the nodes that all these segments pass on one side of
-            start = head
-            if need >= BUNDLE_MIN:
-                start = common_node(tree, head, lx, ly, lz, 0.5 * (bx0 + bx1),
-                                    0.5 * (by0 + by1), 0.5 * (bz0 + bz1), 0.5 * (bx1 - bx0),
-                                    0.5 * (by1 - by0), 0.5 * (bz1 - bz0), BUNDLE_MARGIN)
-                k = need // 2
-                for i in range(g0, g0 + g_count[j]):
-                    if adds[i - g0] == adds[i - g0]:
-                        if k == 0:
-                            probe = i
-                            break
-                        k -= 1
-                px = pos[probe, 0]
-                py = pos[probe, 1]
-                pz = pos[probe, 2]
-                c, fr, pl = first_hit(tree, start, px, py, pz, lx, ly, lz, sn, sf)
-                if models and (c == 0 or c == SKY):
-                    c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, lx, ly, lz, sn,
-                                           sf, c, fr, pl)
-                probe_lit = c == 0
-                if probe_lit:
-                    clear = bundle_clear(tree, start, shadow_heads, own, lx, ly, lz, bx0, by0,
-                                          bz0, bx1, by1, bz1, sn)
-                elif pl >= 0:
-                    dark = bundle_dark(tree, start, pl, lx, ly, lz, bx0, by0, bz0, bx1, by1,
-                                        bz1, sn, corners)
-            if dark:
-                continue
-            for i in range(g0, g0 + g_count[j]):
-                add = adds[i - g0]
-                if add != add:
+            # bundles: ranges of idx, each with the node its walks start from
+            regs[0] = 0
+            regs[1] = need
+            regs[2] = head
+            sp = 1
+            while sp > 0:
+                sp -= 1
+                a = regs[3 * sp]
+                b = regs[3 * sp + 1]
+                top = regs[3 * sp + 2]
+                n = b - a
+                if n < BUNDLE_MIN or (n < BUNDLE_SPLIT and n < need) or \
+                        sp + 2 > REGION_STACK:
+                    for k in range(a, b):
+                        if state[k] != 0:
+                            continue
+                        i = idx[k]
+                        px = pos[i, 0]
+                        py = pos[i, 1]
+                        pz = pos[i, 2]
+                        # the world's walk inline (`occluder` called here costs a third more)
+                        c, fr, pl = first_hit(tree, top, px, py, pz, lx, ly, lz, sn, sf)
+                        if models and (c == 0 or c == SKY):
+                            c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, lx, ly,
+                                                   lz, sn, sf, c, fr, pl)
+                        state[k] = 1 if c == 0 else 2
                     continue
-                if i == probe:
-                    if not probe_lit:
-                        continue
-                elif not clear:
-                    # the world's walk inline (`occluder` called here costs a third more)
-                    px = pos[i, 0]
-                    py = pos[i, 1]
-                    pz = pos[i, 2]
+                samples_box(pos, idx, a, b, axes, lo3, hi3, centre, half)
+                # the walks start below the nodes that all these segments pass on one side of
+                start = common_node(tree, top, lx, ly, lz, centre, axes, half, BUNDLE_MARGIN)
+                # the probe: a sample already answered (a bundle's halves share its probe),
+                # else the middle one
+                probe = -1
+                for k in range(a, b):
+                    if state[k] != 0:
+                        probe = k
+                        break
+                pl = -1
+                i = idx[a + n // 2] if probe < 0 else idx[probe]
+                px = pos[i, 0]
+                py = pos[i, 1]
+                pz = pos[i, 2]
+                if probe < 0:
+                    probe = a + n // 2
                     c, fr, pl = first_hit(tree, start, px, py, pz, lx, ly, lz, sn, sf)
                     if models and (c == 0 or c == SKY):
                         c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, lx, ly, lz,
                                                sn, sf, c, fr, pl)
-                    if c != 0:
+                    state[probe] = 1 if c == 0 else 2
+                elif state[probe] == 2:
+                    # its entry plane again (a walk of the world, as the dark test is)
+                    c, fr, pl = first_hit(tree, start, px, py, pz, lx, ly, lz, sn, sf)
+                if state[probe] == 1:
+                    if bundle_clear(tree, start, shadow_heads, own, lx, ly, lz, centre, axes,
+                                    half, sn, sf):
+                        for k in range(a, b):
+                            state[k] = 1
                         continue
+                elif pl >= 0:
+                    if bundle_dark(tree, start, pl, lx, ly, lz, centre, axes, half, sn,
+                                   corners, lmed):
+                        for k in range(a, b):
+                            state[k] = 2
+                        continue
+                # halve across the box's longest side (by count if all sit at one place)
+                ax = 0 if half[0] >= half[1] and half[0] >= half[2] else \
+                    (1 if half[1] >= half[2] else 2)
+                mid = 0.5 * (lo3[ax] + hi3[ax])
+                lo = a
+                hi = b - 1
+                while lo <= hi:
+                    ii = idx[lo]
+                    if axes[ax, 0] * pos[ii, 0] + axes[ax, 1] * pos[ii, 1] \
+                            + axes[ax, 2] * pos[ii, 2] < mid:
+                        lo += 1
+                    else:
+                        idx[lo], idx[hi] = idx[hi], idx[lo]
+                        adds[lo], adds[hi] = adds[hi], adds[lo]
+                        state[lo], state[hi] = state[hi], state[lo]
+                        hi -= 1
+                m = lo
+                if m == a or m == b:
+                    m = a + n // 2
+                regs[3 * sp] = a
+                regs[3 * sp + 1] = m
+                regs[3 * sp + 2] = start
+                regs[3 * sp + 3] = m
+                regs[3 * sp + 4] = b
+                regs[3 * sp + 5] = start
+                sp += 2
+            for k in range(need):
+                if state[k] != 1:
+                    continue
+                i = idx[k]
+                add = adds[k]
                 if mode == MODE_ADD:
                     out[slot, i, 0] += add * cr
                     out[slot, i, 1] += add * cg
