@@ -200,6 +200,35 @@ def test_face_wound_backwards(level):
     assert kinds(problems) == {(Part.FACES, Kind.WINDING)}
 
 
+def test_a_sliver_along_a_line_is_not_wound_backwards(level):
+    """A sliver whose corners lie on one line where two planes meet (the C++ qbsp leaves
+    some) has an area vector of rounding noise, off its plane's normal: no winding to judge."""
+    def sliver(b):
+        f = b.faces[2]
+        a, n = int(f["firstedge"]), int(f["numedges"])
+        se = b.surfedges[a:a + n].astype(np.int64)
+        ends = b.edges["v"][np.abs(se[0])]
+        p0, p1 = b.vertices["point"][ends].astype(np.float64)
+        normal = b.planes["normal"][f["planenum"]].astype(np.float64)
+        aside = np.cross(normal, p1 - p0)
+        aside /= np.linalg.norm(aside)
+        # the middle corner 0.3 units off the plane and 0.005 units aside, the way that would wind
+        # the three backwards
+        mid = (p0 + p1) / 2 + 0.3 * normal - 0.005 * aside
+        nv, ne = len(b.vertices), len(b.edges)
+        b.vertices = np.concatenate([b.vertices, np.array([(p0,), (mid,), (p1,)],
+                                                          b.vertices.dtype)])
+        b.edges = np.concatenate([b.edges, np.array(
+            [([nv, nv + 1],), ([nv + 1, nv + 2],), ([nv + 2, nv],)], b.edges.dtype)])
+        b.surfedges = np.concatenate([b.surfedges, np.array([ne, ne + 1, ne + 2],
+                                                            b.surfedges.dtype)])
+        face = b.faces[2:3].copy()
+        face["firstedge"], face["numedges"] = len(b.surfedges) - 3, 3
+        face["lightofs"], face["styles"] = -1, 255
+        b.faces = np.concatenate([b.faces, face])
+    assert broken(level, sliver) == []
+
+
 def test_faces_on_their_nodes(level):
     def twice(b):
         i = int(np.flatnonzero(b.nodes["numfaces"])[0])

@@ -491,7 +491,11 @@ def _face_geometry(p: _Problems, bsp: Bsp, lit, verts_ok, texinfo_ok) -> None:
         area = np.add.reduceat(_cross(rel, rel[nxt]), first, axis=0) * 0.5
         facing = np.einsum("ij,ij->i", area, n_face)
         size = np.linalg.norm(area, axis=1)
-        backwards = face_ok & (facing > 1e-3 * np.maximum(size, 1.0)) & (worst <= ON_PLANE)
+        # reversed: the area vector points along the normal. A sliver with its corners on
+        # one line (the C++ qbsp leaves some where two planes meet) has an area vector of
+        # rounding noise, pointing anywhere, so only one within 60 degrees of it counts
+        backwards = (face_ok & (facing > 0.5 * np.maximum(size, 2e-3))
+                     & (worst <= ON_PLANE))
         p.mask(Part.FACES, Kind.WINDING, backwards,
                "faces are wound anticlockwise seen from their front (engines cull them)",
                lambda i: f"face {i}")
