@@ -200,21 +200,22 @@ def test_face_wound_backwards(level):
     assert kinds(problems) == {(Part.FACES, Kind.WINDING)}
 
 
-def test_a_sliver_along_a_line_is_not_wound_backwards(level):
-    """A sliver whose corners lie on one line where two planes meet (the C++ qbsp leaves
-    some) has an area vector of rounding noise, off its plane's normal: no winding to judge."""
+@pytest.mark.parametrize("length, lift, aside", [(1.0, 0.3, -0.005), (0.002, 0.0, -0.05)],
+                         ids=["along a line", "a crumb"])
+def test_slivers_are_not_wound_backwards(level, length, lift, aside):
+    """A sliver whose corners lie on one line where two planes meet, or a crumb of float32
+    rounding (the C++ qbsp leaves both), has an area vector of rounding noise, pointing
+    anywhere: no winding to judge. Both here would wind backwards."""
     def sliver(b):
         f = b.faces[2]
         a, n = int(f["firstedge"]), int(f["numedges"])
         se = b.surfedges[a:a + n].astype(np.int64)
         ends = b.edges["v"][np.abs(se[0])]
         p0, p1 = b.vertices["point"][ends].astype(np.float64)
+        p1 = p0 + length * (p1 - p0)
         normal = b.planes["normal"][f["planenum"]].astype(np.float64)
-        aside = np.cross(normal, p1 - p0)
-        aside /= np.linalg.norm(aside)
-        # the middle corner 0.3 units off the plane and 0.005 units aside, the way that would wind
-        # the three backwards
-        mid = (p0 + p1) / 2 + 0.3 * normal - 0.005 * aside
+        side = np.cross(normal, p1 - p0)
+        mid = (p0 + p1) / 2 + lift * normal + aside * side / np.linalg.norm(side)
         nv, ne = len(b.vertices), len(b.edges)
         b.vertices = np.concatenate([b.vertices, np.array([(p0,), (mid,), (p1,)],
                                                           b.vertices.dtype)])

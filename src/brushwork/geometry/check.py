@@ -37,6 +37,7 @@ MAX_COORD = 1.0e6          # no engine's world reaches this far: beyond it a num
 NORMAL_TOLERANCE = 1e-3    # |length - 1| of a plane normal (float32 planes are within 1e-6)
 ON_PLANE = 0.5             # units a face corner may lie off its plane
 CONCAVE = 0.5              # units a corner may bend inwards (collinear T-junction points)
+TINY_AREA = 0.1            # square units below which a face's winding is rounding noise
 NESTED = 1.0               # units a child's box may stick out of its parent's
 MAX_TEXTURE = 4096         # texels along a side of a miptex; 65536 is garbage
 LIGHTMAP_UNITS = 2000      # the widest lightmap (in texels) engines accept on a lit face
@@ -492,9 +493,10 @@ def _face_geometry(p: _Problems, bsp: Bsp, lit, verts_ok, texinfo_ok) -> None:
         facing = np.einsum("ij,ij->i", area, n_face)
         size = np.linalg.norm(area, axis=1)
         # reversed: the area vector points along the normal. A sliver with its corners on
-        # one line (the C++ qbsp leaves some where two planes meet) has an area vector of
-        # rounding noise, pointing anywhere, so only one within 60 degrees of it counts
-        backwards = (face_ok & (facing > 0.5 * np.maximum(size, 2e-3))
+        # one line, or a crumb of float32 rounding (the C++ qbsp leaves both where planes
+        # meet), has an area vector of rounding noise, pointing anywhere: only one of a face
+        # above TINY_AREA, within 60 degrees of the normal, counts
+        backwards = (face_ok & (size > TINY_AREA) & (facing > 0.5 * size)
                      & (worst <= ON_PLANE))
         p.mask(Part.FACES, Kind.WINDING, backwards,
                "faces are wound anticlockwise seen from their front (engines cull them)",
