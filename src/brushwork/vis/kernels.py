@@ -142,6 +142,109 @@ def _clip_inplace(W, wi, n, nx, ny, nz, dist, ti, d, eps):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
+def _edge_separator(W, si, ns, i, pi, npas, flip, PL, k, c, eps, eps2):
+    """Into PL[k, c]: the plane through edge i of W[si] (the source) and a vertex of W[pi]
+    (the pass) with the source behind and the pass in front, turned round with `flip`.
+    Returns 1, or 0 when the edge has none. `eps2`: (eps, a little more) squared."""
+    l = i + 1 if i + 1 < ns else 0
+    # the first source vertex off the edge (the one the side test below looks at first)
+    m0 = 0 if i > 0 and l > 0 else (2 if i == 0 else 1)
+    ax, ay, az = W[si, i, 0], W[si, i, 1], W[si, i, 2]
+    v1x = W[si, l, 0] - ax
+    v1y = W[si, l, 1] - ay
+    v1z = W[si, l, 2] - az
+    for j in range(npas):
+        qx, qy, qz = W[pi, j, 0], W[pi, j, 1], W[pi, j, 2]
+        v2x = qx - ax
+        v2y = qy - ay
+        v2z = qz - az
+        nx = v1y * v2z - v1z * v2y
+        ny = v1z * v2x - v1x * v2z
+        nz = v1x * v2y - v1y * v2x
+        length = nx * nx + ny * ny + nz * nz
+        if length < ON_EPSILON:
+            continue
+        # A verdict before normalising: if the source's first vertex off the edge and a
+        # neighbour of j lie on the same side of the plane, both past eps with room to
+        # spare for rounding, the tests below would turn the plane down too. (Distances
+        # from q, the point the tests below measure from: the cross product is not quite
+        # square to the edge, so from the edge's end they could be off by more.)
+        tol = eps2 * length
+        du = (W[si, m0, 0] - qx) * nx + (W[si, m0, 1] - qy) * ny + (W[si, m0, 2] - qz) * nz
+        if du * du > tol:
+            jn = j + 1 if j + 1 < npas else 0
+            dn = (W[pi, jn, 0] - qx) * nx + (W[pi, jn, 1] - qy) * ny + (W[pi, jn, 2] - qz) * nz
+            if du * dn > 0.0 and dn * dn > tol:
+                continue
+            jp = j - 1 if j > 0 else npas - 1
+            dn = (W[pi, jp, 0] - qx) * nx + (W[pi, jp, 1] - qy) * ny + (W[pi, jp, 2] - qz) * nz
+            if du * dn > 0.0 and dn * dn > tol:
+                continue
+        length = 1.0 / np.sqrt(length)
+        nx *= length
+        ny *= length
+        nz *= length
+        dist = qx * nx + qy * ny + qz * nz
+        # which side is the source on?
+        side = 0
+        for m in range(ns):
+            if m == i or m == l:
+                continue
+            dd = W[si, m, 0] * nx + W[si, m, 1] * ny + W[si, m, 2] * nz - dist
+            if dd < -eps:
+                side = -1
+                break
+            if dd > eps:
+                side = 1
+                break
+        if side == 0:
+            continue  # the source's own plane
+        if side == 1:
+            nx = -nx
+            ny = -ny
+            nz = -nz
+            dist = -dist
+        # every pass point must be in front (or on), one at least in front. The pass
+        # lies inside the cone its edges span at vertex j: if both neighbours of j are in
+        # front so is every point, and a plane that fails mostly fails at one of them,
+        # so they go first (the verdict does not depend on the order)
+        jn = j + 1 if j + 1 < npas else 0
+        jp = j - 1 if j > 0 else npas - 1
+        dd = W[pi, jn, 0] * nx + W[pi, jn, 1] * ny + W[pi, jn, 2] * nz - dist
+        if dd < -eps:
+            continue
+        nfront = 1 if dd > eps else 0
+        dd = W[pi, jp, 0] * nx + W[pi, jp, 1] * ny + W[pi, jp, 2] * nz - dist
+        if dd < -eps:
+            continue
+        if dd > eps:
+            nfront += 1
+        ok = True
+        for m in range(npas):
+            if m == j or m == jn or m == jp:
+                continue
+            dd = W[pi, m, 0] * nx + W[pi, m, 1] * ny + W[pi, m, 2] * nz - dist
+            if dd < -eps:
+                ok = False
+                break
+            if dd > eps:
+                nfront += 1
+        if not ok or nfront == 0:
+            continue
+        if flip:
+            nx = -nx
+            ny = -ny
+            nz = -nz
+            dist = -dist
+        PL[k, c, 0] = nx
+        PL[k, c, 1] = ny
+        PL[k, c, 2] = nz
+        PL[k, c, 3] = dist
+        return 1  # an edge has one such plane: the first pass vertex that makes it will do
+    return 0
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _separators(W, si, ns, pi, npas, flip, PL, k, eps):
     """Into PL[k]: the planes through an edge of W[si] (the source) and a vertex of W[pi]
     (the pass) with the source behind and the pass in front: the sides of the
@@ -151,103 +254,22 @@ def _separators(W, si, ns, pi, npas, flip, PL, k, eps):
     count = 0
     eps2 = (eps * (1.0 + 1e-6)) ** 2
     for i in range(ns):
-        l = i + 1 if i + 1 < ns else 0
-        # the first source vertex off the edge (the one the side test below looks at first)
-        m0 = 0 if i > 0 and l > 0 else (2 if i == 0 else 1)
-        ax, ay, az = W[si, i, 0], W[si, i, 1], W[si, i, 2]
-        v1x = W[si, l, 0] - ax
-        v1y = W[si, l, 1] - ay
-        v1z = W[si, l, 2] - az
-        for j in range(npas):
-            qx, qy, qz = W[pi, j, 0], W[pi, j, 1], W[pi, j, 2]
-            v2x = qx - ax
-            v2y = qy - ay
-            v2z = qz - az
-            nx = v1y * v2z - v1z * v2y
-            ny = v1z * v2x - v1x * v2z
-            nz = v1x * v2y - v1y * v2x
-            length = nx * nx + ny * ny + nz * nz
-            if length < ON_EPSILON:
-                continue
-            # A verdict before normalising: if the source's first vertex off the edge and a
-            # neighbour of j lie on the same side of the plane, both past eps with room to
-            # spare for rounding, the tests below would turn the plane down too. (Distances
-            # from q, the point the tests below measure from: the cross product is not quite
-            # square to the edge, so from the edge's end they could be off by more.)
-            tol = eps2 * length
-            du = (W[si, m0, 0] - qx) * nx + (W[si, m0, 1] - qy) * ny + (W[si, m0, 2] - qz) * nz
-            if du * du > tol:
-                jn = j + 1 if j + 1 < npas else 0
-                dn = (W[pi, jn, 0] - qx) * nx + (W[pi, jn, 1] - qy) * ny + (W[pi, jn, 2] - qz) * nz
-                if du * dn > 0.0 and dn * dn > tol:
-                    continue
-                jp = j - 1 if j > 0 else npas - 1
-                dn = (W[pi, jp, 0] - qx) * nx + (W[pi, jp, 1] - qy) * ny + (W[pi, jp, 2] - qz) * nz
-                if du * dn > 0.0 and dn * dn > tol:
-                    continue
-            length = 1.0 / np.sqrt(length)
-            nx *= length
-            ny *= length
-            nz *= length
-            dist = qx * nx + qy * ny + qz * nz
-            # which side is the source on?
-            side = 0
-            for m in range(ns):
-                if m == i or m == l:
-                    continue
-                dd = W[si, m, 0] * nx + W[si, m, 1] * ny + W[si, m, 2] * nz - dist
-                if dd < -eps:
-                    side = -1
-                    break
-                if dd > eps:
-                    side = 1
-                    break
-            if side == 0:
-                continue  # the source's own plane
-            if side == 1:
-                nx = -nx
-                ny = -ny
-                nz = -nz
-                dist = -dist
-            # every pass point must be in front (or on), one at least in front. The pass
-            # lies inside the cone its edges span at vertex j: if both neighbours of j are in
-            # front so is every point, and a plane that fails mostly fails at one of them,
-            # so they go first (the verdict does not depend on the order)
-            jn = j + 1 if j + 1 < npas else 0
-            jp = j - 1 if j > 0 else npas - 1
-            dd = W[pi, jn, 0] * nx + W[pi, jn, 1] * ny + W[pi, jn, 2] * nz - dist
-            if dd < -eps:
-                continue
-            nfront = 1 if dd > eps else 0
-            dd = W[pi, jp, 0] * nx + W[pi, jp, 1] * ny + W[pi, jp, 2] * nz - dist
-            if dd < -eps:
-                continue
-            if dd > eps:
-                nfront += 1
-            ok = True
-            for m in range(npas):
-                if m == j or m == jn or m == jp:
-                    continue
-                dd = W[pi, m, 0] * nx + W[pi, m, 1] * ny + W[pi, m, 2] * nz - dist
-                if dd < -eps:
-                    ok = False
-                    break
-                if dd > eps:
-                    nfront += 1
-            if not ok or nfront == 0:
-                continue
-            if flip:
-                nx = -nx
-                ny = -ny
-                nz = -nz
-                dist = -dist
-            PL[k, count, 0] = nx
-            PL[k, count, 1] = ny
-            PL[k, count, 2] = nz
-            PL[k, count, 3] = dist
-            count += 1
-            break  # an edge has one such plane: the first pass vertex that makes it will do
+        count += _edge_separator(W, si, ns, i, pi, npas, flip, PL, k, count, eps, eps2)
     return count
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _clip_by_separators(W, si, ns, pi, npas, flip, PL, k, wi, n, cx, cy, cz, r, ti, d, eps):
+    """Clip W[wi] (n points, inside the sphere (cx, cy, cz, r)) by the planes `_separators`
+    gives for W[si] and W[pi], each as soon as it is found (PL[k] is scratch), in the same
+    order: the same winding, but nothing more is built once nothing of it is left."""
+    eps2 = (eps * (1.0 + 1e-6)) ** 2
+    for i in range(ns):
+        if _edge_separator(W, si, ns, i, pi, npas, flip, PL, k, 0, eps, eps2):
+            n = _clip_by_planes(W, wi, n, PL, k, 1, cx, cy, cz, r, ti, d, eps)
+            if n == 0:
+                return 0
+    return n
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -428,13 +450,13 @@ def _target_sees(p, j, src, s0x, s0y, s0z, s0d, scx, scy, scz, sr, qx, qy, qz, q
     if nt == 0:
         return 1
     if level > 2:
-        c = _separators(W, TGT, nt, PASS + j, fnp[j], no_flip, PL, SCR, eps)
-        ns = _clip_by_planes(W, TSRC, ns, PL, SCR, c, scx, scy, scz, sr, TMP, d, eps)
+        ns = _clip_by_separators(W, TGT, nt, PASS + j, fnp[j], no_flip, PL, SCR, TSRC, ns,
+                                 scx, scy, scz, sr, TMP, d, eps)
         if ns == 0:
             return 1
     if level > 3:
-        c = _separators(W, PASS + j, fnp[j], TGT, nt, flip, PL, SCR, eps)
-        ns = _clip_by_planes(W, TSRC, ns, PL, SCR, c, scx, scy, scz, sr, TMP, d, eps)
+        ns = _clip_by_separators(W, PASS + j, fnp[j], TGT, nt, flip, PL, SCR, TSRC, ns,
+                                 scx, scy, scz, sr, TMP, d, eps)
         if ns == 0:
             return 1
     return 2
@@ -697,13 +719,13 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
                     W[TSRC, i, 2] = W[sslot, i, 2]
                 sslot = TSRC
             if level > 2:
-                c = _separators(W, TGT, nt, ppass, npass, no_flip, PL, SCR, eps)
-                ns = _clip_by_planes(W, TSRC, ns, PL, SCR, c, scx, scy, scz, sr, TMP, d, eps)
+                ns = _clip_by_separators(W, TGT, nt, ppass, npass, no_flip, PL, SCR, TSRC, ns,
+                                         scx, scy, scz, sr, TMP, d, eps)
                 if ns == 0:
                     continue
             if level > 3:
-                c = _separators(W, ppass, npass, TGT, nt, flip, PL, SCR, eps)
-                ns = _clip_by_planes(W, TSRC, ns, PL, SCR, c, scx, scy, scz, sr, TMP, d, eps)
+                ns = _clip_by_separators(W, ppass, npass, TGT, nt, flip, PL, SCR, TSRC, ns,
+                                         scx, scy, scz, sr, TMP, d, eps)
                 if ns == 0:
                     continue
         # flow on through p
