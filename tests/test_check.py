@@ -315,6 +315,17 @@ def test_world_leaves_beyond_visleafs(level):
     assert (Part.MODELS, Kind.VISLEAVES) in kinds(broken(level, too_many))
 
 
+@pytest.mark.parametrize("above, sound", [(1.0, True), (2.0, True), (3.0, False)])
+def test_a_flat_models_box(level, above, sound):
+    """qbsp writes a model's box a unit inside its faces' on each side, so a flat model (a
+    water sheet, a thin door) has mins up to 2 units above its maxs; more is broken."""
+    def change(b):
+        b.models["mins"][1][2] = b.models["maxs"][1][2] + above
+    problems = broken(level, change)
+    assert (problems == []) == sound
+    assert sound or kinds(problems) == {(Part.MODELS, Kind.NESTING)}
+
+
 def test_node_box_not_nested(level):
     def change(b):
         head = int(b.models["headnode"][0][0])
@@ -417,6 +428,28 @@ def test_load_checked_names_the_file_and_ignores_what_a_stage_rewrites(level, tm
     line = str(exc.value)
     assert line.startswith(f"{path}: error: visibility: ") and "\n" not in line
     assert len(load_checked(path, ignore=(Part.VISIBILITY,)).faces) == len(level.faces)
+
+
+def test_a_stage_warns_of_a_backwards_face_and_goes_on(room, tmp_path, capsys):
+    """A face wound backwards trips no kernel (engines cull it): check lists it, light warns
+    of it in the usual one line and lights the level."""
+    from brushwork.cli import main
+
+    b = decode_bsp(room.read_bytes(), str(room))
+    f = b.faces[2]
+    a, n = int(f["firstedge"]), int(f["numedges"])
+    b.surfedges[a:a + n] = -b.surfedges[a:a + n][::-1]
+    path = tmp_path / "backwards.bsp"
+    path.write_bytes(encode_bsp(b))
+    warned: list[str] = []
+    assert len(load_checked(path, warn=warned.append).faces) == len(b.faces)
+    assert len(warned) == 1 and "wound anticlockwise" in warned[0]
+    assert main(["check", str(path), "-q"]) == 1
+    capsys.readouterr()
+    assert main(["light", str(path)]) == 0
+    err = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(err) == 1 and "backwards.bsp: faces: 1 faces are wound" in err[0]
+    assert path.with_suffix(".lit").exists()
 
 
 def test_command_exit_statuses(room, tmp_path):

@@ -18,6 +18,7 @@ import enum
 import os
 import re
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -39,6 +40,8 @@ ON_PLANE = 0.5             # units a face corner may lie off its plane
 CONCAVE = 0.5              # units a corner may bend inwards (collinear T-junction points)
 TINY_AREA = 0.1            # square units below which a face's winding is rounding noise
 NESTED = 1.0               # units a child's box may stick out of its parent's
+MODEL_SHRINK = 2.0         # qbsp writes a model's box 1 unit inside its faces' on each side,
+                           # so a flat one (a water sheet) has mins up to 2 above its maxs
 MAX_TEXTURE = 4096         # texels along a side of a miptex; 65536 is garbage
 LIGHTMAP_UNITS = 2000      # the widest lightmap (in texels) engines accept on a lit face
 CONTENTS_MIN, CONTENTS_MAX = -14, -1   # empty .. current_down, what engines know
@@ -443,7 +446,7 @@ def _check_bsp(bsp: Bsp, lit: np.ndarray | None) -> list[Problem]:
         _visibility(p, bsp, visleafs)
     if models_ok.all() and len(md):
         mins, maxs = md["mins"].astype(np.float64), md["maxs"].astype(np.float64)
-        p.mask(Part.MODELS, Kind.NESTING, (mins > maxs).any(axis=1) & (mfc > 0),
+        p.mask(Part.MODELS, Kind.NESTING, (mins > maxs + MODEL_SHRINK).any(axis=1) & (mfc > 0),
                "models have mins above maxs", lambda i: f"model {i}")
     check_entities(bsp.entities, p)
     return list(p)
@@ -845,11 +848,18 @@ def check_file(path: str | os.PathLike, lit_path: str | os.PathLike | None = Non
     return check_data(data, str(path), lit)
 
 
+# Defects that no stage's kernels or engines trip over: a stage reading a level warns of
+# them and goes on (a backwards sliver is culled by engines, and lit all the same), while
+# `brushwork check` still lists them.
+HARMLESS = frozenset({Kind.WINDING})
+
+
 def load_checked(path: str | os.PathLike, *, ignore: tuple[Part, ...] = (),
-                 lit: bool = False) -> Bsp:
+                 lit: bool = False, warn: Callable[[str], None] | None = None) -> Bsp:
     """Read a level for a stage, refusing it (BrushworkError naming the file and the first
     problem) unless it is sound. `ignore` names the parts the stage rewrites (vis the
-    visibility, light the lighting); `lit` checks the .lit beside it too."""
+    visibility, light the lighting); `lit` checks the .lit beside it too; the HARMLESS kinds
+    go to `warn` instead."""
     path = Path(path)
     if lit:
         report = check_file(path)
@@ -857,6 +867,10 @@ def load_checked(path: str | os.PathLike, *, ignore: tuple[Part, ...] = (),
         bspfile.finish_replacing(bspfile.level_files(path))   # as read_bsp does
         report = check_data(read_input(path, "level"), str(path))
     problems = [q for q in report.problems if q.part not in ignore]
+    for q in [q for q in problems if q.kind in HARMLESS]:
+        if warn is not None:
+            warn(f"{path.name}: {q}")
+        problems.remove(q)
     if problems:
         first = problems[0]
         where = path.with_suffix(".lit") if first.part == Part.LIT else path

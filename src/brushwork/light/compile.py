@@ -508,7 +508,7 @@ def light_bsp(bsp_path: str | os.PathLike, *, bounce: int | None = None, extra: 
     t_start = time.perf_counter()
     # validated before anything uses it (the kernels trust every index); the lighting is
     # what this stage replaces, so only its problems are let through
-    bsp = load_checked(bsp_path, ignore=(Part.LIGHTING, Part.LIT))
+    bsp = load_checked(bsp_path, ignore=(Part.LIGHTING, Part.LIT), warn=reporter.warning)
     glow = lights_for_level(bsp_path, lights_file)
     if threads is not None and threads < 1:
         raise BrushworkError(f"--threads must be at least 1, not {threads}")

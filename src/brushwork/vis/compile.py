@@ -444,7 +444,7 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     prt_path = bsp_path.with_suffix(".prt")
     reporter.begin("read", 3)  # the level, its portal file, the portal graph
     # both files are validated before anything uses them: the kernels trust every index
-    bsp = load_checked(bsp_path, ignore=(Part.VISIBILITY,), lit=True)
+    bsp = load_checked(bsp_path, ignore=(Part.VISIBILITY,), lit=True, warn=reporter.warning)
     reporter.advance()
     if not prt_path.exists():
         raise missing_file(prt_path, "the bsp stage writes the portal file beside the level; "
