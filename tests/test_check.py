@@ -200,12 +200,14 @@ def test_face_wound_backwards(level):
     assert kinds(problems) == {(Part.FACES, Kind.WINDING)}
 
 
-@pytest.mark.parametrize("length, lift, aside", [(1.0, 0.3, -0.005), (0.002, 0.0, -0.05)],
-                         ids=["along a line", "a crumb"])
-def test_slivers_are_not_wound_backwards(level, length, lift, aside):
+@pytest.mark.parametrize("length, at, lift, aside", [
+    (1.0, 0.5, 0.3, -0.005), (0.002, 0.5, 0.0, -0.05), (1.0, 0.999, 0.06, -0.02)],
+    ids=["along a line", "a crumb", "a needle"])
+def test_slivers_are_sound(level, length, at, lift, aside):
     """A sliver whose corners lie on one line where two planes meet, or a crumb of float32
     rounding (the C++ qbsp leaves both), has an area vector of rounding noise, pointing
-    anywhere: no winding to judge. Both here would wind backwards."""
+    anywhere: no winding to judge, and a triangle is convex whichever way it turns. All
+    three here would wind backwards."""
     def sliver(b):
         f = b.faces[2]
         a, n = int(f["firstedge"]), int(f["numedges"])
@@ -215,7 +217,7 @@ def test_slivers_are_not_wound_backwards(level, length, lift, aside):
         p1 = p0 + length * (p1 - p0)
         normal = b.planes["normal"][f["planenum"]].astype(np.float64)
         side = np.cross(normal, p1 - p0)
-        mid = (p0 + p1) / 2 + lift * normal + aside * side / np.linalg.norm(side)
+        mid = p0 + at * (p1 - p0) + lift * normal + aside * side / np.linalg.norm(side)
         nv, ne = len(b.vertices), len(b.edges)
         b.vertices = np.concatenate([b.vertices, np.array([(p0,), (mid,), (p1,)],
                                                           b.vertices.dtype)])

@@ -504,14 +504,16 @@ def _face_geometry(p: _Problems, bsp: Bsp, lit, verts_ok, texinfo_ok) -> None:
         p.mask(Part.FACES, Kind.WINDING, backwards,
                "faces are wound anticlockwise seen from their front (engines cull them)",
                lambda i: f"face {i}")
-        # convex: every corner turns the same way as the whole face; a bend inwards of more
-        # than CONCAVE units (the corner's distance from the line through its neighbours)
+        # convex: every corner turns the same way as the whole face (whichever way that is:
+        # the winding is judged above, and a sliver's is noise); a bend inwards of more than
+        # CONCAVE units (the corner's distance from the line through its neighbours)
         prv = np.empty_like(nxt)
         prv[nxt] = np.arange(len(nxt))
         edge = rel[nxt] - rel                       # corner i to corner i + 1
-        turn = np.einsum("ij,ij->i", _cross(edge[prv], edge), n_face[fid])
+        sense = np.where(facing > 0, -1.0, 1.0)[:, None] * n_face
+        turn = np.einsum("ij,ij->i", _cross(edge[prv], edge), sense[fid])
         chord = np.sqrt(np.einsum("ij,ij->i", *(edge[prv] + edge,) * 2))
-        bend = turn / np.maximum(chord, 1e-9)   # > 0: bends against a clockwise face
+        bend = turn / np.maximum(chord, 1e-9)   # > 0: bends against the face's own turning
         inward = np.maximum.reduceat(bend, first)
         p.mask(Part.FACES, Kind.CONCAVE, face_ok & ~backwards & (inward > CONCAVE)
                & (worst <= ON_PLANE), "faces are not convex",
