@@ -952,3 +952,50 @@ def test_bundle_walks_answer_as_the_rays_would():
                 continue
             told["neither"] += 1
     assert min(told.values()) > 100, told
+
+
+def test_sun_bundles_answer_as_the_rays_would():
+    """A face's parallel rays to a sun: `sun_dark` may only say "all meet solid before sky"
+    when first_hit says so for every ray, and the walks from `prism_node` give the same
+    answers as from the head."""
+    from brushwork.geometry.raytrace import STACK_DEPTH, first_hit, prism_node
+    from brushwork.light import kernels as LK
+
+    g = np.zeros((9, 9, 6), int)
+    g[1:8, 1:8, 1:4] = E
+    g[3:5, 4, 1:4] = S            # a wall across the room
+    g[6, 2, 1:3] = S              # a pillar
+    g[2:7, 2:7, 4] = E            # a loft above
+    g[4, 4, 4] = S
+    g[2:4, 5:7, 5] = K            # a skylight over the loft
+    g[6, 6, 4] = K                # a hole to the sky in the ceiling
+    bsp = grid_level(g)
+    sn = np.empty(2 * STACK_DEPTH, np.int32)
+    sf = np.empty(2 * STACK_DEPTH)
+    corners = np.empty((8, 3))
+    rng = np.random.default_rng(7)
+    told = {"dark": 0, "neither": 0, "deeper": 0}
+    for tree, head, _light, b0, b1, _points in _walk_cases(bsp, 11, 2000):
+        axes = np.eye(3)
+        if rng.random() < 0.5:
+            LK.face_axes(*rng.normal(size=3), axes)
+        centre = (b0 + b1) / 2
+        half = np.abs(axes @ (b1 - b0)) / 2
+        v = rng.normal(size=3)
+        v[2] = abs(v[2]) + 0.2
+        w = v / np.linalg.norm(v) * 4096.0
+        signs = np.array([[(k >> a) & 1 for a in range(3)] for k in range(8)]) * 2 - 1
+        local = np.concatenate([signs, rng.uniform(-1, 1, (24, 3)), [[0, 0, 0]]]) * half
+        points = centre + local @ axes
+        hits = [first_hit(tree, head, *p, *(p + w), sn, sf) for p in points]
+        top = prism_node(tree, head, centre, axes, half, *w, LK.BUNDLE_MARGIN)
+        assert [first_hit(tree, top, *p, *(p + w), sn, sf) for p in points] == hits
+        told["deeper"] += top != head
+        c, _f, plane = hits[-1]
+        if c == SOLID and plane >= 0 and LK.sun_dark(tree, top, plane, *w, centre, axes,
+                                                     half, sn, sf, corners):
+            assert all(h != SKY for h, _f, _p in hits)
+            told["dark"] += 1
+            continue
+        told["neither"] += 1
+    assert min(told.values()) > 100, told

@@ -198,8 +198,9 @@ def points_blocked(tree, head, points, margin, stack_node, medium):
     any point of that hull meets a blocking leaf there, or passes between media, and
     `first_hit` says so (its walk enters the leaf of every point it passes, and the margin
     covers rounding; a walk never holds more entries than the tree is deep, so it drops
-    nothing from trees less than STACK_DEPTH deep). False when in doubt (`stack_node`:
-    STACK_DEPTH int32 entries)."""
+    nothing from trees less than STACK_DEPTH deep). `medium` -2: solid leaves only block
+    (a sun's ray that meets sky is lit). False when in doubt (`stack_node`: STACK_DEPTH
+    int32 entries)."""
     node_plane, node_children, pnormal, pdist, contents = tree
     n = points.shape[0]
     sp = 0
@@ -228,6 +229,8 @@ def points_blocked(tree, head, points, margin, stack_node, medium):
                 sp += 1
                 node = node_children[node, 0]
         c = contents[-(node + 1)]
+        if c == SKY and medium == -2:
+            return False
         if c != SOLID and c != SKY:
             if medium < 0 or (1 if c == SEALED_LIQUID else 0) == medium:
                 return False
@@ -258,6 +261,96 @@ def common_node(tree, head, px, py, pz, centre, axes, half, margin):
         if min(dp, dc - r) > margin:
             node = node_children[node, 0]
         elif max(dp, dc + r) < -margin:
+            node = node_children[node, 1]
+        else:
+            return node
+    return node
+
+
+@njit(cache=True, nogil=True)
+def prism_skyless(tree, head, centre, axes, half, vx, vy, vz, margin, stack_node, stack_t):
+    """Whether no leaf that the oriented box (as `hull_clear`) swept along v reaches, or
+    comes within `margin` of, is sky: then `first_hit` on a segment from a point b of the
+    box toward b + v meets no sky on that stretch. The swept box is b + t v, t in 0..1;
+    as in `hull_clear`, each side of a plane keeps only the t that can lie there. False
+    when in doubt (scratch as `hull_clear`'s)."""
+    node_plane, node_children, pnormal, pdist, contents = tree
+    cap = min(stack_node.shape[0], stack_t.shape[0] // 2)
+    cx = centre[0]
+    cy = centre[1]
+    cz = centre[2]
+    sp = 0
+    node = head
+    t0 = 0.0
+    t1 = 1.0
+    while True:
+        empty = False
+        while node >= 0:
+            p = node_plane[node]
+            nx = pnormal[p, 0]
+            ny = pnormal[p, 1]
+            nz = pnormal[p, 2]
+            dc = nx * cx + ny * cy + nz * cz - pdist[p]
+            r = _box_reach(nx, ny, nz, axes, half)
+            dv = nx * vx + ny * vy + nz * vz
+            lo = dc - r + min(t0 * dv, t1 * dv)
+            hi = dc + r + max(t0 * dv, t1 * dv)
+            if lo > margin:
+                node = node_children[node, 0]
+            elif hi < -margin:
+                node = node_children[node, 1]
+            else:
+                # in front: dc + r + t dv >= -margin; behind: dc - r + t dv <= margin
+                f0 = t0
+                f1 = t1
+                b0 = t0
+                b1 = t1
+                if dv > 0.0:
+                    f0 = max(f0, (-margin - dc - r) / dv - 1e-9)
+                    b1 = min(b1, (margin - dc + r) / dv + 1e-9)
+                elif dv < 0.0:
+                    f1 = min(f1, (-margin - dc - r) / dv + 1e-9)
+                    b0 = max(b0, (margin - dc + r) / dv - 1e-9)
+                if b0 <= b1:
+                    if sp >= cap:
+                        return False
+                    stack_node[sp] = node_children[node, 1]
+                    stack_t[2 * sp] = b0
+                    stack_t[2 * sp + 1] = b1
+                    sp += 1
+                if f0 > f1:
+                    empty = True
+                    break
+                node = node_children[node, 0]
+                t0 = f0
+                t1 = f1
+        if not empty and contents[-(node + 1)] == SKY:
+            return False
+        if sp == 0:
+            return True
+        sp -= 1
+        node = stack_node[sp]
+        t0 = stack_t[2 * sp]
+        t1 = stack_t[2 * sp + 1]
+
+
+@njit(cache=True, nogil=True)
+def prism_node(tree, head, centre, axes, half, vx, vy, vz, margin):
+    """`common_node` for the segments from the points b of an oriented box to b + v: the
+    first node below `head` whose plane comes within `margin` of the box swept along v."""
+    node_plane, node_children, pnormal, pdist, contents = tree
+    node = head
+    while node >= 0:
+        p = node_plane[node]
+        nx = pnormal[p, 0]
+        ny = pnormal[p, 1]
+        nz = pnormal[p, 2]
+        dc = nx * centre[0] + ny * centre[1] + nz * centre[2] - pdist[p]
+        r = _box_reach(nx, ny, nz, axes, half)
+        dv = nx * vx + ny * vy + nz * vz
+        if dc - r + min(0.0, dv) > margin:
+            node = node_children[node, 0]
+        elif dc + r + max(0.0, dv) < -margin:
             node = node_children[node, 1]
         else:
             return node

@@ -24,6 +24,8 @@ from brushwork.geometry.raytrace import (
     first_hit,
     hull_clear,
     points_blocked,
+    prism_node,
+    prism_skyless,
 )
 
 # Columns of the light table -----------------------------------------------------------------
@@ -1062,6 +1064,54 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
 
 
 @njit(cache=True, nogil=True)
+def sun_dark(tree, head, plane, vx, vy, vz, centre, axes, half, stack, stack_t, corners):
+    """Whether every ray from a point of the oriented box along v (to the sky's distance)
+    meets solid before sky: a ray from the box entered solid across `plane`; the section
+    of the box swept along v by that plane moved BUNDLE_DEPTH into the solid must lie in
+    solid leaves only (`raytrace.points_blocked`), and the box swept as far as that section
+    must reach no sky leaf (`raytrace.prism_skyless`). Each ray passes through the section,
+    meeting no sky before it, so `first_hit` on it stops at solid there at the latest."""
+    node_plane, node_children, pnormal, pdist, contents = tree
+    nx = pnormal[plane, 0]
+    ny = pnormal[plane, 1]
+    nz = pnormal[plane, 2]
+    d = pdist[plane]
+    nv = nx * vx + ny * vy + nz * vz
+    if nv < 0.0:
+        nx = -nx
+        ny = -ny
+        nz = -nz
+        d = -d
+        nv = -nv
+    if nv <= 1e-9:
+        return False
+    q = d + BUNDLE_DEPTH
+    far = 0.0
+    for k in range(8):
+        s0 = half[0] if k & 4 else -half[0]
+        s1 = half[1] if k & 2 else -half[1]
+        s2 = half[2] if k & 1 else -half[2]
+        cx = centre[0] + s0 * axes[0, 0] + s1 * axes[1, 0] + s2 * axes[2, 0]
+        cy = centre[1] + s0 * axes[0, 1] + s1 * axes[1, 1] + s2 * axes[2, 1]
+        cz = centre[2] + s0 * axes[0, 2] + s1 * axes[1, 2] + s2 * axes[2, 2]
+        ec = nx * cx + ny * cy + nz * cz - q
+        if ec >= -BUNDLE_MARGIN:
+            return False
+        t = -ec / nv
+        if t > 1.0:
+            return False
+        far = max(far, t)
+        corners[k, 0] = cx + t * vx
+        corners[k, 1] = cy + t * vy
+        corners[k, 2] = cz + t * vz
+    if not points_blocked(tree, head, corners, BUNDLE_MARGIN, stack, -2):
+        return False
+    far = min(far * (1.0 + 1e-9) + 1e-9, 1.0)
+    return prism_skyless(tree, head, centre, axes, half, vx * far, vy * far, vz * far,
+                         BUNDLE_MARGIN, stack, stack_t)
+
+
+@njit(cache=True, nogil=True)
 def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                shadow_heads, self_head, twosided, curved, occlusion, dirt_scale, dirt_gain,
                out, out_rays):
@@ -1072,15 +1122,38 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
     `gather`); a sun more than a hair behind it gives nothing there, except on a smoothed
     face (`curved[j]`), where it gives what the anglescale leaves at a right angle, as the
     reference does: bent normals must not put out the sun on a face it reaches.
+
+    A face's rays to one sun are parallel: when one of a bundle of them (its probe) meets
+    solid and `sun_dark` finds the bundle's way to the sky cut off there, all of its rays
+    are dark, as they would be one by one; else the bundle is halved, and one of fewer than
+    BUNDLE_SPLIT samples is traced ray by ray.
     """
     use_dirt = occlusion.shape[0] > 0
+    most = 0
+    for oi in range(order.shape[0]):
+        most = max(most, g_count[order[oi]])
+    idx = np.empty(most, np.int64)
+    adds = np.empty(most)
+    state = np.empty(most, np.int8)     # 0 not yet known, 1 lit, 2 dark
+    regs = np.empty(3 * REGION_STACK, np.int64)
+    corners = np.empty((8, 3))
+    axes = np.empty((3, 3))
+    centre = np.empty(3)
+    half = np.empty(3)
+    lo3 = np.empty(3)
+    hi3 = np.empty(3)
+    sn = np.empty(2 * STACK_DEPTH, np.int32)
+    sf = np.empty(2 * STACK_DEPTH, np.float64)
     for oi in range(order.shape[0]):
         j = order[oi]
-        sn = np.empty(2 * STACK_DEPTH, np.int32)
-        sf = np.empty(2 * STACK_DEPTH, np.float64)
         rays = 0
         own = self_head[j]
         models = own >= 0 or shadow_heads.shape[0] > 0
+        g0 = g_first[j]
+        gn = g_count[j]
+        if gn == 0:
+            continue
+        face_axes(normal[g0, 0], normal[g0, 1], normal[g0, 2], axes)
         for si in range(suns.shape[0]):
             vx = suns[si, S_X]
             vy = suns[si, S_Y]
@@ -1088,34 +1161,125 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
             a_s = suns[si, S_ANGLESCALE]
             slot = int(suns[si, S_SLOT])
             sdirt = use_dirt and suns[si, S_DIRT] != 0.0
-            for i in range(g_first[j], g_first[j] + g_count[j]):
+            need = 0
+            for i in range(g0, g0 + gn):
                 cosv = vx * normal[i, 0] + vy * normal[i, 1] + vz * normal[i, 2]
                 if twosided[j]:
                     cosv = abs(cosv)
                 if cosv < -0.001 and not curved[j]:
                     continue
-                add0 = suns[si, S_VALUE] * ((1.0 - a_s) + a_s * max(cosv, 0.0))
+                adds[need] = suns[si, S_VALUE] * ((1.0 - a_s) + a_s * max(cosv, 0.0))
+                idx[need] = i
+                state[need] = 0
+                need += 1
+            if need == 0:
+                continue
+            rays += need
+            wx = vx * skydist
+            wy = vy * skydist
+            wz = vz * skydist
+            regs[0] = 0
+            regs[1] = need
+            regs[2] = head
+            sp = 1
+            while sp > 0:
+                sp -= 1
+                a = regs[3 * sp]
+                b = regs[3 * sp + 1]
+                top = regs[3 * sp + 2]
+                n = b - a
+                if n < BUNDLE_MIN or (n < BUNDLE_SPLIT and n < need) or \
+                        sp + 2 > REGION_STACK:
+                    for k in range(a, b):
+                        if state[k] != 0:
+                            continue
+                        i = idx[k]
+                        px = pos[i, 0]
+                        py = pos[i, 1]
+                        pz = pos[i, 2]
+                        # the world's walk inline, as in `gather`
+                        ex = px + wx
+                        ey = py + wy
+                        ez = pz + wz
+                        c, fr, pl = first_hit(tree, top, px, py, pz, ex, ey, ez, sn, sf)
+                        if models and (c == 0 or c == SKY):
+                            c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, ex, ey,
+                                                   ez, sn, sf, c, fr, pl)
+                        state[k] = 1 if c == SKY else 2
+                    continue
+                samples_box(pos, idx, a, b, axes, lo3, hi3, centre, half)
+                # the walks start below the nodes that all these rays pass on one side of
+                top = prism_node(tree, top, centre, axes, half, wx, wy, wz, BUNDLE_MARGIN)
+                # the probe: a sample already answered (the halves share it), else the middle
+                probe = -1
+                for k in range(a, b):
+                    if state[k] != 0:
+                        probe = k
+                        break
+                i = idx[a + n // 2] if probe < 0 else idx[probe]
                 px = pos[i, 0]
                 py = pos[i, 1]
                 pz = pos[i, 2]
-                rays += 1
-                # the world's walk inline, as in `gather`
-                ex = px + vx * skydist
-                ey = py + vy * skydist
-                ez = pz + vz * skydist
-                c, fr, pl = first_hit(tree, head, px, py, pz, ex, ey, ez, sn, sf)
-                if models and (c == 0 or c == SKY):
-                    c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, ex, ey, ez, sn,
-                                           sf, c, fr, pl)
-                if c != SKY:
+                c = SKY
+                pl = -1
+                if probe < 0 or state[probe] == 2:
+                    c, fr, pl = first_hit(tree, top, px, py, pz, px + wx, py + wy, pz + wz, sn,
+                                          sf)
+                if probe < 0:
+                    probe = a + n // 2
+                    cw = c
+                    if models and (c == 0 or c == SKY):
+                        c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, px + wx,
+                                               py + wy, pz + wz, sn, sf, c, fr, pl)
+                    state[probe] = 1 if c == SKY else 2
+                    c = cw
+                if c == SOLID and pl >= 0 and sun_dark(tree, top, pl, wx, wy, wz, centre,
+                                                       axes, half, sn, sf, corners):
+                    for k in range(a, b):
+                        state[k] = 2
                     continue
-                add = add0
+                m = _halve(pos, idx, a, b, axes, lo3, hi3, half, adds, state)
+                regs[3 * sp] = a
+                regs[3 * sp + 1] = m
+                regs[3 * sp + 2] = top
+                regs[3 * sp + 3] = m
+                regs[3 * sp + 4] = b
+                regs[3 * sp + 5] = top
+                sp += 2
+            for k in range(need):
+                if state[k] != 1:
+                    continue
+                i = idx[k]
+                add = adds[k]
                 if sdirt:
                     add *= dirt_factor(occlusion[i], dirt_scale, dirt_gain)
                 out[slot, i, 0] += add * suns[si, S_R]
                 out[slot, i, 1] += add * suns[si, S_G]
                 out[slot, i, 2] += add * suns[si, S_B]
         out_rays[j] += rays
+
+
+@njit(cache=True, nogil=True)
+def _halve(pos, idx, a, b, axes, lo, hi, half, adds, state):
+    """Reorder idx[a:b] (with adds and state) into the samples below and above the middle
+    of their box's longest side (`samples_box`'s lo, hi, half); returns where the second
+    half starts (the middle of the range when all sit on one side)."""
+    ax = 0 if half[0] >= half[1] and half[0] >= half[2] else (1 if half[1] >= half[2] else 2)
+    mid = 0.5 * (lo[ax] + hi[ax])
+    p = a
+    q = b - 1
+    while p <= q:
+        i = idx[p]
+        if axes[ax, 0] * pos[i, 0] + axes[ax, 1] * pos[i, 1] + axes[ax, 2] * pos[i, 2] < mid:
+            p += 1
+        else:
+            idx[p], idx[q] = idx[q], idx[p]
+            adds[p], adds[q] = adds[q], adds[p]
+            state[p], state[q] = state[q], state[p]
+            q -= 1
+    if p == a or p == b:
+        p = a + (b - a) // 2
+    return p
 
 
 @njit(cache=True, nogil=True)
