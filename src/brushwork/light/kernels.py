@@ -1290,6 +1290,9 @@ def dirt_occlusion(order, g_first, g_count, normal, pos, vectors, depth, tree, h
     met at distance d counts d, open space or sky counts `depth`; 1 - mean/depth is stored
     (0 in the open)."""
     nv = vectors.shape[0]
+    eye = np.eye(3)
+    centre = np.empty(3)
+    reach = np.full(3, depth * (1.0 + 1e-9) + 1e-6)
     for oi in range(order.shape[0]):
         j = order[oi]
         sn = np.empty(2 * STACK_DEPTH, np.int32)
@@ -1297,6 +1300,13 @@ def dirt_occlusion(order, g_first, g_count, normal, pos, vectors, depth, tree, h
         own = self_head[j]
         models = own >= 0 or shadow_heads.shape[0] > 0
         for i in range(g_first[j], g_first[j] + g_count[j]):
+            # every ray stays within `depth` of the sample: the walks start below the nodes
+            # that the cube about it passes whole
+            centre[0] = pos[i, 0]
+            centre[1] = pos[i, 1]
+            centre[2] = pos[i, 2]
+            start = common_node(tree, head, centre[0], centre[1], centre[2], centre, eye,
+                                reach, BUNDLE_MARGIN)
             nx = normal[i, 0]
             ny = normal[i, 1]
             nz = normal[i, 2]
@@ -1327,7 +1337,7 @@ def dirt_occlusion(order, g_first, g_count, normal, pos, vectors, depth, tree, h
                 ex = px + dx * depth
                 ey = py + dy * depth
                 ez = pz + dz * depth
-                hit, fr, pl = first_hit(tree, head, px, py, pz, ex, ey, ez, sn, sf)
+                hit, fr, pl = first_hit(tree, start, px, py, pz, ex, ey, ez, sn, sf)
                 if models and (hit == 0 or hit == SKY):
                     hit, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, ex, ey, ez,
                                              sn, sf, hit, fr, pl)
