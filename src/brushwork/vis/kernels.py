@@ -299,6 +299,18 @@ def _clip_by_planes(W, wi, n, PL, k, count, cx, cy, cz, r, ti, d, eps):
     return n
 
 
+@njit(cache=True, error_model="numpy")
+def _load_winding(W, slot, wpts, wstart, wcount, p):
+    """Copy portal p's winding (at most MAXP points) into slot `slot`; returns its count."""
+    a = wstart[p]
+    n = min(wcount[p], MAXP)
+    for i in range(n):
+        W[slot, i, 0] = wpts[a + i, 0]
+        W[slot, i, 1] = wpts[a + i, 1]
+        W[slot, i, 2] = wpts[a + i, 2]
+    return n
+
+
 # ---------------------------------------------------------------------------------------
 # fast vis: which portals can each portal possibly see
 @njit(cache=True, error_model="numpy")
@@ -419,12 +431,7 @@ def _target_sees(p, j, src, s0x, s0y, s0z, s0d, scx, scy, scz, sr, qx, qy, qz, q
     if (_sphere_behind(PL, 2 * j, fnsep[j, 0], tcx, tcy, tcz, tr, eps)
             or _sphere_behind(PL, 2 * j + 1, fnsep[j, 1], tcx, tcy, tcz, tr, eps)):
         return 1
-    a = wstart[p]
-    nt = min(wcount[p], MAXP)
-    for i in range(nt):
-        W[TGT, i, 0] = wpts[a + i, 0]
-        W[TGT, i, 1] = wpts[a + i, 1]
-        W[TGT, i, 2] = wpts[a + i, 2]
+    nt = _load_winding(W, TGT, wpts, wstart, wcount, p)
     if dc0 - tr < -eps:
         nt = _clip_inplace(W, TGT, nt, s0x, s0y, s0z, s0d, TMP, d, eps)
         if nt == 0:
@@ -572,12 +579,7 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
     for w in range(nwords):
         vis[w] = 0
     # frame 0: the source portal
-    a = wstart[src]
-    n0 = min(wcount[src], MAXP)
-    for i in range(n0):
-        W[0, i, 0] = wpts[a + i, 0]
-        W[0, i, 1] = wpts[a + i, 1]
-        W[0, i, 2] = wpts[a + i, 2]
+    n0 = _load_winding(W, 0, wpts, wstart, wcount, src)
     fns[0] = n0
     fnp[0] = 0
     s0x, s0y, s0z, s0d = normals[src, 0], normals[src, 1], normals[src, 2], dists[src]
@@ -680,12 +682,7 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
         stats[0] += 1
         checks += 1
         # now the windings: p's, in front of the source portal's plane
-        a = wstart[p]
-        nt = min(wcount[p], MAXP)
-        for i in range(nt):
-            W[TGT, i, 0] = wpts[a + i, 0]
-            W[TGT, i, 1] = wpts[a + i, 1]
-            W[TGT, i, 2] = wpts[a + i, 2]
+        nt = _load_winding(W, TGT, wpts, wstart, wcount, p)
         if dc0 - tr < -eps:
             nt = _clip_inplace(W, TGT, nt, s0x, s0y, s0z, s0d, TMP, d, eps)
             if nt == 0:
