@@ -4,6 +4,7 @@ terminal, the stage's usage on a bad option, --version."""
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -115,6 +116,25 @@ def test_bad_map_leaves_no_log(tmp_path):
     r = run("bsp", "bad", cwd=tmp_path)
     assert r.returncode == 2 and r.stderr.startswith("bad.map:4:")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.map"]
+
+
+@pytest.mark.parametrize("command,name,text", [
+    ("bsp", "bad.map", '{\n"classname" "worldspawn"\n{\n( 0 0 0 ) ( 1 0 0 ) foo\n}\n}\n'),
+    ("compile", "bad.map", '{\n"classname" "worldspawn"\n{\n( 0 0 0 ) ( 1 0 0 ) foo\n}\n}\n'),
+    ("vis", "bad.bsp", "BSP2 but cut short"),
+    ("light", "bad.bsp", "BSP2 but cut short"),
+])
+def test_bad_input_is_one_line_with_no_kernels_compiled(tmp_path, command, name, text):
+    """With an empty kernel cache a small level's stage would say its kernels run as
+    Python; for a bad input that line is not said, and the error line comes alone."""
+    (tmp_path / name).write_text(text)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "kernels")}
+    r = subprocess.run([sys.executable, "-m", "brushwork", command, name], capture_output=True,
+                       text=True, timeout=300, check=False, cwd=tmp_path, env=env)
+    lines = r.stderr.splitlines()
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert lines[0].startswith(f"{name}") and ": error: " in lines[0]
+    assert r.stdout == ""
 
 
 def test_each_stage_summary_is_shown_as_that_stage_ends(level):

@@ -168,7 +168,9 @@ def _run_stage(command: str, module, args: argparse.Namespace, source: Path,
                           extra=getattr(args, "extra", False),
                           extra4=getattr(args, "extra4", False),
                           bounce=getattr(args, "bounce", None))
-    if choice.python or choice.reason == "paid":
+    if choice.python:
+        reporter.hold(tiers.message(choice))   # a bad input's one line comes alone
+    elif choice.reason == "paid":
         reporter.info(tiers.message(choice))
     loading = None
     if not choice.python:

@@ -107,7 +107,7 @@ def compile_level(map_path: str | os.PathLike, options: CompileOptions | None = 
         choice = choices.get(name) or tiers.choose(
             name, source, want=want, extra=opts.extra, extra4=opts.extra4, bounce=opts.bounce)
         if choice.python:
-            reporter.info(tiers.message(choice, first=not said))
+            reporter.hold(tiers.message(choice, first=not said))
             said.append(name)
         else:
             if choice.reason == "paid":

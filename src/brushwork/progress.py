@@ -31,6 +31,7 @@ class Reporter:
         self.done = 0                   # units done so far, never more than `total`
         self._step: str | None = None
         self._t0 = 0.0
+        self._held: list[str] = []
 
     # steps -----------------------------------------------------------------------------
     def begin(self, step: str, total: int | None = None) -> None:
@@ -54,20 +55,36 @@ class Reporter:
             self.step_times[self._step] = self.step_times.get(self._step, 0.0) + (
                 time.perf_counter() - self._t0)
         self._step = None
+        self._release()
 
     # log -------------------------------------------------------------------------------
+    def hold(self, message: str) -> None:
+        """An info line about how the run will go (the kernels' tier), said only once the
+        input has proved good: it comes out before the first step's end or the next line,
+        and a run that fails first ends with its one error line alone."""
+        self._held.append(message)
+
+    def _release(self) -> None:
+        held, self._held = self._held, []
+        for message in held:
+            self.info(message)
+
     def info(self, message: str) -> None:
+        self._release()
         self.messages.append(("info", message))
 
     def warning(self, message: str) -> None:
+        self._release()
         self.messages.append(("warning", message))
 
     def error(self, message: str) -> None:
         """The one line of a failed run (the caller prints it; a log keeps it)."""
+        self._held = []
         self.messages.append(("error", message))
 
     def summary(self, summary: Summary) -> None:
         """A stage's figures, as the stage ends."""
+        self._release()
         self.summaries.append(summary)
 
     def part(self) -> Reporter:
@@ -94,6 +111,9 @@ class _Part(Reporter):
 
     def check_cancel(self) -> None:
         self.parent.check_cancel()
+
+    def hold(self, message: str) -> None:
+        self.parent.hold(message)
 
     def info(self, message: str) -> None:
         self.parent.info(message)
