@@ -137,8 +137,7 @@ def test_light_is_weighed_by_its_lights_not_only_its_luxels(tmp_path):
     result = compile_level(src, CompileOptions(kernels="python"))
     path = result.bsp_path
     cpu, n = _table_cost("light")
-    plain = tiers.choose("light", path)
-    plain = tiers.decide("light", plain.size, cpu, n,
+    plain = tiers.decide("light", tiers.luxel_count(read_bsp(path)), cpu, n,
                          passes=tiers.light_passes(read_bsp(path), bsp_path=path))
     assert plain.tier == "python", plain
 

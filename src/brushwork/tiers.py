@@ -74,7 +74,7 @@ class Choice:
 
     stage: str
     tier: str                 # "python" or "compiled"
-    size: int                 # in UNIT[stage]
+    size: int                 # in UNIT[stage]; 0 when not weighed (forced, all cached)
     python_s: float           # the model's estimate of the stage as Python
     compile_s: float          # the model's estimate of compiling its missing kernels
     reason: str               # "cached", "small", "large", "beyond", "paid", "forced"
@@ -308,6 +308,10 @@ def choose(stage: str, source: str | os.PathLike, *, want: str = "auto", extra: 
     """The tier for `stage` run on `source` (the .map for bsp, the .bsp for vis and light)."""
     want = forced(want if want != "auto" else None)
     cpu, n = _missing(stage)
+    if want != "auto" or n == 0:
+        # forced, or every kernel cached: the tier does not hang on the size, so the level
+        # is not read twice (its size is given as 0: not weighed)
+        return decide(stage, 0, cpu, n, want=want, cores=cores)
     passes = 1.0
     if stage == "bsp":
         size = map_size(source)
