@@ -72,9 +72,11 @@ def import_module(name, *a):
 importlib.import_module = import_module
 import brushwork.cli as cli
 mark("import brushwork.cli")
+getattr(cli, "_one_blas_thread", lambda: None)()   # as cli.main does, before numpy
 import brushwork.kernelload as kl
 wrap(kl, "lean_cache_loads", "import numba (lean_cache_loads)")
 import brushwork.tiers as tiers
+mark("import numpy (+ brushwork.tiers)")
 wrap(tiers, "choose", "tiers.choose")
 def _late():
     import brushwork.kernelcache as kc

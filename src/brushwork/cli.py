@@ -124,6 +124,15 @@ def _skip_blas_probe() -> None:
         sys.modules.setdefault("scipy.linalg.cython_blas", None)
 
 
+def _one_blas_thread() -> None:
+    """numpy's OpenBLAS starts a thread pool as numpy is imported (some 50 ms of a stage's
+    start, wall and CPU). brushwork's matrix products are of 3-vectors and 3 x 3 matrices,
+    below any size OpenBLAS splits over threads, so the command asks for one thread unless
+    the environment says otherwise; outputs are the same bytes either way."""
+    if "numpy" not in sys.modules:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
 def _keep_bytecode() -> None:
     """Write the bytecode of the brushwork modules this run compiled from source.
 
@@ -216,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     takes sys.argv and ends the process itself once done (see _exit_now); with `argv` it
     returns the exit status."""
     if argv is None:
+        _one_blas_thread()
         try:
             code = _main(sys.argv[1:])
         except SystemExit as exc:   # argparse's --help and usage errors
