@@ -133,6 +133,33 @@ def _one_blas_thread() -> None:
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
+_GC_HELD = False
+
+
+def _hold_gc() -> None:
+    """No garbage collection while the command starts. Importing numpy, numba and the
+    stage's modules makes some 80,000 tracked objects, nearly all kept for good, and the collector
+    walks them again and again as they come (30-50 ms of a stage's start, one full
+    collection among them); the objects made by then are frozen out of later collections
+    (gc.freeze) once the stage is about to run (_resume_gc)."""
+    global _GC_HELD
+    import gc
+
+    if gc.isenabled():
+        gc.disable()
+        _GC_HELD = True
+
+
+def _resume_gc() -> None:
+    global _GC_HELD
+    if _GC_HELD:
+        import gc
+
+        gc.freeze()
+        gc.enable()
+        _GC_HELD = False
+
+
 def _keep_bytecode() -> None:
     """Write the bytecode of the brushwork modules this run compiled from source.
 
@@ -182,6 +209,7 @@ def _run_stage(command: str, module, args: argparse.Namespace, source: Path,
     elif choice.reason == "paid":
         reporter.info(tiers.message(choice))
     loading = None
+    _resume_gc()   # before any compile: numba's makes much garbage, as do its processes
     if not choice.python:
         from brushwork.kernelcache import ensure_compiled
 
@@ -226,6 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     returns the exit status."""
     if argv is None:
         _one_blas_thread()
+        _hold_gc()
         try:
             code = _main(sys.argv[1:])
         except SystemExit as exc:   # argparse's --help and usage errors
@@ -299,9 +328,11 @@ def _main(argv: list[str]) -> int:
         elif command == "view":
             from brushwork import tiers
 
+            _resume_gc()
             with tiers.running(tiers.view_choice()):
                 code = int(module.run(args, reporter) or 0)
         else:
+            _resume_gc()
             code = int(module.run(args, reporter) or 0)
         failed = False
         if command in (*STAGES, "check", "kernels"):
