@@ -332,6 +332,35 @@ def _checked_folders_once(caching) -> None:
     locator.ensure_cache_path = ensure_cache_path
 
 
+def _arrays_typed_without_masked(typeof) -> None:
+    """numba types an array argument it has not seen the like of in Python, first asking
+    whether it is a `numpy.ma.MaskedArray`, which imports numpy.ma (some 10 ms at every
+    start). Until something else imports numpy.ma no masked array can exist, so the
+    question is answered without it; numba's own function types them otherwise."""
+    import numpy as np
+    from numba.core import errors, types
+    from numba.np.numpy_support import from_dtype, map_layout
+
+    impl = getattr(typeof, "typeof_impl", None)
+    if impl is None or not hasattr(impl, "dispatch"):
+        return
+    numba_ndarray = impl.dispatch(np.ndarray)
+    if getattr(numba_ndarray, "lean", False):
+        return
+
+    def typeof_ndarray(val, c):
+        if "numpy.ma" in sys.modules:
+            return numba_ndarray(val, c)
+        try:
+            dtype = from_dtype(val.dtype)
+        except errors.NumbaNotImplementedError:
+            return numba_ndarray(val, c)   # its own error
+        return types.Array(dtype, val.ndim, map_layout(val), readonly=not val.flags.writeable)
+
+    typeof_ndarray.lean = True
+    impl.register(np.ndarray)(typeof_ndarray)
+
+
 def lean_cache_loads() -> bool:
     """Make numba's cache loads skip the registry refresh (for the command line, whose
     process runs one stage). Returns False, leaving numba as it is, when its cache is not
@@ -339,6 +368,7 @@ def lean_cache_loads() -> bool:
     quiet_numba_import()
     from numba.core import caching, codegen, environment
     from numba.core.runtime import nrtdynmod, rtsys
+    from numba.core.typing import typeof
 
     cache = caching.Cache
     if getattr(cache.load_overload, "lean", False):
@@ -347,6 +377,7 @@ def lean_cache_loads() -> bool:
     _light_environments(environment)
     _cached_runtime(nrtdynmod)
     _checked_folders_once(caching)
+    _arrays_typed_without_masked(typeof)
     if not all(hasattr(cache, n) for n in ("_load_overload", "_index_key",
                                            "_guard_against_spurious_io_errors")):
         return False

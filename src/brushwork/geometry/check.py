@@ -452,6 +452,19 @@ def _check_bsp(bsp: Bsp, lit: np.ndarray | None) -> list[Problem]:
     return list(p)
 
 
+def distinct(a: np.ndarray) -> np.ndarray:
+    """The sorted distinct values of an integer array, as np.unique gives them. np.unique
+    imports numpy.ma to ask whether its input is masked (some 10 ms of every stage's start,
+    where nothing else needs numpy.ma)."""
+    a = np.sort(np.ravel(a))
+    if len(a) < 2:
+        return a
+    keep = np.empty(len(a), bool)
+    keep[0] = True
+    np.not_equal(a[1:], a[:-1], out=keep[1:])
+    return a[keep]
+
+
 def _face_geometry(p: _Problems, bsp: Bsp, lit, verts_ok, texinfo_ok) -> None:
     f = bsp.faces
     nf = len(f)
@@ -651,7 +664,7 @@ def _node_trees(p: _Problems, bsp: Bsp, visleafs: int) -> None:
         children_n.append(c[is_node])
         frontier, model = c[is_node], cm[is_node]
     if twice:
-        t = np.unique(np.concatenate(twice))
+        t = distinct(np.concatenate(twice))
         p.add(Part.NODES, Kind.CYCLE, f"{len(t)} nodes are reached twice from the models' head "
               f"nodes (a cycle or a shared subtree): first node {t[0]}", len(t))
     hits = leaf_hits.copy()
@@ -699,7 +712,7 @@ def _clip_trees(p: _Problems, bsp: Bsp) -> None:
         return
     ch = bsp.clipnodes["children"].astype(np.int64)
     heads = bsp.models["headnode"][:, 1:3].astype(np.int64).reshape(-1)
-    frontier = np.unique(heads[heads >= 0])
+    frontier = distinct(heads[heads >= 0])
     seen = np.zeros(nc, bool)
     revisit = False
     while len(frontier):
@@ -708,12 +721,12 @@ def _clip_trees(p: _Problems, bsp: Bsp) -> None:
         frontier = frontier[~seen[frontier]]
         seen[frontier] = True
         c = ch[frontier].reshape(-1)
-        frontier = np.unique(c[c >= 0])
+        frontier = distinct(c[c >= 0])
     if not revisit:
         return
     # a node seen twice: look for a real cycle, depth first (only on odd files)
     state = np.zeros(nc, np.int8)   # 0 new, 1 on the path, 2 done
-    for h in np.unique(heads[heads >= 0]):
+    for h in distinct(heads[heads >= 0]):
         stack = [(int(h), 0)]
         state[h] = 1
         while stack:
@@ -748,7 +761,7 @@ def _visibility(p: _Problems, bsp: Bsp, visleafs: int) -> None:
     if not len(rows):
         return
     out = np.zeros(row_bytes(visleafs), np.uint8)
-    starts = np.unique(ofs[rows])
+    starts = distinct(ofs[rows])
     broken = [int(s) for s in starts if decode_row(vis, int(s), out) < 0]
     if broken:
         bad = np.isin(ofs, broken) & world

@@ -47,7 +47,7 @@ from brushwork.formats.contents import SOLID
 from brushwork.formats.litfile import encode_lit
 from brushwork.formats.radfile import GlowTexture, lights_for_level
 from brushwork.geometry.bsputil import load_palette, palette_colors, tree_arrays
-from brushwork.geometry.check import Part, load_checked
+from brushwork.geometry.check import Part, distinct, load_checked
 from brushwork.light import kernels as K
 from brushwork.light import tasks as T
 from brushwork.light.lights import (
@@ -807,7 +807,7 @@ def _auto_minlight(lt: _Lighter, bsp: Bsp, mk: ModelKeys, lux: np.ndarray, L: np
     buried = sm.buried.astype(bool)
     group = np.repeat(np.arange(len(sm.faces)), sm.lcount)
     take = want[group] & (buried | (mk.autominlight[fmodel][group] > 0))
-    models = np.unique(fmodel[group[take]])
+    models = distinct(fmodel[group[take]])
     if len(models) == 0:
         return none
     centres = (bsp.models["mins"][models].astype(float)
