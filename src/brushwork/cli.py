@@ -269,10 +269,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str]) -> int:
-    parser = build_parser()
     # Only the chosen command's module is imported, so `brushwork bsp` never loads Qt or GL.
     command = next((a for a in argv if not a.startswith("-")), None)
     if command not in COMMANDS:
+        parser = build_parser()   # (only here: its ten parsers cost some 4 ms)
         if command is None and not argv:
             parser.print_help()
             return 0
