@@ -84,11 +84,20 @@ def _signature(sig: str, ns: dict) -> tuple:
     return _SIGNATURES[sig]
 
 
+_FOUND: set[tuple] = set()
+
+
 def _is_cached(disp, sig: tuple) -> bool:
-    """Whether numba's disk cache holds this kernel for these argument types."""
+    """Whether numba's disk cache holds this kernel for these argument types (a kernel found
+    is taken as there for the rest of the process: a stage asks three times)."""
+    if (disp, sig) in _FOUND:
+        return True
     cache = disp._cache
     key = cache._index_key(sig, disp.targetctx.codegen())
-    return key in cache._cache_file._load_index()
+    found = key in cache._cache_file._load_index()
+    if found:
+        _FOUND.add((disp, sig))
+    return found
 
 
 def missing(stages) -> list[Entry]:
@@ -117,15 +126,17 @@ def missing(stages) -> list[Entry]:
 PRELOAD = True
 
 
-def cached_kernels(stage: str) -> list[tuple]:
+def cached_kernels(stage: str, names=None) -> list[tuple]:
     """(dispatcher, argument types) of every kernel of the table that `stage` calls and the
-    disk cache holds, for a stage that loads its kernels up front (see `resident`)."""
+    disk cache holds (of those whose function `names` holds, when given), for a stage that
+    loads its kernels up front (see `resident`)."""
     if not PRELOAD or "numba" not in sys.modules:
         return []   # recording, or the kernels run as plain Python in this process
     ns = _types_namespace()
     out = []
     for e in load_table():
-        if stage not in e.stages:
+        if stage not in e.stages or (names is not None
+                                     and e.kernel.split(":")[1] not in names):
             continue
         try:
             disp = _dispatcher(e.kernel)

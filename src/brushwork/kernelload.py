@@ -126,7 +126,7 @@ def load_in_background(stage: str, order: tuple[str, ...]):
     from brushwork.kernelcache import STALE, cached_kernels
 
     rank = {name: i for i, name in enumerate(order)}
-    kernels = sorted(((d, sig) for d, sig in cached_kernels(stage)
+    kernels = sorted(((d, sig) for d, sig in cached_kernels(stage, rank)
                       if d.py_func.__name__ in rank),
                      key=lambda k: rank[k[0].py_func.__name__])
     if not kernels:
