@@ -69,12 +69,16 @@ STEP_BUDGET = 1_000_000
 # lq_e3m6 (2 threads, quiet machine) 0.5, the C++ tool's default, took 432.8 s of CPU and
 # 1.5 took 359.1 s, for the same PVS size within 0.02%.
 TARGET_RATIO = 1.5
-# The full vis runs in waves over its order: a portal's chains are bounded by the finished
-# rows of earlier waves only, never by rows that happen to be done at the time, so every
-# thread or worker count (and a resumed run) gives the same rows. Short waves let more
-# finished rows bound each flow: on lq_e3m4, waves of 64 portals instead of 8 waves in all
-# took 3.8 M chain steps instead of 5.4 M (one portal per wave: 3.7 M).
-WAVE_SIZE = 64
+# The full vis runs in waves over its order: the chains of wave x are bounded by the
+# finished rows of waves before x - 1 only, never by rows that happen to be done at the
+# time, so every thread or worker count (and a resumed run) gives the same rows; and wave x
+# may start while wave x - 1 still runs, so no worker waits at the end of a wave (with one
+# wave in flight those waits were 3-4 % of the wall time on lq_e1m8 and lq_e0m2). Short
+# waves let more finished rows bound each flow (on lq_e3m4, waves of 64 portals instead of
+# 8 waves in all took 3.8 M chain steps instead of 5.4 M), long ones give a slow portal in
+# wave x - 1 more of wave x's work to run beside it: at 24, lqdm3 and lq_e0m2 take 0.4 %
+# more steps than with 64 and one wave in flight.
+WAVE_SIZE = 24
 
 
 # ---------------------------------------------------------------------------------------
@@ -183,7 +187,8 @@ class _Flow:
         self.bound = bound      # the row that bounds a portal's own flow (see narrow)
         self.visbits = visbits
         self.status = status
-        self.final = final      # rows of earlier waves: what a chain may be bounded by
+        # final[x % 2]: the portals whose rows bound wave x's chains (waves before x - 1)
+        self.final = final
         self.level = level
         self.onstack = np.zeros(g.num_nodes + 1, np.uint8)
         self.vis = np.zeros(g.nwords, np.uint64)
@@ -198,11 +203,12 @@ class _Flow:
         K.base_vis(todo, g.normals, g.dists, g.origins, g.radii, g.pleaf, g.wpts, g.wstart,
                    g.wcount, g.leaf_first, g.leaf_portals, self.mightsee)
 
-    def flow(self, p: int) -> int:
-        """Fill portal p's row (and mark it done); returns its leaf count, or -1 when it
-        exceeded the step budget and got its might-see row instead."""
+    def flow(self, p: int, parity: int = 0) -> int:
+        """Fill portal p's row (and mark it done), bounded by the rows `final[parity]`
+        marks; returns its leaf count, or -1 when it exceeded the step budget and got its
+        might-see row instead."""
         g = self.g
-        done = self.final  # only changes between waves, when no flow runs
+        done = self.final[parity]  # changes only while no flow of this parity runs
         level = self.level
         while True:
             count = K.portal_flow(p, g.normals, g.dists, g.origins, g.radii, g.pleaf, g.wpts,
@@ -242,11 +248,12 @@ def _worker_base(todo: np.ndarray) -> int:
     return len(todo)
 
 
-def _worker_flow(todo: np.ndarray) -> tuple[int, int]:
+def _worker_flow(task: tuple[np.ndarray, int]) -> tuple[int, int]:
     assert _WORKER is not None
+    todo, parity = task
     over = 0
     for p in todo:
-        over += _WORKER.flow(int(p)) < 0
+        over += _WORKER.flow(int(p), parity) < 0
     return len(todo), over
 
 
@@ -257,7 +264,7 @@ def _open_shared(folder: str, shape: tuple[int, int], mode: str):
     bound = np.memmap(os.path.join(folder, "bound"), np.uint64, mode, shape=rows)
     visbits = np.memmap(os.path.join(folder, "visbits"), np.uint64, mode, shape=rows)
     status = np.memmap(os.path.join(folder, "status"), np.uint8, mode, shape=(max(P, 1),))
-    final = np.memmap(os.path.join(folder, "final"), np.uint8, mode, shape=(max(P, 1),))
+    final = np.memmap(os.path.join(folder, "final"), np.uint8, mode, shape=(2, max(P, 1)))
     return mightsee, bound, visbits, status, final
 
 
@@ -276,11 +283,12 @@ def warm_up() -> None:
     g = build_graph(prt)
     P = g.num_portals
     rows = (np.zeros((P, g.nwords), np.uint64), np.zeros((P, g.nwords), np.uint64),
-            np.zeros((P, g.nwords), np.uint64), np.zeros(P, np.uint8), np.zeros(P, np.uint8))
+            np.zeros((P, g.nwords), np.uint64), np.zeros(P, np.uint8),
+            np.zeros((2, P), np.uint8))
     f = _Flow(g, *rows, DEFAULT_LEVEL)
     f.base(np.arange(P, dtype=np.int64))
     f.bound[:] = f.mightsee
-    narrow(g, np.arange(P, dtype=np.int64), f.mightsee, f.visbits, f.final)
+    narrow(g, np.arange(P, dtype=np.int64), f.mightsee, f.visbits, f.final[0])
     for p in range(P):
         f.flow(p)
     K.compress_rows(np.zeros((1, 1), np.uint8), np.zeros(4, np.uint8), np.zeros(2, np.int64))
@@ -494,7 +502,7 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
         if folder is not None:
             for name, size in (("mightsee", max(P, 1) * W * 8), ("bound", max(P, 1) * W * 8),
                                ("visbits", max(P, 1) * W * 8), ("status", max(P, 1)),
-                               ("final", max(P, 1))):
+                               ("final", 2 * max(P, 1))):
                 with open(os.path.join(folder, name), "wb") as fh:
                     fh.truncate(size)
             mightsee, bound, visbits, status, final = _open_shared(folder, (P, W), "r+")
@@ -503,7 +511,7 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
             bound = np.zeros((P, W), np.uint64)
             visbits = np.zeros((P, W), np.uint64)
             status = np.zeros(P, np.uint8)
-            final = np.zeros(P, np.uint8)
+            final = np.zeros((2, P), np.uint8)
         local = _Flow(g, mightsee, bound, visbits, status, final, level)
         if use_pool:
             warm_up()
@@ -551,27 +559,41 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
             over_budget = 0
             bounds = waves(len(order))
             size = max(1, WAVE_SIZE // (threads * 16))  # an even end to each wave
+            running: dict[int, object] = {}
+
+            def start(w: int) -> None:
+                """Wave w's bound rows and flows, once the waves before w - 1 are done."""
+                parity = w % 2
+                final[parity, order[:bounds[max(w - 1, 0)]]] = 1
+                wave = order[bounds[w]:bounds[w + 1]]
+                todo = wave[status[wave] == 0]
+                if not len(todo):
+                    running[w] = ()
+                    return
+                bound[todo] = narrow(g, todo, mightsee_np, visbits, final[parity])
+                if remote is not None:
+                    running[w] = remote.flow(todo, visbits, status, bound[todo], w - 1)
+                elif pool is not None:
+                    running[w] = pool.imap(_worker_flow,
+                                           [(c, parity) for c in _chunks(todo, size)])
+                else:
+                    running[w] = ((1, local.flow(int(p), parity) < 0) for p in todo)
+
             try:
-                for w in range(len(bounds) - 1):
-                    final[order[:bounds[w]]] = 1
-                    wave = order[bounds[w]:bounds[w + 1]]
-                    todo = wave[status[wave] == 0]
-                    if len(todo):
-                        bound[todo] = narrow(g, todo, mightsee_np, visbits, final)
-                    if remote is not None:
-                        results = remote.flow(todo, visbits, status, bound[todo])
-                    elif pool is not None:
-                        results = pool.imap(_worker_flow, _chunks(todo, size))
-                    else:
-                        results = ((1, local.flow(int(p)) < 0) for p in todo)
-                    for n, over in results if len(todo) else ():
-                        over_budget += over
-                        reporter.advance(n)
-                        if time.perf_counter() - last_save > SAVE_EVERY:
-                            _save_state(spath, key, mightsee, visbits, status)
-                            last_save = time.perf_counter()
-                    if remote is not None:
-                        remote.wave_done(wave, visbits[wave])
+                count = len(bounds) - 1
+                for w in range(count + 2):
+                    if w >= 2:  # wave w - 2 finished: wave w may start
+                        for n, over in running.pop(w - 2):
+                            over_budget += over
+                            reporter.advance(n)
+                            if time.perf_counter() - last_save > SAVE_EVERY:
+                                _save_state(spath, key, mightsee, visbits, status)
+                                last_save = time.perf_counter()
+                        if remote is not None:
+                            wave = order[bounds[w - 2]:bounds[w - 1]]
+                            remote.wave_done(wave, visbits[wave])
+                    if w < count:
+                        start(w)
             except BaseException:
                 if pool is not None:
                     pool.terminate()

@@ -2,8 +2,8 @@
 
 The portal graph and the might-see rows go to every worker once. The full vis runs in the
 same waves as the local pool (see `compile.waves`): a flow in wave k is bounded by the rows of
-waves before k and by nothing else, so each task is a function of its arguments alone and a
-task rerun after a worker died gives the same rows. When a wave is complete its rows are
+waves before k - 1 and by nothing else, so each task is a function of its arguments alone and
+a task rerun after a worker died gives the same rows. When a wave is complete its rows are
 shared with the workers (once per wave, not per task) for the waves after it.
 """
 
@@ -51,16 +51,21 @@ class RemoteFlow:
         self.mightsee = self.cluster.share(np.ascontiguousarray(mightsee))
 
     def flow(self, todo: np.ndarray, visbits: np.ndarray, status: np.ndarray,
-             bound: np.ndarray):
+             bound: np.ndarray, upto: int):
         """Flow the portals of one wave into `visbits` (marking `status`, which the state
-        file saves), each from its row of `bound`; yield (portals done, portals over the
-        step budget) per task."""
+        file saves), each from its row of `bound`, bounded by the rows of the waves before
+        `upto`; yield (portals done, portals over the step budget) per task."""
         n = max(1, min(len(todo), TASKS_PER_WORKER * self.workers))
         parts = [(todo[i::n], bound[i::n]) for i in range(n)]
+        waves = list(self.waves[:max(upto, 0)])
+        assert len(waves) == max(upto, 0), "a wave that bounds this one is not done"
+        return self._flow(parts, waves, visbits, status)
+
+    def _flow(self, parts: list, waves: list, visbits: np.ndarray, status: np.ndarray):
         self.tasks += len(parts)
         for part, rows, over in self.cluster.map(
                 _flow_task, parts,
-                (self.token, self.g, self.mightsee, self.level, list(self.waves))):
+                (self.token, self.g, self.mightsee, self.level, waves)):
             visbits[part] = rows
             status[part] = 1
             yield len(part), over
@@ -82,7 +87,7 @@ class _State:
         from brushwork.vis.compile import _Flow
 
         P, W = g.num_portals, g.nwords
-        self.final = np.zeros(max(P, 1), np.uint8)
+        self.final = np.zeros((1, max(P, 1)), np.uint8)
         self.flow = _Flow(g, mightsee, mightsee.copy(), np.zeros((max(P, 1), W), np.uint64),
                           np.zeros(max(P, 1), np.uint8), self.final, level)
         self.applied: set[int] = set()
@@ -114,7 +119,7 @@ def _flow_task(token: str, g, mightsee: np.ndarray, level: int, waves: list,
         # exactly the waves this task was given bound its chains
         state.final[:] = 0
         for _, done, _ in waves:
-            state.final[done] = 1
+            state.final[0, done] = 1
         f.bound[portals] = bound
         over = 0
         for p in portals:
