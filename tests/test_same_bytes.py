@@ -28,8 +28,8 @@ DIGESTS = {
     "d3_house": {
         "bsp": "db5e3cb946b9daa7827eb21b6e355b60a7fa926583f79a413f7cd0422dce699d",
         "prt": "2eafd109d1889631add5a617b4cdb7efe47a0fbf44fdbc89360f50c97589f5d1",
-        "vis": "add789af2faea2965c6e7cd2254d1ed6dc55ea24bc8a0a08b0f2353a0045e428",
-        "light": "0eddc92529dfcfef8a11eab65f3ed8e50ee4820258f3b813fbd89a02298fc673",
+        "vis": "9bcf44251e92316d433cfc808bf2c5a6712041eaeab26c3934d8b22fce971aa4",
+        "light": "201c3a55be7990b10a3da735ad6ee7520446fa1ab6d746e29ed76831bed966cd",
         "lit": "c60578bda30e93f096b89855f623bcefe04a4dfa2f0c8ac9ea6499d968c3bba0",
     },
     "d5_start": {
