@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from brushwork.formats.bspfile import Bsp
-from brushwork.geometry.bsputil import decompress_row
+from brushwork.geometry.bsputil import decode_row
 
 WATER, SKY, SLIME, LAVA = range(4)
 KINDS = {"water": WATER, "sky": SKY, "slime": SLIME, "lava": LAVA}
@@ -47,18 +47,37 @@ def ambient_levels(bsp: Bsp, off: frozenset[str] = frozenset()) -> np.ndarray:
     mt = bsp.texinfo["miptex"][bsp.faces["texinfo"]].astype(np.int64) if len(bsp.faces) \
         else np.zeros(0, np.int64)
     face_kind = tex_kind[np.where((mt >= 0) & (mt < len(names)), mt, len(names))]
-    # which kinds of face each vis leaf holds
-    holds = np.zeros((nvis, 4), bool)
-    for j in range(nvis):
-        leaf = bsp.leaves[j + 1]
-        first, count = int(leaf["firstmarksurface"]), int(leaf["nummarksurfaces"])
-        fs = bsp.marksurfaces[first:first + count].astype(np.int64)
-        kinds = face_kind[fs[fs < len(face_kind)]]
-        for k in kinds[kinds >= 0]:
-            holds[j, k] = True
+    # which kinds of face each vis leaf holds, as a bit row over the vis leaves per kind
+    leaves = bsp.leaves[1:nvis + 1]
+    first = leaves["firstmarksurface"].astype(np.int64)
+    count = leaves["nummarksurfaces"].astype(np.int64)
+    owner = np.repeat(np.arange(nvis), count)
+    marks = bsp.marksurfaces.astype(np.int64)
+    at = np.repeat(first - np.cumsum(count) + count, count) + np.arange(count.sum())
+    inside = at < len(marks)           # a range past the end is cut short, as a slice is
+    owner, fs = owner[inside], marks[at[inside]]
+    keep = fs < len(face_kind)
+    kinds = face_kind[fs[keep]]
+    owner = owner[keep][kinds >= 0]
+    kinds = kinds[kinds >= 0]
+    holds = np.zeros((4, nvis), bool)
+    holds[kinds, owner] = True
     if not holds.any():
         return out
-    for i in range(nvis):
-        row = decompress_row(bsp.visibility, int(bsp.leaves[i + 1]["visofs"]), nvis)
-        out[i + 1] = np.where(holds[row].any(axis=0), 255, 0)
+    masks = np.packbits(holds, axis=1, bitorder="little")           # (4, row bytes)
+    # a leaf hears a kind when its PVS row meets that kind's row; leaves with the same
+    # offset share their row (a cluster's leaves, identical rows), so each is read once
+    data = np.frombuffer(bsp.visibility, dtype=np.uint8)
+    data.flags.writeable = False   # the signature decompress_row calls decode_row with
+    offsets = leaves["visofs"].astype(np.int64)
+    levels: dict[int, np.ndarray] = {}
+    for i, ofs in enumerate(offsets.tolist()):
+        level = levels.get(ofs)
+        if level is None:
+            row = np.zeros(masks.shape[1], np.uint8)
+            if decode_row(data, ofs, row) < 0:
+                row[:] = 0xFF          # no row: every leaf visible
+            level = np.where((masks & row).any(axis=1), 255, 0).astype(np.uint8)
+            levels[ofs] = level
+        out[i + 1] = level
     return out

@@ -348,35 +348,39 @@ def leaf_rows(g: PortalGraph, portal_rows: np.ndarray) -> np.ndarray:
     return rows
 
 
-def expand_clusters(rows: np.ndarray, leaf_clusters: list[int], num_leafs: int) -> np.ndarray:
-    """Cluster rows to leaf rows: a leaf sees every leaf of every cluster its cluster sees."""
-    lc = np.asarray(leaf_clusters, dtype=np.int64)
+def clusters_over_leaves(rows: np.ndarray, leaf_clusters: np.ndarray,
+                         num_leafs: int) -> np.ndarray:
+    """Cluster rows over the leaves: row c marks every leaf of every cluster c sees (a leaf's
+    row is its cluster's). One row per cluster, not per leaf: the leaves of a cluster share
+    it, so a (leaves x leaves) table is never built."""
     nc = rows.shape[0]
     bits = np.unpackbits(rows.view(np.uint8), axis=1, bitorder="little")[:, :nc].astype(bool)
-    per_leaf_cols = bits[:, lc]                      # (clusters, leaves)
-    out_bits = per_leaf_cols[lc]                     # (leaves, leaves)
-    packed = np.packbits(out_bits, axis=1, bitorder="little")
+    packed = np.packbits(bits[:, leaf_clusters], axis=1, bitorder="little")  # (clusters, leaves)
     nwords = max(1, (num_leafs + 63) // 64)
-    out = np.zeros((num_leafs, nwords * 8), np.uint8)
+    out = np.zeros((nc, nwords * 8), np.uint8)
     out[:, :packed.shape[1]] = packed
     return out.view(np.uint64)
 
 
-def compress_pvs(rows: np.ndarray, num_leafs: int) -> tuple[bytes, np.ndarray]:
-    """Compress (num_leafs, nwords) bit rows; identical rows share storage. Returns the lump
-    and each row's offset into it."""
+def compress_pvs(rows: np.ndarray, num_leafs: int,
+                 row_of: np.ndarray | None = None) -> tuple[bytes, np.ndarray]:
+    """Compress (n, nwords) bit rows; leaf i's row is rows[row_of[i]] (default: rows[i]), and
+    identical rows share storage. Returns the lump and each leaf's offset into it."""
     rowbytes = (num_leafs + 7) // 8
     raw = np.ascontiguousarray(rows.view(np.uint8)[:, :rowbytes])
-    if len(raw) == 0:
+    if row_of is None:
+        row_of = np.arange(len(raw))
+    if len(row_of) == 0:
         return b"", np.zeros(0, np.int64)
     out = np.zeros(raw.size * 2 + len(raw) + 16, np.uint8)
     offsets = np.zeros(len(raw) + 1, np.int64)
     K.compress_rows(raw, out, offsets)
+    chunks = [out[offsets[i]:offsets[i + 1]].tobytes() for i in range(len(raw))]
     seen: dict[bytes, int] = {}
     lump = bytearray()
-    result = np.zeros(len(raw), np.int64)
-    for i in range(len(raw)):
-        chunk = out[offsets[i]:offsets[i + 1]].tobytes()
+    result = np.zeros(len(row_of), np.int64)
+    for i, r in enumerate(row_of.tolist()):
+        chunk = chunks[r]
         ofs = seen.get(chunk)
         if ofs is None:
             ofs = len(lump)
@@ -428,10 +432,11 @@ def _chunks(order: np.ndarray, size: int) -> list[np.ndarray]:
     return [order[i:i + size] for i in range(0, len(order), size)]
 
 
-def _average(rows: np.ndarray, num_leafs: int) -> float:
+def _average(rows: np.ndarray, num_leafs: int, row_of: np.ndarray | None = None) -> float:
     if num_leafs == 0:
         return 0.0
-    return float(np.bitwise_count(rows).sum()) / num_leafs
+    counts = np.bitwise_count(rows).sum(axis=1)
+    return float((counts if row_of is None else counts[row_of]).sum()) / num_leafs
 
 
 def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | None = None,
@@ -626,13 +631,15 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     # leaf rows, compression, the BSP ----------------------------------------------------
     reporter.begin("write", 3)  # the rows compressed, the ambient sounds, the file
     final = full_rows if full_rows is not None else fast_rows
+    row_of = None
     if prt.num_clusters is not None:
         assert prt.leaf_clusters is not None
-        fast_leaf = expand_clusters(fast_rows, prt.leaf_clusters, visleafs)
-        final_leaf = expand_clusters(final, prt.leaf_clusters, visleafs)
+        row_of = np.asarray(prt.leaf_clusters, dtype=np.int64)
+        fast_leaf = clusters_over_leaves(fast_rows, row_of, visleafs)
+        final_leaf = clusters_over_leaves(final, row_of, visleafs)
     else:
         fast_leaf, final_leaf = fast_rows, final
-    lump, offsets = compress_pvs(final_leaf, visleafs)
+    lump, offsets = compress_pvs(final_leaf, visleafs, row_of)
     _store(bsp, lump, offsets, visleafs)
     reporter.advance()
     ents = bsp.entity_list()
@@ -648,8 +655,8 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     reporter.advance()
     reporter.end()
 
-    avg_fast = _average(fast_leaf, visleafs)
-    avg_full = _average(final_leaf, visleafs) if full_rows is not None else None
+    avg_fast = _average(fast_leaf, visleafs, row_of)
+    avg_full = _average(final_leaf, visleafs, row_of) if full_rows is not None else None
     seconds = time.perf_counter() - t0
     summary = Summary(f"vis {bsp_path.name}")
     summary.add("leaves", visleafs)
