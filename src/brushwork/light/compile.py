@@ -688,7 +688,7 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
         lux = direct
         occ_lux = occ
     # What bounces: direct light of style 0 before any minimum is applied.
-    emitted = lux[0].copy()
+    emitted = lux[0].copy() if bounce > 0 and sm.nlux else None
     # Brush-model luxels buried in the world (a closed door's edge) take the light at the
     # middle of the model's bounds, as the reference's `_autominlight` does by default
     # (`_autominlight 1`: every luxel of the model, -1: none); it does not bounce.
@@ -875,9 +875,12 @@ def _soften(sm: Samples, geo: FaceGeometry, lux: np.ndarray, n: int) -> np.ndarr
 def finish_colors(lux: np.ndarray, rangescale: float, gamma: float) -> np.ndarray:
     """Light units to stored values: negatives cut, times `_range`, then worldspawn `_gamma`
     (above 1 brightens), not yet clamped."""
-    col = np.maximum(lux, 0.0) * rangescale
-    if gamma != 1.0:
-        col = np.power(col / 255.0, 1.0 / gamma) * 255.0
+    col = np.maximum(lux, 0.0)
+    col *= rangescale         # (in place: the same values, without a temporary the size
+    if gamma != 1.0:          # of the level's lightmaps for each step)
+        col /= 255.0
+        np.power(col, 1.0 / gamma, out=col)
+        col *= 255.0
     return col
 
 
@@ -955,9 +958,12 @@ def _assemble(bsp: Bsp, sm: Samples, lux: np.ndarray, styles: list[int], rangesc
         dst = np.repeat(ofs[faces_with] + rank * sm.lcount[faces_with], n) + _ramp(n)
         c = col[src]
         peak = _channel_max(c)[:, None]
-        c = np.where(peak > 255.0, c * (255.0 / np.maximum(peak, 1e-9)), c) + 1e-4
-        out_rgb[dst] = np.clip(c, 0, 255).astype(np.uint8)
-        out_mono[dst] = np.clip(_channel_max(c), 0, 255).astype(np.uint8)
+        # a colour past 255 scaled down (the others times 1: exactly themselves), in place
+        c *= np.where(peak > 255.0, 255.0 / np.maximum(peak, 1e-9), 1.0)
+        c += 1e-4
+        np.clip(c, 0, 255, out=c)
+        out_rgb[dst] = c.astype(np.uint8)
+        out_mono[dst] = _channel_max(c).astype(np.uint8)   # (clipped already)
     bsp.faces["styles"] = face_styles
     lightofs = np.full(nf, -1, np.int64)
     has = nstyles > 0
