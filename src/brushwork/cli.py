@@ -160,6 +160,23 @@ def _resume_gc() -> None:
         _GC_HELD = False
 
 
+def _bytecode_current(source: str, cached: str) -> bool:
+    """Whether Python takes this .pyc for its source: its header names the source's mtime
+    and size (an older .pyc can have a newer file time than its source: a copied tree)."""
+    import importlib.util
+
+    try:
+        st = os.stat(source)
+        with open(cached, "rb") as fh:
+            head = fh.read(16)
+    except OSError:
+        return False
+    return (len(head) == 16 and head[:4] == importlib.util.MAGIC_NUMBER
+            and int.from_bytes(head[4:8], "little") == 0
+            and int.from_bytes(head[8:12], "little") == int(st.st_mtime) & 0xFFFFFFFF
+            and int.from_bytes(head[12:16], "little") == st.st_size & 0xFFFFFFFF)
+
+
 def _keep_bytecode() -> None:
     """Write the bytecode of the brushwork modules this run compiled from source.
 
@@ -181,10 +198,8 @@ def _keep_bytecode() -> None:
             continue
         try:
             cached = importlib.util.cache_from_source(source)
-            if os.stat(cached).st_mtime >= os.stat(source).st_mtime:
+            if _bytecode_current(source, cached):
                 continue
-        except OSError:
-            pass
         except (NotImplementedError, ValueError):
             continue
         try:
