@@ -505,7 +505,8 @@ def _face_geometry(p: _Problems, bsp: Bsp, lit, verts_ok, texinfo_ok) -> None:
                lambda i: f"face {i}, {worst[i]:.3g} units off plane {plane[i]}")
         # area vector about the first corner: Quake winds faces clockwise seen from the front
         rel = pos - pos[first][fid]
-        area = np.add.reduceat(_cross(rel, rel[nxt]), first, axis=0) * 0.5
+        rel_next = rel[nxt]
+        area = np.add.reduceat(_cross(rel, rel_next), first, axis=0) * 0.5
         facing = np.einsum("ij,ij->i", area, n_face)
         size = np.linalg.norm(area, axis=1)
         # reversed: the area vector points along the normal. A sliver with its corners on
@@ -522,10 +523,12 @@ def _face_geometry(p: _Problems, bsp: Bsp, lit, verts_ok, texinfo_ok) -> None:
         # CONCAVE units (the corner's distance from the line through its neighbours)
         prv = np.empty_like(nxt)
         prv[nxt] = np.arange(len(nxt))
-        edge = rel[nxt] - rel                       # corner i to corner i + 1
+        edge = rel_next - rel                       # corner i to corner i + 1
+        edge_in = edge[prv]                         # corner i - 1 to corner i
         sense = np.where(facing > 0, -1.0, 1.0)[:, None] * n_face
-        turn = np.einsum("ij,ij->i", _cross(edge[prv], edge), sense[fid])
-        chord = np.sqrt(np.einsum("ij,ij->i", *(edge[prv] + edge,) * 2))
+        turn = np.einsum("ij,ij->i", _cross(edge_in, edge), sense[fid])
+        span = edge_in + edge
+        chord = np.sqrt(np.einsum("ij,ij->i", span, span))
         bend = turn / np.maximum(chord, 1e-9)   # > 0: bends against the face's own turning
         inward = np.maximum.reduceat(bend, first)
         p.mask(Part.FACES, Kind.CONCAVE, face_ok & ~backwards & (inward > CONCAVE)
