@@ -647,7 +647,8 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     times["dirt"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    lt.gather("direct light", lt.table(positive, slot_of, GATE), sm.sfirst, sm.scount,
+    direct_table = lt.table(positive, slot_of, GATE)   # (auto minlight reads it too)
+    lt.gather("direct light", direct_table, sm.sfirst, sm.scount,
               sm.spos, lt.snormal, direct, K.MODE_ADD, GATE, occ)
     if lv.suns:
         lt.gather_sun("sunlight", sun_table(lv.suns, slot_of), direct, occ, world.dirt_scale,
@@ -692,7 +693,7 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     # Brush-model luxels buried in the world (a closed door's edge) take the light at the
     # middle of the model's bounds, as the reference's `_autominlight` does by default
     # (`_autominlight 1`: every luxel of the model, -1: none); it does not bounce.
-    auto_done = _auto_minlight(lt, bsp, mk, lux, lt.table(positive, slot_of, GATE),
+    auto_done = _auto_minlight(lt, bsp, mk, lux, direct_table,
                                sun_table(lv.suns, slot_of), world.rangescale)
 
     # bounced light
