@@ -1135,6 +1135,8 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
     idx = np.empty(most, np.int64)
     adds = np.empty(most)
     state = np.empty(most, np.int8)     # 0 not yet known, 1 lit, 2 dark
+    wc = np.empty(most, np.int32)       # a probe's first_hit in the world: contents, plane
+    wpl = np.empty(most, np.int64)
     regs = np.empty(3 * REGION_STACK, np.int64)
     corners = np.empty((8, 3))
     axes = np.empty((3, 3))
@@ -1216,29 +1218,30 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                     if state[k] != 0:
                         probe = k
                         break
-                i = idx[a + n // 2] if probe < 0 else idx[probe]
-                px = pos[i, 0]
-                py = pos[i, 1]
-                pz = pos[i, 2]
-                c = SKY
-                pl = -1
-                if probe < 0 or state[probe] == 2:
-                    c, fr, pl = first_hit(tree, top, px, py, pz, px + wx, py + wy, pz + wz, sn,
-                                          sf)
                 if probe < 0:
                     probe = a + n // 2
-                    cw = c
+                    i = idx[probe]
+                    px = pos[i, 0]
+                    py = pos[i, 1]
+                    pz = pos[i, 2]
+                    c, fr, pl = first_hit(tree, top, px, py, pz, px + wx, py + wy, pz + wz, sn,
+                                          sf)
+                    # the world's answer, which the walks go on from (the same from any
+                    # node above the one the bundle's rays part at)
+                    wc[probe] = c
+                    wpl[probe] = pl
                     if models and (c == 0 or c == SKY):
                         c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, px + wx,
                                                py + wy, pz + wz, sn, sf, c, fr, pl)
                     state[probe] = 1 if c == SKY else 2
-                    c = cw
-                if c == SOLID and pl >= 0 and sun_dark(tree, top, pl, wx, wy, wz, centre,
-                                                       axes, half, sn, sf, corners):
+                pl = wpl[probe]
+                if wc[probe] == SOLID and pl >= 0 and sun_dark(tree, top, pl, wx, wy, wz,
+                                                               centre, axes, half, sn, sf,
+                                                               corners):
                     for k in range(a, b):
                         state[k] = 2
                     continue
-                m = _halve(pos, idx, a, b, axes, lo3, hi3, half, adds, state)
+                m = _halve(pos, idx, a, b, axes, lo3, hi3, half, adds, state, wc, wpl)
                 regs[3 * sp] = a
                 regs[3 * sp + 1] = m
                 regs[3 * sp + 2] = top
@@ -1260,8 +1263,8 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
 
 
 @njit(cache=True, nogil=True)
-def _halve(pos, idx, a, b, axes, lo, hi, half, adds, state):
-    """Reorder idx[a:b] (with adds and state) into the samples below and above the middle
+def _halve(pos, idx, a, b, axes, lo, hi, half, adds, state, wc, wpl):
+    """Reorder idx[a:b] (with adds, state, wc and wpl) into the samples below and above the middle
     of their box's longest side (`samples_box`'s lo, hi, half); returns where the second
     half starts (the middle of the range when all sit on one side)."""
     ax = 0 if half[0] >= half[1] and half[0] >= half[2] else (1 if half[1] >= half[2] else 2)
@@ -1276,6 +1279,8 @@ def _halve(pos, idx, a, b, axes, lo, hi, half, adds, state):
             idx[p], idx[q] = idx[q], idx[p]
             adds[p], adds[q] = adds[q], adds[p]
             state[p], state[q] = state[q], state[p]
+            wc[p], wc[q] = wc[q], wc[p]
+            wpl[p], wpl[q] = wpl[q], wpl[p]
             q -= 1
     if p == a or p == b:
         p = a + (b - a) // 2
