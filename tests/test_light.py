@@ -999,3 +999,99 @@ def test_sun_bundles_answer_as_the_rays_would():
             continue
         told["neither"] += 1
     assert min(told.values()) > 100, told
+
+
+def test_leaf_boxes_hold_their_leaves():
+    """`raytrace.leaf_boxes` may make a leaf's box larger than the leaf, never smaller:
+    every point lies in the box of the leaf that holds it (a level with slanted planes)."""
+    from brushwork.geometry.bsputil import leaf_at, tree_arrays
+    from brushwork.geometry.raytrace import leaf_boxes
+
+    path = CORPUS / "reference_bsp" / "ericw" / "d7_lq_e0m1.unlit.bsp"
+    if not path.exists():
+        pytest.skip("corpus level missing")
+    bsp = read_bsp(path)
+    tree = tree_arrays(bsp)
+    head = int(bsp.models[0]["headnode"][0])
+    lo, hi = leaf_boxes(tree, head)
+    slanted = ~np.any(np.abs(tree[2]) == 1.0, axis=1)
+    assert slanted[tree[0]].any()
+    rng = np.random.default_rng(3)
+    m0 = bsp.models[0]
+    points = rng.uniform(np.asarray(m0["mins"], float) - 64, np.asarray(m0["maxs"], float) + 64,
+                         (20000, 3))
+    leaves = np.array([leaf_at(tree, head, *p) for p in points])
+    assert np.all(points >= lo[leaves] - 1e-9) and np.all(points <= hi[leaves] + 1e-9)
+    # and they are boxes, not all space: most open leaves' are finite (the rest lie
+    # against the level's slanted outer walls)
+    open_ = np.flatnonzero(tree[4] != SOLID)
+    assert np.isfinite(hi[open_] - lo[open_]).all(axis=1).mean() > 0.5
+
+
+def test_sunless_faces_see_no_sky():
+    """Faces that `sunless_faces` passes over get no sun: every ray from their samples,
+    whatever the sun's direction, meets solid before sky. A closed room next to a yard
+    under the sky, with a PVS that lets each leaf see every leaf it is joined to."""
+    from brushwork.geometry.bsputil import leaf_at, tree_arrays
+    from brushwork.geometry.raytrace import STACK_DEPTH, first_hit
+    from brushwork.light.lights import sunless_faces
+
+    g = np.zeros((12, 7, 6), int)
+    g[1:5, 1:6, 1:4] = E          # a yard
+    g[1:5, 1:6, 4] = K            # under the sky
+    g[2, 3, 1:3] = S              # a pillar in it
+    g[6:11, 1:6, 1:4] = E         # a closed room
+    g[8, 2:5, 1:3] = S            # a low wall across it
+    bsp = grid_level(g)
+    tree = tree_arrays(bsp)
+    head = int(bsp.models[0]["headnode"][0])
+    cont = tree[4]
+    nleaves = len(cont)
+    # a PVS: the empty leaves joined through empty cells see each other
+    cell_leaf = {idx: leaf_at(tree, head, *((np.array(idx) + 0.5) * 64.0))
+                 for idx in np.ndindex(g.shape)}
+    group = list(range(nleaves))
+
+    def find(a):
+        while group[a] != a:
+            a = group[a]
+        return a
+
+    for idx in np.ndindex(g.shape):
+        if g[idx] != E:
+            continue
+        for axis in range(3):
+            nb = list(idx)
+            nb[axis] += 1
+            nb = tuple(nb)
+            if nb[axis] < g.shape[axis] and g[nb] == E:
+                group[find(cell_leaf[idx])] = find(cell_leaf[nb])
+    rows = np.zeros((nleaves, (nleaves + 7) // 8), np.uint8)
+    for a in range(1, nleaves):
+        for b in range(1, nleaves):
+            if cont[a] == EMPTY and cont[b] == EMPTY and find(a) == find(b):
+                rows[a, (b - 1) >> 3] |= 1 << ((b - 1) & 7)
+    rng = np.random.default_rng(5)
+    points = []
+    while len(points) < 400:
+        p = rng.uniform((64, 64, 64), (704, 384, 256))
+        if cont[leaf_at(tree, head, *p)] == EMPTY:
+            points.append(p)
+    points = np.array(points)
+    leaf = np.array([leaf_at(tree, head, *p) for p in points])
+    first = np.arange(0, 400, 4)
+    count = np.full(100, 4)
+    dark = sunless_faces(tree, head, rows, leaf, first, count)
+    in_room = points[first, 0] > 6 * 64
+    assert dark.any() and not dark.all()
+    assert not dark[~in_room].any()
+    sn = np.empty(2 * STACK_DEPTH, np.int32)
+    sf = np.empty(2 * STACK_DEPTH)
+    for j in np.flatnonzero(dark):
+        for p in points[first[j]:first[j] + 4]:
+            for _ in range(20):
+                v = rng.normal(size=3)
+                v[2] = abs(v[2]) + 0.05
+                e = p + v / np.linalg.norm(v) * 4096.0
+                assert first_hit(tree, head, *p, *e, sn, sf)[0] != SKY
+

@@ -355,3 +355,52 @@ def prism_node(tree, head, centre, axes, half, vx, vy, vz, margin):
         else:
             return node
     return node
+
+
+
+def leaf_boxes(tree: tuple, head: int) -> tuple:
+    """Boxes (lo, hi: (nleaves, 3)) that hold each leaf reached from node `head`: on the way
+    down, each child's box is the smallest that holds the part of its parent's box on the
+    child's side of the node's plane (a hair larger, for rounding), so a leaf may be smaller
+    than its box, never larger. Leaves not reached get an empty box (lo +inf, hi -inf).
+    Numpy, one level of the tree at a time."""
+    import numpy as np
+
+    node_plane, node_children, pnormal, pdist, contents = tree
+    lo = np.full((len(contents), 3), np.inf)
+    hi = np.full((len(contents), 3), -np.inf)
+    nodes = np.array([head], np.int64)
+    blo = np.full((1, 3), -np.inf)
+    bhi = np.full((1, 3), np.inf)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        while len(nodes):
+            leaf = nodes < 0
+            if leaf.any():
+                ids = -(nodes[leaf] + 1)
+                np.minimum.at(lo, ids, blo[leaf])
+                np.maximum.at(hi, ids, bhi[leaf])
+                nodes, blo, bhi = nodes[~leaf], blo[~leaf], bhi[~leaf]
+                if not len(nodes):
+                    break
+            p = node_plane[nodes]
+            parts = []
+            for side, sign in ((0, 1.0), (1, -1.0)):
+                # this side: m . x >= dd
+                m = pnormal[p] * sign
+                dd = pdist[p] * sign
+                top = np.where(m == 0.0, 0.0, np.maximum(m * blo, m * bhi))
+                clo = blo.copy()
+                chi = bhi.copy()
+                for e in range(3):
+                    rest = top[:, (e + 1) % 3] + top[:, (e + 2) % 3]
+                    lim = (dd - rest) / m[:, e]
+                    pad = 1e-6 * (1.0 + np.abs(lim))
+                    up = (m[:, e] > 0.0) & np.isfinite(lim)
+                    down = (m[:, e] < 0.0) & np.isfinite(lim)
+                    clo[up, e] = np.maximum(clo[up, e], lim[up] - pad[up])
+                    chi[down, e] = np.minimum(chi[down, e], lim[down] + pad[down])
+                parts.append((node_children[nodes, side].astype(np.int64), clo, chi))
+            nodes = np.concatenate([q[0] for q in parts])
+            blo = np.concatenate([q[1] for q in parts])
+            bhi = np.concatenate([q[2] for q in parts])
+    return lo, hi

@@ -61,6 +61,7 @@ from brushwork.light.lights import (
     number,
     parse_lights,
     sun_table,
+    sunless_faces,
     surface_lights,
 )
 from brushwork.light.phong import point_normals, smoothing
@@ -351,7 +352,15 @@ class _Lighter:
                    dirt_scale: float, dirt_gain: float) -> None:
         sm = self.sm
         rays = np.zeros(len(sm.faces), np.int64)
-        self.run(step, K.gather_sun, sm.scount, sm.sfirst, sm.scount,
+        work = sm.scount
+        if self.vis.has_vis:
+            # faces that no sun reaches need no rays (light.lights.sunless_faces)
+            if self.pvs is None:
+                self.pvs = leaf_pvs(self.bsp, self.vis.nvis)
+            leaf = self.vis.luxel_leaf if sm.spos is sm.lpos else self.leaf_of(sm.spos)
+            work = np.where(sunless_faces(self.tree, self.head, self.pvs, leaf, sm.sfirst,
+                                          sm.scount), 0, sm.scount)
+        self.run(step, K.gather_sun, work, sm.sfirst, sm.scount,
                  [T.ORDER, T.FIRST, T.COUNT, T.sample(self.snormal), T.sample(sm.spos),
                   T.same(suns), T.same(self.skydist), T.same(self.tree),
                   T.same(self.head), T.same(self.shadow_heads), T.group(self.self_head),

@@ -635,3 +635,49 @@ def sun_table(suns: list[Sun], slot_of: dict[int, int]) -> np.ndarray:
         S[i, K.S_SLOT] = slot_of[s.style]
         S[i, K.S_DIRT] = 1.0 if s.dirt else 0.0
     return S
+
+
+def sunless_faces(tree: tuple, head: int, pvs: np.ndarray, sample_leaf: np.ndarray,
+                  first: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """The faces whose samples no sun can reach (bool per face): a ray that ends in sky (or
+    goes on into a liquid) leaves the empty leaves from one next to such a leaf, and the
+    empty leaves it crossed up to there are in its start's PVS (`pvs`: rows of
+    `surfaces.leaf_pvs`). So when no leaf of a face's samples (`sample_leaf`, from
+    `leaf_at`; `first`, `count` per face) is, or sees, an empty leaf whose box
+    (`raytrace.leaf_boxes`) meets that of a sky or liquid leaf, every ray of the face to a
+    sun is stopped and `kernels.gather_sun` would add nothing there. None are when in doubt
+    (no PVS, or a leaf outside its rows)."""
+    from brushwork.formats.contents import EMPTY, SOLID
+    from brushwork.geometry.raytrace import leaf_boxes
+
+    none = np.zeros(len(first), bool)
+    contents = tree[4]
+    nrows = pvs.shape[0]
+    if nrows == 0 or len(first) == 0:
+        return none
+    lo, hi = leaf_boxes(tree, head)
+    reached = np.all(lo <= hi, axis=1)
+    other = np.flatnonzero(reached & (contents != SOLID) & (contents != EMPTY))
+    empty = np.flatnonzero(reached & (contents == EMPTY))
+    near = np.zeros(len(contents), bool)
+    near[other] = True
+    slack = 0.01
+    if len(other) and len(empty):
+        meet = np.ones((len(empty), len(other)), bool)
+        for e in range(3):
+            meet &= lo[empty, e][:, None] <= hi[other, e][None, :] + slack
+            meet &= hi[empty, e][:, None] >= lo[other, e][None, :] - slack
+        near[empty[meet.any(axis=1)]] = True
+    hit = np.flatnonzero(near)
+    if len(hit) and (hit.min() <= 0 or hit.max() >= nrows):
+        return none
+    mask = np.zeros(pvs.shape[1], np.uint8)
+    np.bitwise_or.at(mask, (hit - 1) >> 3, (1 << ((hit - 1) & 7)).astype(np.uint8))
+    leaf_ok = near[:nrows] | (pvs & mask).any(axis=1)
+    leaf_ok[0] = True
+    s = np.asarray(sample_leaf, np.int64)
+    ok = np.ones(len(s), bool)
+    inside = (s > 0) & (s < nrows)
+    ok[inside] = leaf_ok[s[inside]]
+    seen = np.concatenate([[0], np.cumsum(ok)])
+    return (count > 0) & (seen[first + count] == seen[first])
