@@ -1095,3 +1095,47 @@ def test_sunless_faces_see_no_sky():
                 e = p + v / np.linalg.norm(v) * 4096.0
                 assert first_hit(tree, head, *p, *e, sn, sf)[0] != SKY
 
+
+def test_faint_patch_lights_are_passed_only_when_every_sample_would_be():
+    """`kernels._too_faint` lets the gather pass a face's samples by for a bounce or area
+    light only when each of them, worked out as the gather does, gets less than the gate."""
+    from brushwork.light import kernels as LK
+
+    rng = np.random.default_rng(11)
+    said = 0
+    for trial in range(3000):
+        formula = LK.F_BOUNCE if trial % 2 else LK.F_AREA
+        value = float(rng.uniform(1, 5000))
+        atten = float(rng.uniform(0.5, 2))
+        area = float(rng.uniform(16, 4096))
+        gate = float(rng.choice([0.1, 1.0, 5.0]))
+        light = rng.uniform(-300, 300, 3)
+        en = rng.normal(size=3)
+        en /= np.linalg.norm(en)
+        n = rng.normal(size=3)
+        if trial % 3 == 0:
+            n = np.eye(3)[trial % 9 // 3] * rng.choice([-1, 1])
+        n /= np.linalg.norm(n)
+        centre = rng.uniform(-300, 300, 3)
+        pts = centre + rng.uniform(-40, 40, (30, 3)) * (rng.random(3) < 0.7)
+        flo, fhi = pts.min(axis=0), pts.max(axis=0)
+        cmax = float(rng.uniform(0.2, 1))
+        if not LK._too_faint(formula, value, atten, area, cmax, gate, *light, *en, flo, fhi,
+                             True, *n):
+            continue
+        said += 1
+        for p in pts:
+            d = light - p
+            dist = math.sqrt(d @ d)
+            r = d / dist
+            cos_r = r @ n
+            cos_e = -(r @ en)
+            if cos_r <= 0 or cos_e <= 0:
+                continue
+            if formula == LK.F_AREA:
+                add = value * area * cos_e * cos_r / (math.pi * dist * dist + area)
+            else:
+                dd = max(dist * atten, LK.LF_SCALE)
+                add = value * cos_e * cos_r / (dd * dd)
+            assert add * cmax < gate
+    assert said > 300

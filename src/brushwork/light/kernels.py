@@ -763,6 +763,39 @@ def _medium(c):
 
 
 @njit(cache=True, nogil=True)
+def _too_faint(formula, value, atten, area, cmax, gate, lx, ly, lz, enx, eny, enz, flo, fhi,
+               flat, nx, ny, nz):
+    """Whether a patch light (F_BOUNCE, F_AREA) gives every sample in the box flo..fhi less
+    than `gate`: its distance is at least the box's, its cosine at the patch at most the
+    box's greatest height over the patch's plane over that distance, and the one at the
+    samples likewise when they share one normal (n, `flat`), else at most 1. The bound is
+    taken a little high (for rounding), so a sample that the exact test would keep is never
+    passed over."""
+    gx = max(flo[0] - lx, 0.0, lx - fhi[0])
+    gy = max(flo[1] - ly, 0.0, ly - fhi[1])
+    gz = max(flo[2] - lz, 0.0, lz - fhi[2])
+    dmin = math.sqrt(gx * gx + gy * gy + gz * gz)
+    if dmin < 1.0 or not atten > 0.0:
+        return False
+    h = (max((flo[0] - lx) * enx, (fhi[0] - lx) * enx)
+         + max((flo[1] - ly) * eny, (fhi[1] - ly) * eny)
+         + max((flo[2] - lz) * enz, (fhi[2] - lz) * enz))
+    ce = min(1.0, (max(h, 0.0) + 1e-4) / dmin)
+    cr = 1.0
+    if flat:
+        hr = (max((lx - flo[0]) * nx, (lx - fhi[0]) * nx)
+              + max((ly - flo[1]) * ny, (ly - fhi[1]) * ny)
+              + max((lz - flo[2]) * nz, (lz - fhi[2]) * nz))
+        cr = min(1.0, (max(hr, 0.0) + 1e-4) / dmin)
+    if formula == F_BOUNCE:
+        dd = max(dmin * atten, LF_SCALE)
+        bound = value * ce * cr / (dd * dd)
+    else:
+        bound = value * area * ce * cr / (math.pi * dmin * dmin + area)
+    return bound * cmax * (1.0 + 1e-6) < gate
+
+
+@njit(cache=True, nogil=True)
 def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
            tree, head, shadow_heads, self_head, twosided, mode, gate, occlusion, s_leaf,
            pvs, out, out_rays):
@@ -800,6 +833,8 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
     dfac = np.empty(most)               # each sample's dirt factor, once worked out
     dok = np.zeros(most, np.bool_)
     fleaves = np.empty(32, np.int64)
+    flo = np.empty(3)
+    fhi = np.empty(3)
     regs = np.empty(3 * REGION_STACK, np.int64)
     corners = np.empty((8, 3))
     axes = np.empty((3, 3))
@@ -822,6 +857,17 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
         face_axes(normal[g0, 0], normal[g0, 1], normal[g0, 2], axes)
         for k in range(gn):
             dok[k] = False
+        # the samples' box, and whether they share one normal (a patch light's bound)
+        flat = not two
+        for e in range(3):
+            flo[e] = pos[g0, e]
+            fhi[e] = pos[g0, e]
+        for i in range(g0 + 1, g0 + gn):
+            for e in range(3):
+                flo[e] = min(flo[e], pos[i, e])
+                fhi[e] = max(fhi[e], pos[i, e])
+                if normal[i, e] != normal[g0, e]:
+                    flat = False
         dscale0 = np.nan
         dgain0 = np.nan
         # the samples' distinct leaves: a light that none of them may be lit by is passed
@@ -882,6 +928,11 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
             dirt = use_dirt and L[li, L_DIRT] != 0.0
             dscale = L[li, L_DIRTSCALE]
             dgain = L[li, L_DIRTGAIN]
+            if (formula == F_BOUNCE or formula == F_AREA) and value > 0.0 and gate > 0.0 and \
+                    _too_faint(formula, value, atten, area, cmax, gate, lx, ly, lz, enx, eny,
+                               enz, flo, fhi, flat, normal[g0, 0], normal[g0, 1],
+                               normal[g0, 2]):
+                continue
             if dirt and (dscale != dscale0 or dgain != dgain0):
                 # another scale or gain than the factors worked out so far were for
                 for k in range(gn):
