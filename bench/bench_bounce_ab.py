@@ -1,0 +1,94 @@
+"""Whole `light -bounce 1` commands of several source trees (and the C++ tool), alternated,
+on one or more levels.
+
+    python bench/bench_bounce_ab.py LEVEL.bsp [LEVEL.bsp ...] --tree TREE [--tree TREE ...]
+        [--runs 3] [--ref-bin DIR] [--bounce 1]
+
+Each TREE is a brushwork checkout (its `src` goes on PYTHONPATH); `--ref-bin DIR` adds the
+reference's `DIR/light -threads 2 -bounce 1`. Every run lights a fresh copy of the level in a
+fresh process (`light -threads 2 -bounce 1 -q -nolog` for brushwork), the commands taking
+turns within each round so that a busy machine weighs on all alike. Printed per level and
+command: the least and the median CPU seconds (user + sys of the process and its children)
+and wall seconds, each median's ratio to the reference's, and the load before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def one(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime), wall
+
+
+def bench_level(level: Path, commands: dict, runs: int, work: Path) -> None:
+    load0 = os.getloadavg()[0]
+    got: dict[str, list[tuple[float, float]]] = {name: [] for name in commands}
+    for r in range(runs):
+        names = list(commands)
+        if r % 2:
+            names.reverse()     # neither side always runs right after the other
+        for i, name in enumerate(names):
+            cmd, env = commands[name]
+            copy = work / f"run{i}.bsp"
+            shutil.copyfile(level, copy)
+            got[name].append(one([*cmd, str(copy)], env))
+    print(f"{level.name}: {runs} runs each, load {load0:.2f} -> {os.getloadavg()[0]:.2f}")
+    ref = ref_wall = None
+    if "reference" in got:
+        ref = statistics.median(c for c, _ in got["reference"])
+        ref_wall = statistics.median(w for _, w in got["reference"])
+    for name, rows in got.items():
+        cpu = [c for c, _ in rows]
+        wall = [w for _, w in rows]
+        line = (f"  {name:28s} CPU least {min(cpu):6.2f} median {statistics.median(cpu):6.2f}"
+                f"   wall least {min(wall):6.2f} median {statistics.median(wall):6.2f}")
+        if ref:
+            line += (f"   x{statistics.median(cpu) / ref:.2f} CPU,"
+                     f" x{statistics.median(wall) / ref_wall:.2f} wall")
+        print(line, flush=True)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("levels", type=Path, nargs="+")
+    ap.add_argument("--tree", type=Path, action="append", default=[])
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--ref-bin", type=Path)
+    ap.add_argument("--bounce", type=int, default=1)
+    a = ap.parse_args()
+    b = str(a.bounce)
+    commands: dict[str, tuple[list[str], dict[str, str]]] = {}
+    if a.ref_bin:
+        commands["reference"] = ([str(a.ref_bin / "light"), "-threads", "2", "-bounce", b],
+                                 dict(os.environ))
+    for tree in a.tree:
+        env = dict(os.environ, PYTHONPATH=str(tree.resolve() / "src"))
+        commands[str(tree)] = ([sys.executable, "-m", "brushwork", "light", "-threads", "2",
+                                "-bounce", b, "-q", "-nolog"], env)
+    work = Path(tempfile.mkdtemp(prefix="bounce_ab_"))
+    try:
+        for level in a.levels:
+            bench_level(level, commands, a.runs, work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
