@@ -361,6 +361,28 @@ def _arrays_typed_without_masked(typeof) -> None:
     impl.register(np.ndarray)(typeof_ndarray)
 
 
+def _magic_once(codegen) -> None:
+    """numba keys every cache lookup by its codegen's "magic tuple" (target triple, CPU
+    name, CPU features) and asks LLVM for the first two each time (a stage looks up some
+    50 kernels); they do not change while the process lives, so each codegen asks once."""
+    lib_class = getattr(codegen, "CPUCodegen", None)
+    if lib_class is None or not hasattr(lib_class, "magic_tuple"):
+        return
+    if getattr(lib_class.magic_tuple, "lean", False):
+        return
+    numba_magic = lib_class.magic_tuple
+
+    def magic_tuple(self):
+        got = getattr(self, "_brushwork_magic", None)
+        if got is None:
+            got = numba_magic(self)
+            self._brushwork_magic = got
+        return got
+
+    magic_tuple.lean = True
+    lib_class.magic_tuple = magic_tuple
+
+
 def lean_cache_loads() -> bool:
     """Make numba's cache loads skip the registry refresh (for the command line, whose
     process runs one stage). Returns False, leaving numba as it is, when its cache is not
@@ -378,6 +400,7 @@ def lean_cache_loads() -> bool:
     _cached_runtime(nrtdynmod)
     _checked_folders_once(caching)
     _arrays_typed_without_masked(typeof)
+    _magic_once(codegen)
     if not all(hasattr(cache, n) for n in ("_load_overload", "_index_key",
                                            "_guard_against_spurious_io_errors")):
         return False
