@@ -603,8 +603,9 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     lt.snormal = point_normals(sm.faces, sm.sfirst, sm.scount, sm.spos, geo, smooth)
     lt.lnormal = point_normals(sm.faces, sm.lfirst, sm.lcount, sm.lpos, geo, smooth) \
         if oversample > 1 else lt.snormal
-    lt.dirt_normal = point_normals(sm.faces, sm.sfirst, sm.scount, sm.spos, geo, smooth,
-                                   unit=True)
+    if lv.dirt_used and len(sm.spos):   # (only ambient occlusion reads them)
+        lt.dirt_normal = point_normals(sm.faces, sm.sfirst, sm.scount, sm.spos, geo, smooth,
+                                       unit=True)
     # a light behind a smoothed face's plane may still reach its bent normals
     curved = smooth.curved[sm.faces]
     lt.curved = curved.astype(np.uint8)
