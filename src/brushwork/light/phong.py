@@ -191,6 +191,8 @@ def point_normals(sm_faces: np.ndarray, first: np.ndarray, count: np.ndarray,
     smoothed face (made unit length with `unit`, as ambient occlusion wants)."""
     out = np.repeat(geo.normal[sm_faces], count, axis=0) if len(sm_faces) else \
         np.zeros((0, 3))
+    if not smooth.vertex_normals:   # no face is smoothed: every point has its face's
+        return np.ascontiguousarray(out)
     for j, f in enumerate(sm_faces):
         vn = smooth.vertex_normals.get(int(f))
         if vn is None or count[j] == 0:
