@@ -827,10 +827,10 @@ def _auto_minlight(lt: _Lighter, bsp: Bsp, mk: ModelKeys, lux: np.ndarray, L: np
     K.light_at_points(np.ascontiguousarray(centres), L, S, lt.skydist, lt.tree, lt.head,
                       lt.shadow_heads, got)
     got *= rangescale      # the reference scales the grid's light once more on the way in
-    where = np.searchsorted(models, fmodel[group])
+    idx = np.flatnonzero(take)
+    where = np.searchsorted(models, fmodel[group[idx]])
     for slot in range(lux.shape[0]):
-        idx = np.flatnonzero(take)
-        lux[slot, idx] = np.maximum(lux[slot, idx], got[slot, where[idx]])
+        lux[slot, idx] = np.maximum(lux[slot, idx], got[slot, where])
     return take
 
 
@@ -964,10 +964,13 @@ def _assemble(bsp: Bsp, sm: Samples, lux: np.ndarray, styles: list[int], rangesc
         rank = rank_of[slot, faces_with]
         face_styles[sm.faces[faces_with], rank] = styles[slot]
         n = sm.lcount[faces_with]
+        ramp = _ramp(n)
         where, col = cols[slot]
-        src = np.repeat(where[faces_with], n) + _ramp(n)
-        dst = np.repeat(ofs[faces_with] + rank * sm.lcount[faces_with], n) + _ramp(n)
-        c = col[src]
+        dst = np.repeat(ofs[faces_with] + rank * sm.lcount[faces_with], n) + ramp
+        if len(ramp) == len(col):   # every face the style reaches is stored: all of col,
+            c = col                 # in order (taken as it is: nothing reads it after)
+        else:
+            c = col[np.repeat(where[faces_with], n) + ramp]
         peak = _channel_max(c)[:, None]
         # a colour past 255 scaled down (the others times 1: exactly themselves), in place
         c *= np.where(peak > 255.0, 255.0 / np.maximum(peak, 1e-9), 1.0)
