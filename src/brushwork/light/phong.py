@@ -58,10 +58,11 @@ def face_settings(bsp: Bsp, bsp_path: str | os.PathLike, ents: list[dict[str, st
     """Per face: (angle, concave angle, group) in degrees, and whether smoothing is on."""
     flags = read_flags(bsp_path, len(bsp.texinfo))
     nf = len(bsp.faces)
-    angle = np.array([flags[t].angle for t in geo.f_texinfo], np.float64).reshape(nf)
-    concave = np.array([flags[t].angle_concave for t in geo.f_texinfo],
-                       np.float64).reshape(nf)
-    group = np.array([flags[t].group for t in geo.f_texinfo], np.int64).reshape(nf)
+    # per texinfo, then gathered for the faces (a Python pass over texinfos, not faces)
+    ti = geo.f_texinfo
+    angle = np.array([p.angle for p in flags], np.float64)[ti].reshape(nf)
+    concave = np.array([p.angle_concave for p in flags], np.float64)[ti].reshape(nf)
+    group = np.array([p.group for p in flags], np.int64)[ti].reshape(nf)
     world = ents[0] if ents else {}
     by_model = {0: world}
     for ent in ents[1:]:
