@@ -57,10 +57,13 @@ POOL_MIN_PORTALS = 600
 STATE_VERSION = 1
 SAVE_EVERY = 10.0  # seconds between state-file saves during the full vis
 DEFAULT_LEVEL = 2
-# On large levels clipping the source by the separating planes too (level 3) prunes enough
-# chains to pay for itself: measured on d8_lq_e1m1 (14,838 one-way portals) 43.6 s against
-# 52.9 s at level 2, while d6 and d7 (under 7,000) are faster at level 2.
-DEEP_CLIP_PORTALS = 10_000
+# Clipping the source by the separating planes too (level 3) costs more per test than it
+# saves on most portals, but prunes the long chains of a few by far: on lq_e1m8 the 40
+# dearest portals took 35 s at level 3 against 89 s at level 2, while the rest were cheaper
+# at level 2. So by default a portal's flow starts at level 2 and turns to level 3 after
+# this many steps (a function of the portal's own flow: the same at any thread count).
+DEEP_AFTER = 30_000
+NEVER = 1 << 62
 # Steps (portals passed) one portal's flow may take before it falls back on its might-see
 # row: about a second's work. Only lattices of tiny leaves (detail brushes compiled as
 # structure) come near it.
@@ -181,7 +184,7 @@ class _Flow:
 
     def __init__(self, g: PortalGraph, mightsee: np.ndarray, bound: np.ndarray,
                  visbits: np.ndarray, status: np.ndarray, final: np.ndarray,
-                 level: int) -> None:
+                 level: int, deep_after: int = NEVER) -> None:
         self.g = g
         self.mightsee = mightsee
         self.bound = bound      # the row that bounds a portal's own flow (see narrow)
@@ -190,6 +193,7 @@ class _Flow:
         # final[x % 2]: the portals whose rows bound wave x's chains (waves before x - 1)
         self.final = final
         self.level = level
+        self.deep_after = deep_after
         self.onstack = np.zeros(g.num_nodes + 1, np.uint8)
         self.vis = np.zeros(g.nwords, np.uint64)
         self.depth = 64
@@ -214,8 +218,8 @@ class _Flow:
             count = K.portal_flow(p, g.normals, g.dists, g.origins, g.radii, g.pleaf, g.wpts,
                                   g.wstart, g.wcount, g.leaf_first, g.leaf_portals,
                                   self.mightsee, self.bound, self.visbits, done, level,
-                                  self.budget,
-                                  self.ratio, self.onstack, self.vis, *self.ws, self.stats)
+                                  self.budget, self.deep_after, self.ratio, self.onstack,
+                                  self.vis, *self.ws, self.stats)
             if count == -1:
                 self.depth *= 2
                 self.ws = K.make_workspace(self.depth, g.nwords, g.pleaf, g.num_nodes)
@@ -236,10 +240,10 @@ _WORKER: _Flow | None = None
 
 
 def _worker_init(g: PortalGraph, folder: str, shape: tuple[int, int], level: int,
-                 parent: int) -> None:
+                 deep_after: int, parent: int) -> None:
     global _WORKER
     die_with_parent(parent)
-    _WORKER = _Flow(g, *_open_shared(folder, shape, "r+"), level)
+    _WORKER = _Flow(g, *_open_shared(folder, shape, "r+"), level, deep_after)
 
 
 def _worker_base(todo: np.ndarray) -> int:
@@ -303,9 +307,10 @@ def state_path(bsp_path: Path) -> Path:
     return bsp_path.with_suffix(".visstate")
 
 
-def _state_key(prt_bytes: bytes, fast: bool, level: int, num_leafs: int) -> str:
+def _state_key(prt_bytes: bytes, fast: bool, level: int, deep_after: int,
+               num_leafs: int) -> str:
     h = hashlib.sha1(prt_bytes)
-    h.update(f"|{STATE_VERSION}|{int(fast)}|{level}|{num_leafs}".encode())
+    h.update(f"|{STATE_VERSION}|{int(fast)}|{level}|{deep_after}|{num_leafs}".encode())
     return h.hexdigest()
 
 
@@ -481,9 +486,10 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     P, W = g.num_portals, g.nwords
     threads = max(1, threads if threads is not None else (os.cpu_count() or 1))
     use_pool = threads > 1 and P >= POOL_MIN_PORTALS and cluster is None
+    deep_after = NEVER   # a level asked for is kept throughout
     if level is None:
-        level = 3 if P > DEEP_CLIP_PORTALS else DEFAULT_LEVEL
-    key = _state_key(prt_bytes, fast, level, visleafs)
+        level, deep_after = DEFAULT_LEVEL, DEEP_AFTER
+    key = _state_key(prt_bytes, fast, level, deep_after, visleafs)
     spath = state_path(bsp_path)
     saved = None
     if resume and not fast and spath.exists():
@@ -503,7 +509,7 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
             from brushwork.vis.tasks import RemoteFlow
 
             cluster, opened = open_cluster(cluster)
-            remote = RemoteFlow(cluster, g, level)
+            remote = RemoteFlow(cluster, g, level, deep_after)
         if folder is not None:
             for name, size in (("mightsee", max(P, 1) * W * 8), ("bound", max(P, 1) * W * 8),
                                ("visbits", max(P, 1) * W * 8), ("status", max(P, 1)),
@@ -517,12 +523,12 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
             visbits = np.zeros((P, W), np.uint64)
             status = np.zeros(P, np.uint8)
             final = np.zeros((2, P), np.uint8)
-        local = _Flow(g, mightsee, bound, visbits, status, final, level)
+        local = _Flow(g, mightsee, bound, visbits, status, final, level, deep_after)
         if use_pool:
             warm_up()
             ctx = multiprocessing.get_context(_start_method())
             pool = ctx.Pool(threads, initializer=_worker_init,
-                            initargs=(g, folder, (P, W), level, os.getpid()))
+                            initargs=(g, folder, (P, W), level, deep_after, os.getpid()))
 
         # fast vis --------------------------------------------------------------------
         if saved is not None:
@@ -707,7 +713,8 @@ def add_options(parser) -> None:
                         help="only the rough 'might see' sets (quick, larger PVS)")
     parser.add_argument("-level", "--level", type=int, default=None, choices=range(5),
                         metavar="N", help="how hard the full vis tests each chain of "
-                        "portals, 0 to 4 (default: 2, or 3 on large portal graphs)")
+                        "portals, 0 to 4 (default: 2, turning to 3 for a portal whose "
+                        "chains run long)")
     parser.add_argument("-nostate", "--no-resume", dest="no_resume", action="store_true",
                         help="start afresh even when a stopped run left a state file")
     parser.add_argument("-noambient", "--noambient", action="store_true",

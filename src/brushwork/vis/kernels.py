@@ -546,8 +546,8 @@ def _target_checks(k, src, normals, dists, origins, radii, pleaf, wpts, wstart, 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount, leaf_first,
-                leaf_portals, mightsee, bound, visbits, done, level, budget, ratio, onstack,
-                vis,
+                leaf_portals, mightsee, bound, visbits, done, level, budget, deep_after, ratio,
+                onstack, vis,
                 W, fns, fnp, fplane, fmight, fleaf, fit, PL, fnsep, d, fchecked, fexpect,
                 pfail, local, into_first, into, stats):
     """The leaves seen through portal `src`, into `vis` (zeroed here). Returns the number of
@@ -559,7 +559,9 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
     `narrow_rows`). `done[q]` marks portals whose `visbits` row is final: their row bounds
     what a chain through them can add, otherwise their `mightsee` row does. `level` 2 clips
     each next portal by the separating planes in both directions; 3 and 4 also clip the
-    source by them (tighter, fewer chains).
+    source by them (tighter, fewer chains, dearer per test); level 2 turns to 3 once the flow
+    has taken `deep_after` steps (the frames on the stack keep their sources: still
+    conservative).
 
     With `ratio` > 0 the chain's might-see rows are narrowed by `_target_checks` whenever
     the portals tested so far, times `ratio`, pass the target checks done so far plus the
@@ -750,6 +752,8 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
             count += 1
         stats[1] += 1
         steps += 1
+        if steps > deep_after and level == 2:
+            level = 3
         if steps > budget:
             overflow = True
             break

@@ -23,10 +23,11 @@ TASKS_PER_WORKER = 2
 class RemoteFlow:
     """The client side of one vis run on a cluster."""
 
-    def __init__(self, cluster: Cluster, g, level: int) -> None:
+    def __init__(self, cluster: Cluster, g, level: int, deep_after: int) -> None:
         self.cluster = cluster
         self.token = cluster.token()
         self.level = level
+        self.deep_after = deep_after
         self.g = cluster.share(g)
         self.mightsee = None
         self.waves: list = []          # shared (portals, rows) of each finished wave
@@ -65,7 +66,7 @@ class RemoteFlow:
         self.tasks += len(parts)
         for part, rows, over in self.cluster.map(
                 _flow_task, parts,
-                (self.token, self.g, self.mightsee, self.level, waves)):
+                (self.token, self.g, self.mightsee, self.level, self.deep_after, waves)):
             visbits[part] = rows
             status[part] = 1
             yield len(part), over
@@ -83,13 +84,13 @@ class RemoteFlow:
 # ---------------------------------------------------------------------------------------
 # worker side
 class _State:
-    def __init__(self, g, mightsee: np.ndarray, level: int) -> None:
+    def __init__(self, g, mightsee: np.ndarray, level: int, deep_after: int) -> None:
         from brushwork.vis.compile import _Flow
 
         P, W = g.num_portals, g.nwords
         self.final = np.zeros((1, max(P, 1)), np.uint8)
         self.flow = _Flow(g, mightsee, mightsee.copy(), np.zeros((max(P, 1), W), np.uint64),
-                          np.zeros(max(P, 1), np.uint8), self.final, level)
+                          np.zeros(max(P, 1), np.uint8), self.final, level, deep_after)
         self.applied: set[int] = set()
         self.lock = threading.Lock()
 
@@ -106,10 +107,10 @@ def _base_task(token: str, g, portals: np.ndarray) -> tuple[np.ndarray, np.ndarr
         return portals, buf[portals].copy()
 
 
-def _flow_task(token: str, g, mightsee: np.ndarray, level: int, waves: list,
+def _flow_task(token: str, g, mightsee: np.ndarray, level: int, deep_after: int, waves: list,
                portals: np.ndarray, bound: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     portals = np.array(portals, np.int64)
-    state = cached(token, lambda: _State(g, mightsee, level))
+    state = cached(token, lambda: _State(g, mightsee, level, deep_after))
     with state.lock:
         f = state.flow
         for index, done, rows in waves:
