@@ -325,6 +325,14 @@ class _Lighter:
                 pool.shutdown(cancel_futures=True)
             self.reporter.end()
 
+    def leaf_pvs(self) -> np.ndarray:
+        """Every leaf's PVS row (surfaces.leaf_pvs), decoded at the first use: the bounce
+        gather and the sun's reach both read it, and a level lit without either never
+        decodes it."""
+        if self.pvs is None:
+            self.pvs = leaf_pvs(self.bsp, self.vis.nvis)
+        return self.pvs
+
     def gather(self, step: str, L: np.ndarray, first: np.ndarray, count: np.ndarray,
                pos: np.ndarray, normals: np.ndarray, out: np.ndarray, mode: int, gate: float,
                occlusion: np.ndarray, luxel_pvs: bool = False) -> None:
@@ -335,10 +343,8 @@ class _Lighter:
         rays = np.zeros(len(self.sm.faces), np.int64)
         s_leaf, pvs = np.zeros(0, np.int64), np.zeros((0, 0), np.uint8)
         if luxel_pvs and self.vis.has_vis and len(L):
-            if self.pvs is None:
-                self.pvs = leaf_pvs(self.bsp, self.vis.nvis)
-            if len(self.pvs):
-                s_leaf, pvs = self.vis.luxel_leaf, self.pvs
+            if len(self.leaf_pvs()):
+                s_leaf, pvs = self.vis.luxel_leaf, self.leaf_pvs()
         self.run(step, K.gather, lcount * count if len(L) else lcount, first, count,
                  [T.ORDER, T.FIRST, T.COUNT, T.sample(normals), T.sample(pos), T.group(start),
                   T.group(lcount), T.same(idx), T.same(L),
@@ -355,11 +361,9 @@ class _Lighter:
         work = sm.scount
         if self.vis.has_vis:
             # faces that no sun reaches need no rays (light.lights.sunless_faces)
-            if self.pvs is None:
-                self.pvs = leaf_pvs(self.bsp, self.vis.nvis)
             leaf = self.vis.luxel_leaf if sm.spos is sm.lpos else self.leaf_of(sm.spos)
-            work = np.where(sunless_faces(self.tree, self.head, self.pvs, leaf, sm.sfirst,
-                                          sm.scount), 0, sm.scount)
+            work = np.where(sunless_faces(self.tree, self.head, self.leaf_pvs(), leaf,
+                                          sm.sfirst, sm.scount), 0, sm.scount)
         self.run(step, K.gather_sun, work, sm.sfirst, sm.scount,
                  [T.ORDER, T.FIRST, T.COUNT, T.sample(self.snormal), T.sample(sm.spos),
                   T.same(suns), T.same(self.skydist), T.same(self.tree),
