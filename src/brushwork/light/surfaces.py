@@ -90,12 +90,20 @@ def _c(a, dtype) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=dtype)
 
 
+PART_WORK = 8000   # units of work below which a thread of its own costs more than it saves
+
+
+def _part_count(n: int, total: int, threads: int) -> int:
+    """How many runs `n` items of `total` work are split into."""
+    return max(1, min(threads, n, total // PART_WORK))
+
+
 def _split(weights: np.ndarray, threads: int) -> list[slice]:
     """At most `threads` runs of the items, about equal in total weight (one run when the
     work is small: a thread costs more than it saves)."""
     n = len(weights)
     total = int(weights.sum()) if n else 0
-    parts = max(1, min(threads, n, total // 8000))
+    parts = _part_count(n, total, threads)
     if parts == 1:
         return [slice(0, n)]
     cuts = np.searchsorted(np.cumsum(weights), total * np.arange(1, parts) / parts)
@@ -106,7 +114,7 @@ def _split(weights: np.ndarray, threads: int) -> list[slice]:
 def _even_split(n: int, threads: int) -> list[slice]:
     """`_split` for items of equal weight, without an array of ones and its running sum
     (some 3 ms for e1m1's 186,000 luxels)."""
-    parts = max(1, min(threads, n, n // 8000))
+    parts = _part_count(n, n, threads)
     edges = [n * k // parts for k in range(parts + 1)]
     return [slice(a, b) for a, b in zip(edges, edges[1:]) if b > a] or [slice(0, n)]
 
