@@ -17,12 +17,11 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import statistics
 import sys
 import tempfile
 from pathlib import Path
 
-from bench_light_ab import one  # one timed run: CPU of the children, wall
+from bench_light_ab import one, report  # a timed run; the table of medians
 
 
 def bench_level(level: Path, commands: dict, runs: int, work: Path) -> None:
@@ -38,19 +37,7 @@ def bench_level(level: Path, commands: dict, runs: int, work: Path) -> None:
             shutil.copyfile(level, copy)
             got[name].append(one([*cmd, str(copy)], env))
     print(f"{level.name}: {runs} runs each, load {load0:.2f} -> {os.getloadavg()[0]:.2f}")
-    ref = ref_wall = None
-    if "reference" in got:
-        ref = statistics.median(c for c, _ in got["reference"])
-        ref_wall = statistics.median(w for _, w in got["reference"])
-    for name, rows in got.items():
-        cpu = [c for c, _ in rows]
-        wall = [w for _, w in rows]
-        line = (f"  {name:28s} CPU least {min(cpu):6.2f} median {statistics.median(cpu):6.2f}"
-                f"   wall least {min(wall):6.2f} median {statistics.median(wall):6.2f}")
-        if ref:
-            line += (f"   x{statistics.median(cpu) / ref:.2f} CPU,"
-                     f" x{statistics.median(wall) / ref_wall:.2f} wall")
-        print(line, flush=True)
+    report(got, places=2)
 
 
 def main() -> int:

@@ -59,18 +59,25 @@ def main() -> int:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print(f"{a.level.name}: {a.runs} runs each, load {os.getloadavg()[0]:.2f}")
+    report(got)
+    return 0
+
+
+def report(got: dict[str, list[tuple[float, float]]], places: int = 3) -> None:
+    """A line per command: least and median CPU and wall seconds of its runs, and each
+    median's ratio to the reference's when the reference ran."""
     ref = statistics.median(c for c, _ in got["reference"]) if "reference" in got else None
     ref_wall = statistics.median(w for _, w in got["reference"]) if ref else None
     for name, runs in got.items():
         cpu = [c for c, _ in runs]
         wall = [w for _, w in runs]
-        line = (f"{name:32s} CPU least {min(cpu):.3f} median {statistics.median(cpu):.3f}   "
-                f"wall least {min(wall):.3f} median {statistics.median(wall):.3f}")
+        line = (f"{name:32s} CPU least {min(cpu):.{places}f} "
+                f"median {statistics.median(cpu):.{places}f}   "
+                f"wall least {min(wall):.{places}f} median {statistics.median(wall):.{places}f}")
         if ref:
             line += (f"   x{statistics.median(cpu) / ref:.2f} CPU, "
                      f"x{statistics.median(wall) / ref_wall:.2f} wall")
-        print(line)
-    return 0
+        print(line, flush=True)
 
 
 if __name__ == "__main__":
