@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -12,6 +13,7 @@ import pytest
 from procs import descendants, parents
 
 from brushwork.formats.mapbuild import box, hollow, level
+from brushwork.vis.compile import state_path
 
 pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").exists(),
                                 reason="needs /proc to list child processes")
@@ -29,9 +31,10 @@ def pillars_map(path: Path, n: int = 14) -> Path:
     return path
 
 
-def kill_with_workers_running(argv: list[str], cwd: Path, settle: float = 0.5) -> set[int]:
+def kill_with_workers_running(argv: list[str], cwd: Path, settle: float = 0.5,
+                              env: dict | None = None) -> set[int]:
     """Start brushwork, SIGKILL it once it has worker processes; return the workers."""
-    proc = subprocess.Popen([sys.executable, "-m", "brushwork", *argv], cwd=cwd,
+    proc = subprocess.Popen([sys.executable, "-m", "brushwork", *argv], cwd=cwd, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 600
@@ -85,6 +88,57 @@ def test_kill_during_vis_leaves_no_worker(tmp_path, compiled):
                                         settle=1.0)
     assert len(workers) >= 2
     assert survivors(workers) == set()
+
+
+def _private_tmp(tmp_path: Path) -> tuple[Path, dict]:
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    return tmp, dict(os.environ, TMPDIR=str(tmp))
+
+
+def test_the_next_vis_removes_what_a_killed_vis_left(tmp_path, compiled):
+    """SIGKILL runs no clean-up, so the killed run's shared rows stay; the next run takes
+    them away (they are hundreds of MB on a big level)."""
+    _copy(compiled, tmp_path)
+    tmp, env = _private_tmp(tmp_path)
+    kill_with_workers_running(["vis", "pillars.bsp", "--threads", "2"], tmp_path, env=env)
+    left = [p.name for p in tmp.iterdir()]
+    assert len(left) == 1 and left[0].startswith("brushwork-vis-")
+    done = subprocess.run([sys.executable, "-m", "brushwork", "vis", "pillars.bsp",
+                           "--threads", "2", "--no-resume"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert list(tmp.iterdir()) == []
+
+
+def test_sigterm_ends_vis_as_ctrl_c_does(tmp_path, compiled):
+    """An editor's stop button sends SIGTERM: vis keeps what it has done for --resume,
+    removes its shared rows, ends its workers and says so in one line, with status 143."""
+    _copy(compiled, tmp_path)
+    tmp, env = _private_tmp(tmp_path)
+    proc = subprocess.Popen([sys.executable, "-m", "brushwork", "vis", "pillars.bsp",
+                             "--threads", "2"], cwd=tmp_path, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 600
+        workers: set[int] = set()
+        while len(workers) < 2:
+            assert proc.poll() is None, "the run ended before its workers started"
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+            workers = descendants(proc.pid)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err
+    assert err.splitlines()[-1] == "terminated"
+    assert "Traceback" not in err
+    assert survivors(workers) == set()
+    assert list(tmp.iterdir()) == []
+    assert state_path(tmp_path / "pillars.bsp").exists()
 
 
 def test_kill_during_vis_on_a_local_cluster_leaves_no_worker(tmp_path, compiled):

@@ -242,6 +242,23 @@ def _run_stage(command: str, module, args: argparse.Namespace, source: Path,
             loading.join()
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, taken as Ctrl+C is: an editor's stop button, `kill` and job schedulers send it."""
+
+
+def _on_term(signum, frame) -> None:
+    raise Terminated
+
+
+def _stop_on_term() -> None:
+    """End on SIGTERM the way Ctrl+C ends a command, through its clean-up: vis keeps its
+    resume state and removes its shared rows, a half-made output is dropped, and the command
+    says so in one line. By default SIGTERM ends the process on the spot."""
+    import signal
+
+    signal.signal(signal.SIGTERM, _on_term)
+
+
 def _exit_now(code: int) -> None:
     """End the process without the interpreter's teardown, which frees every module and
     object one by one (numba's and LLVM's are many: some 0.15 s of CPU after a stage has
@@ -270,6 +287,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv is None:
         _one_blas_thread()
         _hold_gc()
+        _stop_on_term()
         try:
             code = _main(sys.argv[1:])
         except SystemExit as exc:   # argparse's --help and usage errors
@@ -361,10 +379,11 @@ def _main(argv: list[str]) -> int:
         reporter.error("cancelled")
         print("cancelled", file=sys.stderr)
         return 130
-    except KeyboardInterrupt:
-        reporter.error("interrupted")
-        print("interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        said, code = ("terminated", 143) if isinstance(exc, Terminated) else ("interrupted", 130)
+        reporter.error(said)
+        print(said, file=sys.stderr)
+        return code
     finally:
         if log_path is not None:
             _write_log(log_path, reporter.log_lines, fresh=command in ("bsp", "compile"),

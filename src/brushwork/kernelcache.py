@@ -217,8 +217,8 @@ class Compiling:
             return
         procs_wanted = threads if threads is not None else (os.cpu_count() or 1)
         workers = max(0, min(procs_wanted - 1, len(todo) - 1))
-        self._say(f"{STEP} (first run only): {len(todo)} kernels in {workers + 1} "
-                  f"process{'es' if workers else ''}...")
+        self._say(f"{STEP} (first run only): {len(todo)} kernel{'s' if len(todo) > 1 else ''} in "
+                  f"{workers + 1} process{'es' if workers else ''}...")
         method = _start_method()
         if method == "fork" and workers:
             _warm_compiler()  # once here, inherited by every worker instead of paid in each

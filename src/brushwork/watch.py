@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import threading
@@ -216,11 +215,7 @@ def run(args: argparse.Namespace, reporter: Reporter) -> int:
 
     reporter.info(f"watching {map_path}: each save compiles it (Ctrl+C stops)")
 
-    def stop_on_term(signum, frame) -> None:
-        raise KeyboardInterrupt  # a kill ends the watch as Ctrl+C does: the viewer too
-
-    signal.signal(signal.SIGTERM, stop_on_term)
-    try:
+    try:   # Ctrl+C or SIGTERM (the command takes it as Ctrl+C) ends the watch: the viewer too
         watch(map_path, opts, reporter, on_compiled=compiled,
               stop=lambda: bool(viewer) and viewer[0].poll() is not None)
     except KeyboardInterrupt:

@@ -41,7 +41,11 @@ def _watch(parent: int) -> None:
 
 
 def die_with_parent(parent: int) -> None:
-    """Make this worker end when process `parent` (its starter's os.getpid()) ends."""
+    """Make this worker end when process `parent` (its starter's os.getpid()) ends. Ctrl+C
+    and SIGTERM are the parent's to answer: it ends its pool and cleans up, where a worker's
+    own handler (a forked worker inherits the command's) would only print a traceback."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     armed = _arm_death_signal()
     if os.getppid() != parent:  # it ended before the signal was armed
         os._exit(1)

@@ -31,6 +31,7 @@ import hashlib
 import io
 import multiprocessing
 import os
+import re
 import shutil
 import tempfile
 import threading
@@ -259,6 +260,36 @@ def _worker_flow(task: tuple[np.ndarray, int]) -> tuple[int, int]:
     for p in todo:
         over += _WORKER.flow(int(p), parity) < 0
     return len(todo), over
+
+
+SHARED_PREFIX = "brushwork-vis-"
+
+
+def _shared_folder() -> str:
+    """A new folder for the rows the pool's workers share, named for this process. A vis
+    killed outright (SIGKILL runs no clean-up) leaves its folder behind, three rows of
+    portals by portals, hundreds of MB on a big level; so each run first removes the folders
+    of processes that are gone."""
+    tmp = tempfile.gettempdir()
+    try:
+        entries = list(os.scandir(tmp))
+    except OSError:
+        entries = []
+    for entry in entries:
+        match = re.fullmatch(re.escape(SHARED_PREFIX) + r"(\d+)-\w+", entry.name)
+        if match and entry.is_dir(follow_symlinks=False) and not _alive(int(match[1])):
+            shutil.rmtree(entry.path, ignore_errors=True)
+    return tempfile.mkdtemp(prefix=f"{SHARED_PREFIX}{os.getpid()}-")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:   # another user's process
+        return True
+    return True
 
 
 def _open_shared(folder: str, shape: tuple[int, int], mode: str):
@@ -497,7 +528,7 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     elif not resume and spath.exists():
         spath.unlink()
 
-    folder = tempfile.mkdtemp(prefix="brushwork-vis-") if use_pool else None
+    folder = _shared_folder() if use_pool else None
     pool = None
     resumed = 0
     over_budget = 0
