@@ -95,7 +95,7 @@ LIST_BLOCKS = 16      # blocks of faces the light lists are made in (the threads
 # while the level is read (kernelload.load_in_background; one a level does not call costs
 # some 3 ms, one called before it is loaded has numba type its arguments in Python)
 KERNEL_ORDER = ("lightmap_extents", "decode_row", "face_geometry", "place_samples",
-                "inside_face", "sample_leaves", "face_visibility", "light_lists_pvs",
+                "inside_face", "face_leaves", "face_visibility", "sample_leaves", "light_lists_pvs",
                 "hits_to_lists", "gather", "gather_sun", "light_at_points", "flood_fill")
 
 

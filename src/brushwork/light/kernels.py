@@ -309,6 +309,57 @@ def sample_leaves(pos, tree, head, out_leaf):
 
 
 @njit(cache=True, nogil=True)
+def face_leaves(pos, first, count, tree, head, out_leaf):
+    """`sample_leaves` for groups of nearby points (a face's luxels): the walk is shared
+    while a node's plane has the group's whole box more than 0.01 on one side (then every
+    point's own test goes that way too), and goes on point by point below."""
+    node_plane, node_children, pnormal, pdist, _contents = tree
+    for j in range(first.shape[0]):
+        a = first[j]
+        b = a + count[j]
+        if b <= a:
+            continue
+        lo = pos[a].copy()
+        hi = pos[a].copy()
+        for i in range(a + 1, b):
+            for c in range(3):
+                lo[c] = min(lo[c], pos[i, c])
+                hi[c] = max(hi[c], pos[i, c])
+        node = head
+        steps = node_plane.shape[0]   # (leaf_at's bound on a walk: a cycle ends in leaf 0)
+        while node >= 0 and steps > 0:
+            p = node_plane[node]
+            near = -pdist[p]
+            far = -pdist[p]
+            for c in range(3):
+                n = pnormal[p, c]
+                near += n * (lo[c] if n > 0 else hi[c])
+                far += n * (hi[c] if n > 0 else lo[c])
+            if near > 0.01:
+                node = node_children[node, 0]
+            elif far < -0.01:
+                node = node_children[node, 1]
+            else:
+                break
+            steps -= 1
+        for i in range(a, b):
+            x = pos[i, 0]
+            y = pos[i, 1]
+            z = pos[i, 2]
+            at = node
+            left = steps
+            while at >= 0:
+                if left == 0:
+                    at = -1
+                    break
+                left -= 1
+                p = node_plane[at]
+                d = pnormal[p, 0] * x + pnormal[p, 1] * y + pnormal[p, 2] * z - pdist[p]
+                at = node_children[at, 0] if d >= 0.0 else node_children[at, 1]
+            out_leaf[i] = -(at + 1)
+
+
+@njit(cache=True, nogil=True)
 def face_visibility(first, count, sleaf, vis, visofs, nvis, out_bits, out_all):
     """For each face, the leaves that any of its samples' leaves can see (bit per leaf).
 

@@ -111,14 +111,6 @@ def _split(weights: np.ndarray, threads: int) -> list[slice]:
     return [slice(a, b) for a, b in zip(edges, edges[1:]) if b > a]
 
 
-def _even_split(n: int, threads: int) -> list[slice]:
-    """`_split` for items of equal weight, without an array of ones and its running sum
-    (some 3 ms for e1m1's 186,000 luxels)."""
-    parts = _part_count(n, n, threads)
-    edges = [n * k // parts for k in range(parts + 1)]
-    return [slice(a, b) for a, b in zip(edges, edges[1:]) if b > a] or [slice(0, n)]
-
-
 def _run_parts(call, parts: list[slice]) -> None:
     """`call(part)` for each part: the kernels release the interpreter, so the parts after
     the first run in threads of their own beside this one (each writes only its own
@@ -264,12 +256,18 @@ def face_visibility(bsp: Bsp, sm: Samples, tree: tuple, head: int,
         return Visibility(False, nvis, np.zeros((max(ng, 1), 1), np.uint8),
                           np.ones(max(ng, 1), np.uint8), liquid_leaf)
     sleaf = np.zeros(sm.nlux, np.int64)
-    _run_parts(lambda p: K.sample_leaves(sm.lpos[p], tree, head, sleaf[p]),
-               _even_split(sm.nlux, threads))
     bits = np.zeros((ng, (len(bsp.leaves) + 8) // 8), np.uint8)
     sees_all = np.zeros(ng, np.uint8)
-    K.face_visibility(sm.lfirst, sm.lcount, sleaf, np.frombuffer(bsp.visibility, np.uint8),
-                      _c(bsp.leaves["visofs"], np.int64), nvis, bits, sees_all)
+    vis = np.frombuffer(bsp.visibility, np.uint8)
+    visofs = _c(bsp.leaves["visofs"], np.int64)
+
+    def faces(p: slice) -> None:
+        # a run of faces: their luxels' leaves, then their rows
+        K.face_leaves(sm.lpos, sm.lfirst[p], sm.lcount[p], tree, head, sleaf)
+        K.face_visibility(sm.lfirst[p], sm.lcount[p], sleaf, vis, visofs, nvis, bits[p],
+                          sees_all[p])
+
+    _run_parts(faces, _split(sm.lcount, threads))
     liquid = liquid_leaf[sleaf].astype(np.uint8)
     if len(liquid):
         sees_all |= np.maximum.reduceat(liquid, sm.lfirst)
