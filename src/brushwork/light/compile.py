@@ -69,6 +69,8 @@ from brushwork.light.surfaces import (
     FaceGeometry,
     Samples,
     Visibility,
+    _run_parts,
+    _split,
     face_geometry,
     face_visibility,
     leaf_pvs,
@@ -768,7 +770,12 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     if sm.nlux:
         buried = sm.buried.copy()
         buried[auto_done] = 0
-        K.flood_fill(sm.faces, sm.lfirst, geo.extents, buried, lux)
+        # the faces apart (each fills only its own luxels), weighed by the luxels of those
+        # that have some to fill
+        nb = np.add.reduceat(buried, sm.lfirst, dtype=np.int64)
+        weight = np.where((nb > 0) & (nb < sm.lcount), sm.lcount, 0) + 1
+        _run_parts(lambda p: K.flood_fill(sm.faces[p], sm.lfirst[p], geo.extents, buried, lux),
+                   _split(weight, threads))
     soft_n = soft if soft is not None else 0
     if soft_n > 0 and sm.nlux:
         for slot in range(nslots):
