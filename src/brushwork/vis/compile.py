@@ -129,7 +129,7 @@ def build_graph(prt: PortalFile) -> PortalGraph:
                                  f"vis takes at most {K.MAXP - 4}")
         # Newell's normal: robust for nearly collinear first points; same orientation as
         # cross(p0 - p1, p2 - p1) for a convex winding.
-        nxt = np.roll(w, -1, axis=0)
+        nxt = np.concatenate((w[1:], w[:1]))
         n = np.array([np.sum((w[:, 1] - nxt[:, 1]) * (w[:, 2] + nxt[:, 2])),
                       np.sum((w[:, 2] - nxt[:, 2]) * (w[:, 0] + nxt[:, 0])),
                       np.sum((w[:, 0] - nxt[:, 0]) * (w[:, 1] + nxt[:, 1]))])
@@ -138,7 +138,11 @@ def build_graph(prt: PortalFile) -> PortalGraph:
             skipped += 1
             continue
         n = -n / length  # Newell's sum runs the other way round
-        ref = np.cross(w[0] - w[1], w[2] - w[1])
+        # cross(p0 - p1, p2 - p1) spelled out: np.cross costs more than the rest of the loop
+        (ax, ay, az), (bx, by, bz), (cx, cy, cz) = w[0].tolist(), w[1].tolist(), w[2].tolist()
+        ux, uy, uz = ax - bx, ay - by, az - bz
+        vx, vy, vz = cx - bx, cy - by, cz - bz
+        ref = np.array([uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx])
         if np.dot(ref, n) < 0 and np.linalg.norm(ref) > 1e-3:
             n = -n
         d = float(np.mean(w @ n))
@@ -600,7 +604,9 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
             last_save = time.perf_counter()
             over_budget = 0
             bounds = waves(len(order))
-            size = max(1, WAVE_SIZE // (threads * 16))  # an even end to each wave
+            # a few portals a task: one a task cost the main process 1.4 s of CPU (pickling,
+            # the pool's threads waking) on lq_e3m4's 7,014 portals, beside the 2 workers
+            size = max(1, WAVE_SIZE // (2 * threads))
             running: dict[int, object] = {}
 
             def start(w: int) -> None:
