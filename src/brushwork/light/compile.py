@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from brushwork.cluster import add_argument as add_cluster_argument
 from brushwork.cluster import parse_address
@@ -98,7 +99,8 @@ LIST_BLOCKS = 16      # blocks of faces the light lists are made in (the threads
 # some 3 ms, one called before it is loaded has numba type its arguments in Python)
 KERNEL_ORDER = ("lightmap_extents", "decode_row", "face_geometry", "place_samples",
                 "inside_face", "face_leaves", "face_visibility", "sample_leaves", "light_lists_pvs",
-                "hits_to_lists", "gather", "gather_sun", "light_at_points", "flood_fill")
+                "hits_to_lists", "gather", "gather_sun", "light_at_points", "flood_fill",
+                "pack_lightmaps")
 
 
 @dataclass
@@ -783,7 +785,8 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
 
     t0 = time.perf_counter()
     reporter.begin("write")
-    lighting, lit = _assemble(bsp, sm, lux, styles, world.rangescale, world.gamma, reporter)
+    lighting, lit = _assemble(bsp, sm, lux, styles, world.rangescale, world.gamma, reporter,
+                              threads)
     bsp.lighting = lighting
     lit_path = bsp_path.with_suffix(".lit")
     replace_together([(lit_path, encode_lit(lit)), (bsp_path, encode_bsp(bsp))])
@@ -907,7 +910,7 @@ def finish_colors(lux: np.ndarray, rangescale: float, gamma: float) -> np.ndarra
 
 
 def _assemble(bsp: Bsp, sm: Samples, lux: np.ndarray, styles: list[int], rangescale: float,
-              gamma: float, reporter: Reporter) -> tuple[bytes, np.ndarray]:
+              gamma: float, reporter: Reporter, threads: int = 1) -> tuple[bytes, np.ndarray]:
     """Pick each face's styles, scale and clamp, lay out the lighting lump and the .lit.
 
     A style whose brightest luxel is below 1 is not stored, so a face that no light reaches
@@ -974,21 +977,11 @@ def _assemble(bsp: Bsp, sm: Samples, lux: np.ndarray, styles: list[int], rangesc
             continue
         rank = rank_of[slot, faces_with]
         face_styles[sm.faces[faces_with], rank] = styles[slot]
-        n = sm.lcount[faces_with]
-        ramp = _ramp(n)
         where, col = cols[slot]
-        dst = np.repeat(ofs[faces_with] + rank * sm.lcount[faces_with], n) + ramp
-        if len(ramp) == len(col):   # every face the style reaches is stored: all of col,
-            c = col                 # in order (taken as it is: nothing reads it after)
-        else:
-            c = col[np.repeat(where[faces_with], n) + ramp]
-        peak = _channel_max(c)[:, None]
-        # a colour past 255 scaled down (the others times 1: exactly themselves), in place
-        c *= np.where(peak > 255.0, 255.0 / np.maximum(peak, 1e-9), 1.0)
-        c += 1e-4
-        np.clip(c, 0, 255, out=c)
-        out_rgb[dst] = c.astype(np.uint8)
-        out_mono[dst] = _channel_max(c).astype(np.uint8)   # (clipped already)
+        # the faces' runs of luxels copied in threads (each writes only its own runs)
+        _run_parts(lambda p, col=col, where=where, faces=faces_with, rank=rank:
+                   pack_lightmaps(col, where, faces[p], rank[p], ofs, sm.lcount, out_rgb,
+                                  out_mono), _split(sm.lcount[faces_with], threads))
     bsp.faces["styles"] = face_styles
     lightofs = np.full(nf, -1, np.int64)
     has = nstyles > 0
@@ -997,10 +990,34 @@ def _assemble(bsp: Bsp, sm: Samples, lux: np.ndarray, styles: list[int], rangesc
     return out_mono.tobytes(), out_rgb
 
 
-def _channel_max(c: np.ndarray) -> np.ndarray:
-    """The largest of each row's three channels (numpy's max(axis=1) walks rows of three
-    some ten times slower)."""
-    return np.maximum(np.maximum(c[:, 0], c[:, 1]), c[:, 2])
+@njit(cache=True, nogil=True)
+def pack_lightmaps(col, where, faces, rank, ofs, count, out_rgb, out_mono):
+    """Stored values of one style on the given faces (group numbers; `where` is each
+    group's first row of `col`, `rank` the style's place among the face's): a colour past
+    255 scaled down with its hue kept, then truncated; the 8-bit map the brightest
+    channel."""
+    for i in range(faces.shape[0]):
+        j = faces[i]
+        n = count[j]
+        src = where[j]
+        dst = ofs[j] + rank[i] * n
+        for k in range(n):
+            r = col[src + k, 0]
+            g = col[src + k, 1]
+            b = col[src + k, 2]
+            peak = max(max(r, g), b)
+            if peak > 255.0:
+                scale = 255.0 / peak
+                r *= scale
+                g *= scale
+                b *= scale
+            r = min(max(r + 1e-4, 0.0), 255.0)
+            g = min(max(g + 1e-4, 0.0), 255.0)
+            b = min(max(b + 1e-4, 0.0), 255.0)
+            out_rgb[dst + k, 0] = np.uint8(r)
+            out_rgb[dst + k, 1] = np.uint8(g)
+            out_rgb[dst + k, 2] = np.uint8(b)
+            out_mono[dst + k] = np.uint8(max(max(r, g), b))
 
 
 def _ramp(n: np.ndarray) -> np.ndarray:
