@@ -183,15 +183,23 @@ def shared_edges(geo: FaceGeometry, planes: np.ndarray) -> np.ndarray:
     face = np.repeat(np.arange(len(n)), n)
     se = np.repeat(geo.f_firstedge - (np.cumsum(n) - n), n) + np.arange(int(n.sum()))
     ends = geo.edge_v[np.abs(geo.surfedges[se])]
-    key = np.stack([planes[face, 0], planes[face, 1], ends.min(axis=1), ends.max(axis=1)],
-                   axis=1).astype(np.int64)
-    radix = [int(key[:, c].max()) + 1 for c in range(4)]
+    cols = [planes[face, 0].astype(np.int64), planes[face, 1].astype(np.int64),
+            np.minimum(ends[:, 0], ends[:, 1]), np.maximum(ends[:, 0], ends[:, 1])]
+    radix = [int(c.max()) + 1 for c in cols]
     if radix[0] * radix[1] * radix[2] * radix[3] < 2 ** 63:   # one number per key: faster
-        key = ((key[:, 0] * radix[1] + key[:, 1]) * radix[2] + key[:, 2]) * radix[3] \
-            + key[:, 3]
-        _, inverse, count = np.unique(key, return_inverse=True, return_counts=True)
-    else:
-        _, inverse, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+        key = ((cols[0] * radix[1] + cols[1]) * radix[2] + cols[2]) * radix[3] + cols[3]
+        # the keys in order (a stable sort of integers is a radix sort); a run of two or
+        # more is an edge that faces share
+        order = np.argsort(key, kind="stable")
+        run = key[order]
+        twice = np.zeros(len(run), bool)
+        same = run[1:] == run[:-1]
+        twice[1:] |= same
+        twice[:-1] |= same
+        out[se[order[twice]]] = 1
+        return out
+    key = np.stack(cols, axis=1)
+    _, inverse, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     out[se[count[inverse.ravel()] > 1]] = 1
     return out
 
@@ -234,8 +242,9 @@ def sample_grid(geo: FaceGeometry, tree: tuple, head: int, oversample: int,
     else:
         scount, sfirst, spos = lcount, lfirst, lpos
     if nlux:
-        bmin = np.minimum.reduceat(lpos, lfirst, axis=0) - 8.0
-        bmax = np.maximum.reduceat(lpos, lfirst, axis=0) + 8.0
+        # column by column (reduceat down rows of three is some twice slower)
+        bmin = np.stack([np.minimum.reduceat(lpos[:, c], lfirst) for c in range(3)], 1) - 8.0
+        bmax = np.stack([np.maximum.reduceat(lpos[:, c], lfirst) for c in range(3)], 1) + 8.0
     else:
         bmin = bmax = np.zeros((len(faces), 3))
     return Samples(faces=faces, lfirst=lfirst, lcount=lcount, lpos=lpos, inside=inside,
