@@ -18,6 +18,7 @@ from numba import njit
 ON_EPSILON = 0.1
 MAXP = 64     # most points a clipped winding may hold (clipping adds at most one)
 CHANGED = MAXP + 1  # slot of the distance buffer where _clip says whether it cut
+SLOT = MAXP + 2     # ... and where _clip_by_planes_swap says which slot holds its winding
 MAXSEP = MAXP  # separating planes per stack frame and direction (one per edge at most)
 
 
@@ -299,6 +300,27 @@ def _clip_by_planes(W, wi, n, PL, k, count, cx, cy, cz, r, ti, d, eps):
     return n
 
 
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _clip_by_planes_swap(W, wi, n, PL, k, count, cx, cy, cz, r, ti, d, eps):
+    """`_clip_by_planes` without copying each cut back: the winding moves between W[wi] and
+    W[ti], and d[SLOT] says which holds it at the end (the same points either way)."""
+    for c in range(count):
+        nx, ny, nz, dist = PL[k, c, 0], PL[k, c, 1], PL[k, c, 2], PL[k, c, 3]
+        dc = cx * nx + cy * ny + cz * nz - dist
+        if dc - r >= -eps:
+            continue          # wholly in front (or on)
+        if dc + r <= eps:
+            n = 0             # nothing in front
+        else:
+            n = _clip(W, wi, n, nx, ny, nz, dist, ti, d, eps, False)
+            if n > 0 and d[CHANGED] != 0.0:
+                wi, ti = ti, wi
+        if n == 0:
+            break
+    d[SLOT] = wi
+    return n
+
+
 @njit(cache=True, error_model="numpy")
 def _load_winding(W, slot, wpts, wstart, wcount, p):
     """Copy portal p's winding (at most MAXP points) into slot `slot`; returns its count."""
@@ -381,7 +403,8 @@ def base_vis(todo, normals, dists, origins, radii, pleaf, wpts, wstart, wcount, 
 # full vis: flow through chains of portals, clipped by the antipenumbra
 def make_workspace(depth: int, nwords: int, pleaf: np.ndarray, nleafs: int) -> tuple:
     """Stack buffers for `portal_flow`; grow `depth` when it reports an overflow.
-    Winding slots: 0..depth-1 sources, depth..2*depth-1 passes, then 4 scratch slots.
+    Winding slots: 0..depth-1 sources, depth..2*depth-1 passes, then 4 scratch slots (two
+    of them for the target, which moves between them as it is cut).
     Plane sets: 2 per frame (cached separators), then 1 scratch set. Then the target
     checks' per-frame flags and estimates, their per-portal marks, a leaf row, and the
     portals leading into each leaf (CSR, by portal number within a leaf)."""
@@ -394,7 +417,7 @@ def make_workspace(depth: int, nwords: int, pleaf: np.ndarray, nleafs: int) -> t
             np.zeros(depth, np.int64), np.empty((depth, 4)),
             np.empty((depth, nwords), np.uint64), np.zeros(depth, np.int64),
             np.zeros(depth, np.int64), np.empty((2 * depth + 1, MAXSEP + 1, 4)),
-            np.zeros((depth, 2), np.int64), np.empty(MAXP + 2),
+            np.zeros((depth, 2), np.int64), np.empty(MAXP + 3),
             np.zeros(depth, np.int64), np.zeros(depth, np.int64),
             np.zeros(nportals + 1, np.int64), np.zeros(nwords, np.uint64), into_first,
             into)
@@ -414,6 +437,7 @@ def _target_sees(p, j, src, s0x, s0y, s0z, s0d, scx, scy, scz, sr, qx, qy, qz, q
     TGT = 2 * depth
     TSRC = TGT + 1
     TMP = TGT + 2
+    TGT2 = TGT + 3
     SCR = 2 * depth
     px, py, pz, pd = normals[p, 0], normals[p, 1], normals[p, 2], dists[p]
     if abs(px + qx) < 1e-6 and abs(py + qy) < 1e-6 and abs(pz + qz) < 1e-6:
@@ -431,15 +455,22 @@ def _target_sees(p, j, src, s0x, s0y, s0z, s0d, scx, scy, scz, sr, qx, qy, qz, q
     if (_sphere_behind(PL, 2 * j, fnsep[j, 0], tcx, tcy, tcz, tr, eps)
             or _sphere_behind(PL, 2 * j + 1, fnsep[j, 1], tcx, tcy, tcz, tr, eps)):
         return 1
-    nt = _load_winding(W, TGT, wpts, wstart, wcount, p)
+    # the target moves between slots ts and to as it is cut (no copying back)
+    ts = TGT
+    to = TGT2
+    nt = _load_winding(W, ts, wpts, wstart, wcount, p)
     if dc0 - tr < -eps:
-        nt = _clip_inplace(W, TGT, nt, s0x, s0y, s0z, s0d, TMP, d, eps)
+        nt = _clip(W, ts, nt, s0x, s0y, s0z, s0d, to, d, eps, False)
         if nt == 0:
             return 1
+        if d[CHANGED] != 0.0:
+            ts, to = to, ts
     if dcq - tr < -eps:
-        nt = _clip_inplace(W, TGT, nt, qx, qy, qz, qd, TMP, d, eps)
+        nt = _clip(W, ts, nt, qx, qy, qz, qd, to, d, eps, False)
         if nt == 0:
             return 1
+        if d[CHANGED] != 0.0:
+            ts, to = to, ts
     ns = fns[j]
     for i in range(ns):
         W[TSRC, i, 0] = W[j, i, 0]
@@ -450,19 +481,19 @@ def _target_sees(p, j, src, s0x, s0y, s0z, s0d, scx, scy, scz, sr, qx, qy, qz, q
         if ns == 0:
             return 1
     for direction in range(2):
-        nt = _clip_by_planes(W, TGT, nt, PL, 2 * j + direction, fnsep[j, direction],
-                             tcx, tcy, tcz, tr, TMP, d, eps)
+        nt = _clip_by_planes_swap(W, ts, nt, PL, 2 * j + direction, fnsep[j, direction],
+                                  tcx, tcy, tcz, tr, to, d, eps)
         if nt == 0:
-            break
-    if nt == 0:
-        return 1
+            return 1
+        ts = int(d[SLOT])
+        to = TGT + TGT2 - ts
     if level > 2:
-        ns = _clip_by_separators(W, TGT, nt, PASS + j, fnp[j], no_flip, PL, SCR, TSRC, ns,
+        ns = _clip_by_separators(W, ts, nt, PASS + j, fnp[j], no_flip, PL, SCR, TSRC, ns,
                                  scx, scy, scz, sr, TMP, d, eps)
         if ns == 0:
             return 1
     if level > 3:
-        ns = _clip_by_separators(W, PASS + j, fnp[j], TGT, nt, flip, PL, SCR, TSRC, ns,
+        ns = _clip_by_separators(W, PASS + j, fnp[j], ts, nt, flip, PL, SCR, TSRC, ns,
                                  scx, scy, scz, sr, TMP, d, eps)
         if ns == 0:
             return 1
@@ -577,6 +608,7 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
     TGT = 2 * depth          # scratch slots
     TSRC = TGT + 1
     TMP = TGT + 2
+    TGT2 = TGT + 3           # the target moves between TGT and TGT2 as it is cut
     SCR = 2 * depth          # scratch plane set
     for w in range(nwords):
         vis[w] = 0
@@ -684,11 +716,15 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
         stats[0] += 1
         checks += 1
         # now the windings: p's, in front of the source portal's plane
-        nt = _load_winding(W, TGT, wpts, wstart, wcount, p)
+        ts = TGT
+        to = TGT2
+        nt = _load_winding(W, ts, wpts, wstart, wcount, p)
         if dc0 - tr < -eps:
-            nt = _clip_inplace(W, TGT, nt, s0x, s0y, s0z, s0d, TMP, d, eps)
+            nt = _clip(W, ts, nt, s0x, s0y, s0z, s0d, to, d, eps, False)
             if nt == 0:
                 continue
+            if d[CHANGED] != 0.0:
+                ts, to = to, ts
         # the source, behind p. `sslot`: where it is (the frame's own while uncut)
         sslot = prev
         ns = fns[prev]
@@ -700,14 +736,19 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
                 sslot = TSRC
         if havepass:
             if dcq - tr < -eps:
-                nt = _clip_inplace(W, TGT, nt, qx, qy, qz, qd, TMP, d, eps)
+                nt = _clip(W, ts, nt, qx, qy, qz, qd, to, d, eps, False)
                 if nt == 0:
                     continue
+                if d[CHANGED] != 0.0:
+                    ts, to = to, ts
             for direction in range(2):
-                nt = _clip_by_planes(W, TGT, nt, PL, 2 * prev + direction,
-                                     fnsep[prev, direction], tcx, tcy, tcz, tr, TMP, d, eps)
+                nt = _clip_by_planes_swap(W, ts, nt, PL, 2 * prev + direction,
+                                          fnsep[prev, direction], tcx, tcy, tcz, tr, to, d,
+                                          eps)
                 if nt == 0:
                     break
+                ts = int(d[SLOT])
+                to = TGT + TGT2 - ts
             if nt == 0:
                 continue
             # and the source: only the part that can see the target through the pass
@@ -718,12 +759,12 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
                     W[TSRC, i, 2] = W[sslot, i, 2]
                 sslot = TSRC
             if level > 2:
-                ns = _clip_by_separators(W, TGT, nt, ppass, npass, no_flip, PL, SCR, TSRC, ns,
+                ns = _clip_by_separators(W, ts, nt, ppass, npass, no_flip, PL, SCR, TSRC, ns,
                                          scx, scy, scz, sr, TMP, d, eps)
                 if ns == 0:
                     continue
             if level > 3:
-                ns = _clip_by_separators(W, ppass, npass, TGT, nt, flip, PL, SCR, TSRC, ns,
+                ns = _clip_by_separators(W, ppass, npass, ts, nt, flip, PL, SCR, TSRC, ns,
                                          scx, scy, scz, sr, TMP, d, eps)
                 if ns == 0:
                     continue
@@ -732,9 +773,9 @@ def portal_flow(src, normals, dists, origins, radii, pleaf, wpts, wstart, wcount
             overflow = True
             break
         for i in range(nt):
-            W[PASS + k, i, 0] = W[TGT, i, 0]
-            W[PASS + k, i, 1] = W[TGT, i, 1]
-            W[PASS + k, i, 2] = W[TGT, i, 2]
+            W[PASS + k, i, 0] = W[ts, i, 0]
+            W[PASS + k, i, 1] = W[ts, i, 1]
+            W[PASS + k, i, 2] = W[ts, i, 2]
         fnp[k] = nt
         for i in range(ns):
             W[k, i, 0] = W[sslot, i, 0]
