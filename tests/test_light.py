@@ -1139,3 +1139,29 @@ def test_faint_patch_lights_are_passed_only_when_every_sample_would_be():
                 add = value * cos_e * cos_r / (dd * dd)
             assert add * cmax < gate
     assert said > 300
+
+
+def test_only_solid_casters_bounce_as_in_the_reference():
+    """The reference's bounce passes light on only from the faces its rays stop at as solid:
+    the world's and `_shadow 1` models' faces, never a door's, a fence's or the world's
+    water, which would light the rooms about them."""
+    from brushwork.light.compile import solid_casters
+    from brushwork.light.surfaces import texture_names
+
+    names = ["wall", "{fence", "*water", "SKIP", "door"]
+    miptex = np.array([0, 1, 2, 3, 4, 4, 2, -1])
+    fmodel = np.array([0, 0, 0, 0, 1, 2, 2, 0])
+    shadow = np.array([False, False, True])      # model 2 has `_shadow 1`
+    got = solid_casters(names, miptex, fmodel, shadow)
+    assert got.tolist() == [True, False, False, False, False, True, True, True]
+    src = CORPUS / "reference_bsp" / "ericw" / "d6_e1m1.unlit.bsp"
+    if not src.is_file():
+        pytest.skip("../shared/corpus not present")
+    bsp = read_bsp(src)
+    model = np.zeros(len(bsp.faces), np.int64)
+    for i, m in enumerate(bsp.models):
+        model[m["firstface"]:m["firstface"] + m["numfaces"]] = i
+    names = texture_names(bsp)
+    miptex = bsp.texinfo["miptex"][bsp.faces["texinfo"]]
+    got = solid_casters(names, miptex, model, np.zeros(len(bsp.models), bool))
+    assert got[model == 0].mean() > 0.9 and not got[model > 0].any()

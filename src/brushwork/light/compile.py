@@ -158,6 +158,19 @@ def model_keys(bsp: Bsp, ents: list[dict[str, str]]) -> ModelKeys:
     return mk
 
 
+def solid_casters(names: list[str], miptex: np.ndarray, fmodel: np.ndarray,
+                  shadow: np.ndarray) -> np.ndarray:
+    """The faces (texture numbers `miptex`, models `fmodel`) that the reference's rays stop
+    at as solid, the only ones its bounce passes light on from: the world's and `_shadow`
+    models' faces, but fences (`{`), `skip` and the world's liquids (`*`). A door or a lift
+    (a model without `_shadow`) bounces nothing, whatever it receives."""
+    tex = np.array([n.lower() for n in names] + [""])
+    ftex = tex[np.where((miptex >= 0) & (miptex < len(names)), miptex, len(names))]
+    world = fmodel == 0
+    return ((world | shadow[fmodel]) & ~np.char.startswith(ftex, "{") & (ftex != "skip")
+            & ~(world & np.char.startswith(ftex, "*")))
+
+
 # Textures --------------------------------------------------------------------------------------
 def texture_colors(bsp: Bsp) -> np.ndarray:
     """Average colour (0-1) of every texture: what a surface reflects when light bounces."""
@@ -725,8 +738,9 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
         else:
             incoming = emitted
             scaledist = world.scaledist
+            solid = solid_casters(names, fmt, fmodel, mk.shadow)
             for b in range(bounce):
-                P = lt.bounce_rows(incoming, bounces_from, world.bouncescale, scaledist,
+                P = lt.bounce_rows(incoming, bounces_from & solid, world.bouncescale, scaledist,
                                    lv.dirt_used, world.dirt_scale, world.dirt_gain,
                                    BOUNCE_GATE)
                 nbounce_patches += len(P)
