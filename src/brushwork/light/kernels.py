@@ -359,18 +359,31 @@ def face_leaves(pos, first, count, tree, head, out_leaf):
             out_leaf[i] = -(at + 1)
 
 
+ROW_CACHE_BYTES = 1 << 25   # face_visibility keeps each decoded PVS row up to this size
+
+
 @njit(cache=True, nogil=True)
 def face_visibility(first, count, sleaf, vis, visofs, nvis, out_bits, out_all):
     """For each face, the leaves that any of its samples' leaves can see (bit per leaf).
 
     A face whose samples are in leaves without vis data (or only in solid) sees everything,
-    as does one in a leaf whose row does not decode (`bsputil.decode_row`).
+    as does one in a leaf whose row does not decode (`bsputil.decode_row`). Each leaf's row
+    is decoded once (faces share leaves) into 64-bit words; a face's rows are OR-ed word by
+    word, and the union is shifted into place once (row bit b is leaf b + 1).
     """
     rowbytes = (nvis + 7) // 8
+    words = (rowbytes + 7) // 8
+    cache = (nvis + 1) * words * 8 <= ROW_CACHE_BYTES
+    rows = np.empty((nvis + 1 if cache else 1, words), np.uint64)
+    state = np.zeros(nvis + 1 if cache else 1, np.uint8)   # 1 decoded, 2 does not decode
+    acc = np.zeros(words, np.uint64)
+    accb = acc.view(np.uint8)
+    seen = np.empty(0, np.int64)
     for j in range(first.shape[0]):
-        row = np.empty(rowbytes, np.uint8)
-        seen = np.empty(count[j], np.int32)
+        if seen.shape[0] < count[j]:
+            seen = np.empty(count[j], np.int64)
         nseen = 0
+        acc[:] = 0
         for k in range(count[j]):
             leaf = sleaf[first[j] + k]
             if leaf == 0:
@@ -384,17 +397,30 @@ def face_visibility(first, count, sleaf, vis, visofs, nvis, out_bits, out_all):
                 continue
             seen[nseen] = leaf
             nseen += 1
-            if leaf > nvis or decode_row(vis, visofs[leaf], row) < 0:
+            if leaf > nvis:
+                out_all[j] = 1
+                continue
+            at = leaf if cache else 0
+            if state[at] == 0:
+                rows[at, :] = 0   # (the last word's bytes past the row stay 0)
+                ok = decode_row(vis, visofs[leaf], rows[at].view(np.uint8)[:rowbytes]) >= 0
+                if cache:
+                    state[at] = 1 if ok else 2
+                if not ok:
+                    out_all[j] = 1
+                    continue
+            elif state[at] == 2:
                 out_all[j] = 1
                 continue
             out_bits[j, leaf >> 3] |= np.uint8(1 << (leaf & 7))
-            for byte in range(rowbytes):
-                b = row[byte]
-                if b != 0:
-                    for bit in range(8):
-                        if b & (1 << bit):
-                            lf = byte * 8 + bit + 1
-                            out_bits[j, lf >> 3] |= np.uint8(1 << (lf & 7))
+            for w in range(words):
+                acc[w] |= rows[at, w]
+        for m in range(rowbytes):
+            v = accb[m]
+            if v != 0:
+                out_bits[j, m] |= np.uint8((v << 1) & 0xFF)
+                if v & 0x80:
+                    out_bits[j, m + 1] |= np.uint8(1)
         if nseen == 0:
             out_all[j] = 1
 
