@@ -1721,7 +1721,9 @@ def flood_fill(faces, l_first, extents, buried, lux):
     """Luxels whose sample point stayed inside a wall take the mean of their unburied
     neighbours (8 around), row by row, over and over until none is left that has one, as
     the reference fills them before writing. `buried` (uint8 per luxel) is cleared as it
-    goes; lux is (slots, luxels, 3)."""
+    goes; lux is (slots, luxels, 3). A slot that is 0 all over a face stays so (its means
+    are 0): it is passed over."""
+    live = np.zeros(lux.shape[0], np.bool_)
     for j in range(faces.shape[0]):
         f = faces[j]
         w = extents[f, 0] + 1
@@ -1732,6 +1734,12 @@ def flood_fill(faces, l_first, extents, buried, lux):
             left += buried[base + k]
         if left == 0 or left == w * h:
             continue
+        for s in range(lux.shape[0]):
+            live[s] = False
+            for k in range(base, base + w * h):
+                if lux[s, k, 0] != 0.0 or lux[s, k, 1] != 0.0 or lux[s, k, 2] != 0.0:
+                    live[s] = True
+                    break
         while left > 0:
             filled = 0
             for y in range(h):
@@ -1747,6 +1755,8 @@ def flood_fill(faces, l_first, extents, buried, lux):
                     if n == 0:
                         continue
                     for s in range(lux.shape[0]):
+                        if not live[s]:
+                            continue
                         for c in range(3):
                             acc = 0.0
                             for y0 in range(max(y - 1, 0), min(y + 2, h)):
