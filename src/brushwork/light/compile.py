@@ -760,8 +760,13 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
     face_col = np.where((mk.minlight[fmodel] >= 0)[:, None], mk.minlight_color[fmodel],
                         np.array(world.minlight_color))
     if (face_min > 0).any() and sm.nlux:
-        floor = np.repeat(face_min[:, None] * face_col, sm.lcount, axis=0)
-        if world.minlight_dirt and len(occ_lux):
+        floor = face_min[:, None] * face_col
+        dirt_floor = world.minlight_dirt and len(occ_lux)
+        if not dirt_floor and (floor == floor[0]).all():
+            floor = floor[:1]   # one floor everywhere (the usual case): no copy per luxel
+        else:
+            floor = np.repeat(floor, sm.lcount, axis=0)
+        if dirt_floor:
             fac = 1.0 - np.minimum(np.minimum(np.maximum(occ_lux, 0) ** world.dirt_gain, 1)
                                    * world.dirt_scale, 1.0)
             fac = np.where(np.repeat(nodirt, sm.lcount), 1.0, fac)
@@ -840,26 +845,30 @@ def _auto_minlight(lt: _Lighter, bsp: Bsp, mk: ModelKeys, lux: np.ndarray, L: np
     sm, geo = lt.sm, lt.geo
     fmodel = geo.model[sm.faces]
     want = (fmodel > 0) & (mk.autominlight[fmodel] >= 0)
-    none = np.zeros(sm.nlux, bool)
+    done = np.zeros(sm.nlux, bool)
     if not want.any() or sm.nlux == 0:
-        return none
-    buried = sm.buried.astype(bool)
-    group = np.repeat(np.arange(len(sm.faces)), sm.lcount)
-    take = want[group] & (buried | (mk.autominlight[fmodel][group] > 0))
-    models = distinct(fmodel[group[take]])
+        return done
+    # only the luxels of the faces it may fill (brush models' faces: few of the level's)
+    faces = np.flatnonzero(want)
+    n = sm.lcount[faces]
+    lux_ids = np.repeat(sm.lfirst[faces], n) + _ramp(n)
+    group = np.repeat(faces, n)
+    keep = sm.buried[lux_ids].astype(bool) | (mk.autominlight[fmodel][group] > 0)
+    idx, group = lux_ids[keep], group[keep]
+    models = distinct(fmodel[group])
     if len(models) == 0:
-        return none
+        return done
     centres = (bsp.models["mins"][models].astype(float)
                + bsp.models["maxs"][models].astype(float)) / 2
     got = np.zeros((lux.shape[0], len(models), 3))
     K.light_at_points(np.ascontiguousarray(centres), L, S, lt.skydist, lt.tree, lt.head,
                       lt.shadow_heads, got)
     got *= rangescale      # the reference scales the grid's light once more on the way in
-    idx = np.flatnonzero(take)
-    where = np.searchsorted(models, fmodel[group[idx]])
+    where = np.searchsorted(models, fmodel[group])
     for slot in range(lux.shape[0]):
         lux[slot, idx] = np.maximum(lux[slot, idx], got[slot, where])
-    return take
+    done[idx] = True
+    return done
 
 
 def _radiosity(lt: _Lighter, bsp: Bsp, emitted: np.ndarray, lux: np.ndarray, bounce: int,
