@@ -795,6 +795,34 @@ def samples_box(pos, idx, a, b, axes, lo, hi, centre, half):
         centre[e] = m0 * axes[0, e] + m1 * axes[1, e] + m2 * axes[2, e]
 
 
+@njit(cache=True, nogil=True)
+def projected_box(proj, idx, g0, a, b, axes, lo, hi, centre, half):
+    """`samples_box` of samples idx[a:b] from proj[i - g0], sample i along each of `axes`
+    (worked out as `samples_box` does): the same box, without the products."""
+    for e in range(3):
+        lo[e] = 1e300
+        hi[e] = -1e300
+    for k in range(a, b):
+        kk = idx[k] - g0
+        for e in range(3):
+            v = proj[kk, e]
+            lo[e] = min(lo[e], v)
+            hi[e] = max(hi[e], v)
+    box_from_extent(lo, hi, axes, centre, half)
+
+
+@njit(cache=True, nogil=True)
+def box_from_extent(lo, hi, axes, centre, half):
+    """`samples_box`'s centre and half sizes (a hair larger) of the extent lo..hi."""
+    for e in range(3):
+        half[e] = 0.5 * (hi[e] - lo[e]) + 1e-7 * (1.0 + abs(lo[e]) + abs(hi[e]))
+    m0 = 0.5 * (lo[0] + hi[0])
+    m1 = 0.5 * (lo[1] + hi[1])
+    m2 = 0.5 * (lo[2] + hi[2])
+    for e in range(3):
+        centre[e] = m0 * axes[0, e] + m1 * axes[1, e] + m2 * axes[2, e]
+
+
 # Gathering light -------------------------------------------------------------------------------
 @njit(cache=True, nogil=True)
 def dirt_factor(occlusion, scale, gain):
@@ -915,6 +943,9 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
     regs = np.empty(3 * REGION_STACK, np.int64)
     corners = np.empty((8, 3))
     axes = np.empty((3, 3))
+    proj = np.empty((most, 3))                 # a face's samples along `axes`
+    rbox = np.empty((REGION_STACK, 6))         # a waiting bundle's extent (lo, hi) on them,
+    rknown = np.zeros(REGION_STACK, np.bool_)  # when its halving worked it out
     centre = np.empty(3)
     half = np.empty(3)
     lo3 = np.empty(3)
@@ -932,6 +963,12 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
         if gn == 0:
             continue
         face_axes(normal[g0, 0], normal[g0, 1], normal[g0, 2], axes)
+        # each sample along the boxes' axes, once for all the lights' bundles
+        for k in range(gn):
+            i = g0 + k
+            for e in range(3):
+                proj[k, e] = axes[e, 0] * pos[i, 0] + axes[e, 1] * pos[i, 1] \
+                    + axes[e, 2] * pos[i, 2]
         for k in range(gn):
             dok[k] = False
         # the samples' box, and whether they share one normal (a patch light's bound)
@@ -1089,6 +1126,7 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
             regs[0] = 0
             regs[1] = need
             regs[2] = head
+            rknown[0] = False
             sp = 1
             while sp > 0:
                 sp -= 1
@@ -1112,7 +1150,13 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                                                    lz, sn, sf, c, fr, pl)
                         state[k] = 1 if c == 0 else 2
                     continue
-                samples_box(pos, idx, a, b, axes, lo3, hi3, centre, half)
+                if rknown[sp]:
+                    for e in range(3):
+                        lo3[e] = rbox[sp, e]
+                        hi3[e] = rbox[sp, 3 + e]
+                    box_from_extent(lo3, hi3, axes, centre, half)
+                else:
+                    projected_box(proj, idx, g0, a, b, axes, lo3, hi3, centre, half)
                 # the walks start below the nodes that all these segments pass on one side of
                 start = common_node(tree, top, lx, ly, lz, centre, axes, half, BUNDLE_MARGIN)
                 # the probe: a sample already answered (a bundle's halves share its probe),
@@ -1155,19 +1199,34 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                 mid = 0.5 * (lo3[ax] + hi3[ax])
                 lo = a
                 hi = b - 1
+                for e in range(3):
+                    rbox[sp, e] = 1e300
+                    rbox[sp, 3 + e] = -1e300
+                    rbox[sp + 1, e] = 1e300
+                    rbox[sp + 1, 3 + e] = -1e300
                 while lo <= hi:
                     ii = idx[lo]
-                    if axes[ax, 0] * pos[ii, 0] + axes[ax, 1] * pos[ii, 1] \
-                            + axes[ax, 2] * pos[ii, 2] < mid:
+                    if proj[ii - g0, ax] < mid:
+                        for e in range(3):
+                            v = proj[ii - g0, e]
+                            rbox[sp, e] = min(rbox[sp, e], v)
+                            rbox[sp, 3 + e] = max(rbox[sp, 3 + e], v)
                         lo += 1
                     else:
+                        for e in range(3):
+                            v = proj[ii - g0, e]
+                            rbox[sp + 1, e] = min(rbox[sp + 1, e], v)
+                            rbox[sp + 1, 3 + e] = max(rbox[sp + 1, 3 + e], v)
                         idx[lo], idx[hi] = idx[hi], idx[lo]
                         adds[lo], adds[hi] = adds[hi], adds[lo]
                         state[lo], state[hi] = state[hi], state[lo]
                         hi -= 1
                 m = lo
-                if m == a or m == b:
+                split = not (m == a or m == b)
+                if not split:
                     m = a + n // 2
+                rknown[sp] = split
+                rknown[sp + 1] = split
                 regs[3 * sp] = a
                 regs[3 * sp + 1] = m
                 regs[3 * sp + 2] = start
