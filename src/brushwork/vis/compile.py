@@ -69,10 +69,11 @@ NEVER = 1 << 62
 # row: about a second's work. Only lattices of tiny leaves (detail brushes compiled as
 # structure) come near it.
 STEP_BUDGET = 1_000_000
-# Target checks (see kernels.portal_flow): at most this many per neighbour test. On
-# lq_e3m6 (2 threads, quiet machine) 0.5, the C++ tool's default, took 432.8 s of CPU and
-# 1.5 took 359.1 s, for the same PVS size within 0.02%.
-TARGET_RATIO = 1.5
+# Target checks (see kernels.portal_flow): at most this many per neighbour test. With
+# level 2 turning to 3 (instructions in the kernels on a fixed sample of portals, against
+# 1.5): lq_e3m6 2.5 -11.7 %, 3.5 -17.5 %; lq_e1m8 3.5 -10.8 %; lq_e3m4 3.5 +1.2 %. Earlier,
+# at level 3, 0.5 (the C++ tool's default) had cost a fifth more than 1.5.
+TARGET_RATIO = 3.5
 # The full vis runs in waves over its order: the chains of wave x are bounded by the
 # finished rows of waves before x - 1 only, never by rows that happen to be done at the
 # time, so every thread or worker count (and a resumed run) gives the same rows; and wave x
