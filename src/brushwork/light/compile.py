@@ -98,7 +98,7 @@ LIST_BLOCKS = 16      # blocks of faces the light lists are made in (the threads
 # while the level is read (kernelload.load_in_background; one a level does not call costs
 # some 3 ms, one called before it is loaded has numba type its arguments in Python)
 KERNEL_ORDER = ("lightmap_extents", "decode_row", "face_geometry", "place_samples",
-                "inside_face", "face_leaves", "face_visibility", "sample_leaves", "light_lists_pvs",
+                "inside_face", "face_leaves", "face_visibility", "light_lists_pvs",
                 "hits_to_lists", "gather", "gather_sun", "light_at_points", "flood_fill",
                 "face_brightness", "pack_lightmaps")
 
@@ -259,11 +259,17 @@ class _Lighter:
         else:
             self.skydist = 65536.0
 
-    def leaf_of(self, points: np.ndarray) -> np.ndarray:
+    def leaf_of(self, points: np.ndarray, first: np.ndarray | None = None,
+                count: np.ndarray | None = None) -> np.ndarray:
+        """The leaf of each point; `first`, `count`: runs of nearby points (a face's
+        samples), whose walks share their way down (kernels.face_leaves)."""
         out = np.zeros(len(points), np.int64)
         if len(points):
-            K.sample_leaves(np.ascontiguousarray(points, dtype=np.float64), self.tree,
-                            self.head, out)
+            if first is None:
+                first = np.arange(len(points), dtype=np.int64)
+                count = np.ones(len(points), np.int64)
+            K.face_leaves(np.ascontiguousarray(points, dtype=np.float64), first, count,
+                          self.tree, self.head, out)
         return out
 
     def table(self, lights: list[Light], slot_of: dict[int, int], gate: float) -> np.ndarray:
@@ -378,7 +384,8 @@ class _Lighter:
         work = sm.scount
         if self.vis.has_vis:
             # faces that no sun reaches need no rays (light.lights.sunless_faces)
-            leaf = self.vis.luxel_leaf if sm.spos is sm.lpos else self.leaf_of(sm.spos)
+            leaf = self.vis.luxel_leaf if sm.spos is sm.lpos else \
+                self.leaf_of(sm.spos, sm.sfirst, sm.scount)
             work = np.where(sunless_faces(self.tree, self.head, self.leaf_pvs(), leaf,
                                           sm.sfirst, sm.scount), 0, sm.scount)
         self.run(step, K.gather_sun, work, sm.sfirst, sm.scount,

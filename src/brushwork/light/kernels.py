@@ -303,16 +303,11 @@ def inside_face(faces, first, texmins, extents, f_firstedge, f_numedges, f_texin
 
 # Visibility -----------------------------------------------------------------------------------
 @njit(cache=True, nogil=True)
-def sample_leaves(pos, tree, head, out_leaf):
-    for i in range(pos.shape[0]):
-        out_leaf[i] = leaf_at(tree, head, pos[i, 0], pos[i, 1], pos[i, 2])
-
-
-@njit(cache=True, nogil=True)
 def face_leaves(pos, first, count, tree, head, out_leaf):
-    """`sample_leaves` for groups of nearby points (a face's luxels): the walk is shared
-    while a node's plane has the group's whole box more than 0.01 on one side (then every
-    point's own test goes that way too), and goes on point by point below."""
+    """Each point's leaf (`bsputil.leaf_at`), for groups of nearby points (a face's
+    luxels; a group may be one point): the walk is shared while a node's plane has the
+    group's whole box more than 0.01 on one side (then every point's own test goes that
+    way too), and goes on point by point below."""
     node_plane, node_children, pnormal, pdist, _contents = tree
     for j in range(first.shape[0]):
         a = first[j]
