@@ -7,7 +7,8 @@ reference's `DIR/light -threads 2`. Every run lights a fresh copy of LEVEL.bsp i
 process (`light -threads 2 -bounce 0`: direct light, as the reference's default), the
 commands taking turns so that a busy machine weighs on all alike. Printed per command: the
 least and the median CPU seconds (user + sys of the process and its children) and wall
-seconds, and each median's ratio to the reference's.
+seconds, each median's ratio to the reference's, and the medians' CPU/wall (whether the
+command had both cores: the reference's shows how busy the machine was).
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ def main() -> int:
         commands[str(tree)] = ([sys.executable, "-m", "brushwork", "light", "-threads", "2",
                                 "-bounce", "0", "-q", "-nolog"], env)
     got: dict[str, list[tuple[float, float]]] = {name: [] for name in commands}
+    load0 = os.getloadavg()[0]
     try:
         for _ in range(a.runs):
             for i, (name, (cmd, env)) in enumerate(commands.items()):
@@ -58,7 +60,7 @@ def main() -> int:
                 got[name].append(one([*cmd, str(level)], env))
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    print(f"{a.level.name}: {a.runs} runs each, load {os.getloadavg()[0]:.2f}")
+    print(f"{a.level.name}: {a.runs} runs each, load {load0:.2f} -> {os.getloadavg()[0]:.2f}")
     report(got)
     return 0
 
@@ -77,6 +79,9 @@ def report(got: dict[str, list[tuple[float, float]]], places: int = 3) -> None:
         if ref:
             line += (f"   x{statistics.median(cpu) / ref:.2f} CPU, "
                      f"x{statistics.median(wall) / ref_wall:.2f} wall")
+        # how much of two cores the command had: the reference's tells how busy the machine
+        # was (some 1.7 when quiet; near 1 when others take the second core)
+        line += f"   CPU/wall {statistics.median(cpu) / max(statistics.median(wall), 1e-9):.2f}"
         print(line, flush=True)
 
 
