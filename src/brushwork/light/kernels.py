@@ -1322,6 +1322,9 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
     regs = np.empty(3 * REGION_STACK, np.int64)
     corners = np.empty((8, 3))
     axes = np.empty((3, 3))
+    proj = np.empty((most, 3))                 # as in `gather`
+    rbox = np.empty((REGION_STACK, 6))
+    rknown = np.zeros(REGION_STACK, np.bool_)
     centre = np.empty(3)
     half = np.empty(3)
     lo3 = np.empty(3)
@@ -1338,6 +1341,11 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
         if gn == 0:
             continue
         face_axes(normal[g0, 0], normal[g0, 1], normal[g0, 2], axes)
+        for k in range(gn):
+            i = g0 + k
+            for e in range(3):
+                proj[k, e] = axes[e, 0] * pos[i, 0] + axes[e, 1] * pos[i, 1] \
+                    + axes[e, 2] * pos[i, 2]
         for si in range(suns.shape[0]):
             vx = suns[si, S_X]
             vy = suns[si, S_Y]
@@ -1365,6 +1373,7 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
             regs[0] = 0
             regs[1] = need
             regs[2] = head
+            rknown[0] = False
             sp = 1
             while sp > 0:
                 sp -= 1
@@ -1391,7 +1400,13 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                                                    ez, sn, sf, c, fr, pl)
                         state[k] = 1 if c == SKY else 2
                     continue
-                samples_box(pos, idx, a, b, axes, lo3, hi3, centre, half)
+                if rknown[sp]:
+                    for e in range(3):
+                        lo3[e] = rbox[sp, e]
+                        hi3[e] = rbox[sp, 3 + e]
+                    box_from_extent(lo3, hi3, axes, centre, half)
+                else:
+                    projected_box(proj, idx, g0, a, b, axes, lo3, hi3, centre, half)
                 # the walks start below the nodes that all these rays pass on one side of
                 top = prism_node(tree, top, centre, axes, half, wx, wy, wz, BUNDLE_MARGIN)
                 # the probe: a sample already answered (the halves share it), else the middle
@@ -1423,7 +1438,11 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                     for k in range(a, b):
                         state[k] = 2
                     continue
-                m = _halve(pos, idx, a, b, axes, lo3, hi3, half, adds, state, wc, wpl)
+                m = _halve(proj, g0, idx, a, b, lo3, hi3, half, adds, state, wc, wpl, rbox, sp)
+                rknown[sp] = m >= 0
+                rknown[sp + 1] = m >= 0
+                if m < 0:
+                    m = a + n // 2
                 regs[3 * sp] = a
                 regs[3 * sp + 1] = m
                 regs[3 * sp + 2] = top
@@ -1445,19 +1464,31 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
 
 
 @njit(cache=True, nogil=True)
-def _halve(pos, idx, a, b, axes, lo, hi, half, adds, state, wc, wpl):
-    """Reorder idx[a:b] (with adds, state, wc and wpl) into the samples below and above the middle
-    of their box's longest side (`samples_box`'s lo, hi, half); returns where the second
-    half starts (the middle of the range when all sit on one side)."""
+def _halve(proj, g0, idx, a, b, lo, hi, half, adds, state, wc, wpl, ext, s):
+    """Reorder idx[a:b] (with adds, state, wc and wpl) into the samples below and above the
+    middle of their box's longest side (`samples_box`'s lo, hi, half; proj[i - g0] sample i
+    along the axes), each half's extent on the axes (lo, hi) going to ext[s] and ext[s + 1];
+    returns where the second half starts, or -1 when all sit on one side."""
     ax = 0 if half[0] >= half[1] and half[0] >= half[2] else (1 if half[1] >= half[2] else 2)
     mid = 0.5 * (lo[ax] + hi[ax])
+    for e in range(3):
+        ext[s, e] = 1e300
+        ext[s, 3 + e] = -1e300
+        ext[s + 1, e] = 1e300
+        ext[s + 1, 3 + e] = -1e300
     p = a
     q = b - 1
     while p <= q:
-        i = idx[p]
-        if axes[ax, 0] * pos[i, 0] + axes[ax, 1] * pos[i, 1] + axes[ax, 2] * pos[i, 2] < mid:
+        k = idx[p] - g0
+        if proj[k, ax] < mid:
+            for e in range(3):
+                ext[s, e] = min(ext[s, e], proj[k, e])
+                ext[s, 3 + e] = max(ext[s, 3 + e], proj[k, e])
             p += 1
         else:
+            for e in range(3):
+                ext[s + 1, e] = min(ext[s + 1, e], proj[k, e])
+                ext[s + 1, 3 + e] = max(ext[s + 1, 3 + e], proj[k, e])
             idx[p], idx[q] = idx[q], idx[p]
             adds[p], adds[q] = adds[q], adds[p]
             state[p], state[q] = state[q], state[p]
@@ -1465,7 +1496,7 @@ def _halve(pos, idx, a, b, axes, lo, hi, half, adds, state, wc, wpl):
             wpl[p], wpl[q] = wpl[q], wpl[p]
             q -= 1
     if p == a or p == b:
-        p = a + (b - a) // 2
+        return -1
     return p
 
 
