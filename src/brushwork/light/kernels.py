@@ -931,6 +931,7 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
     idx = np.empty(most, np.int64)      # the samples that need a ray, then their answers:
     state = np.empty(most, np.int8)     # 0 not yet known, 1 lit, 2 stopped
     dfac = np.empty(most)               # each sample's dirt factor, once worked out
+    wpl = np.empty(most, np.int64)      # a probe's entry plane in the world's walk
     dok = np.zeros(most, np.bool_)
     fleaves = np.empty(32, np.int64)
     flo = np.empty(3)
@@ -1169,13 +1170,14 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                 if probe < 0:
                     probe = a + n // 2
                     c, fr, pl = first_hit(tree, start, px, py, pz, lx, ly, lz, sn, sf)
+                    wpl[probe] = pl     # (the same from any node the halves start from)
                     if models and (c == 0 or c == SKY):
                         c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, lx, ly, lz,
                                                sn, sf, c, fr, pl)
                     state[probe] = 1 if c == 0 else 2
                 elif state[probe] == 2:
-                    # its entry plane again (a walk of the world, as the dark test is)
-                    c, fr, pl = first_hit(tree, start, px, py, pz, lx, ly, lz, sn, sf)
+                    # its entry plane in the world's walk, which the dark test goes on from
+                    pl = wpl[probe]
                 if state[probe] == 1:
                     if bundle_clear(tree, start, shadow_heads, own, lx, ly, lz, centre, axes,
                                     half, sn, sf):
@@ -1215,6 +1217,7 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                         idx[lo], idx[hi] = idx[hi], idx[lo]
                         adds[lo], adds[hi] = adds[hi], adds[lo]
                         state[lo], state[hi] = state[hi], state[lo]
+                        wpl[lo], wpl[hi] = wpl[hi], wpl[lo]
                         hi -= 1
                 m = lo
                 split = not (m == a or m == b)
