@@ -305,53 +305,93 @@ def inside_face(faces, first, texmins, extents, f_firstedge, f_numedges, f_texin
 @njit(cache=True, nogil=True)
 def face_leaves(pos, first, count, tree, head, out_leaf):
     """Each point's leaf (`bsputil.leaf_at`), for groups of nearby points (a face's
-    luxels; a group may be one point): the walk is shared while a node's plane has the
-    group's whole box more than 0.01 on one side (then every point's own test goes that
-    way too), and goes on point by point below."""
+    luxels; a group may be one point). A group goes down the tree together while a node's
+    plane has the group's whole box more than 0.01 on one side (then every point's own test
+    goes that way too); at a node whose plane cuts the box, each point's own test (leaf_at's)
+    splits the group in two, and each part goes on with its own box."""
     node_plane, node_children, pnormal, pdist, _contents = tree
+    nmax = 0
     for j in range(first.shape[0]):
-        a = first[j]
-        b = a + count[j]
-        if b <= a:
+        nmax = max(nmax, count[j])
+    idx = np.empty(nmax, np.int64)           # the group's points, each part a run of it
+    # parts still to walk: node, run of idx, steps left (leaf_at's bound on a walk); one
+    # part more per level at most, so the tree's size bounds the stack
+    depth = node_plane.shape[0] + 2
+    s_node = np.empty(depth, np.int64)
+    s_lo = np.empty(depth, np.int64)
+    s_hi = np.empty(depth, np.int64)
+    s_steps = np.empty(depth, np.int64)
+    for j in range(first.shape[0]):
+        if count[j] <= 0:
             continue
-        lo = pos[a].copy()
-        hi = pos[a].copy()
-        for i in range(a + 1, b):
-            for c in range(3):
-                lo[c] = min(lo[c], pos[i, c])
-                hi[c] = max(hi[c], pos[i, c])
-        node = head
-        steps = node_plane.shape[0]   # (leaf_at's bound on a walk: a cycle ends in leaf 0)
-        while node >= 0 and steps > 0:
-            p = node_plane[node]
-            near = -pdist[p]
-            far = -pdist[p]
-            for c in range(3):
-                n = pnormal[p, c]
-                near += n * (lo[c] if n > 0 else hi[c])
-                far += n * (hi[c] if n > 0 else lo[c])
-            if near > 0.01:
-                node = node_children[node, 0]
-            elif far < -0.01:
-                node = node_children[node, 1]
-            else:
-                break
-            steps -= 1
-        for i in range(a, b):
-            x = pos[i, 0]
-            y = pos[i, 1]
-            z = pos[i, 2]
-            at = node
-            left = steps
-            while at >= 0:
-                if left == 0:
-                    at = -1
+        for k in range(count[j]):
+            idx[k] = first[j] + k
+        s_node[0] = head
+        s_lo[0] = 0
+        s_hi[0] = count[j]
+        s_steps[0] = node_plane.shape[0]
+        sp = 1
+        while sp > 0:
+            sp -= 1
+            node = s_node[sp]
+            a = s_lo[sp]
+            b = s_hi[sp]
+            steps = s_steps[sp]
+            x0 = x1 = pos[idx[a], 0]
+            y0 = y1 = pos[idx[a], 1]
+            z0 = z1 = pos[idx[a], 2]
+            for q in range(a + 1, b):
+                i = idx[q]
+                x0 = min(x0, pos[i, 0])
+                x1 = max(x1, pos[i, 0])
+                y0 = min(y0, pos[i, 1])
+                y1 = max(y1, pos[i, 1])
+                z0 = min(z0, pos[i, 2])
+                z1 = max(z1, pos[i, 2])
+            while node >= 0 and steps > 0:
+                p = node_plane[node]
+                nx = pnormal[p, 0]
+                ny = pnormal[p, 1]
+                nz = pnormal[p, 2]
+                near = (nx * (x0 if nx > 0 else x1) + ny * (y0 if ny > 0 else y1)
+                        + nz * (z0 if nz > 0 else z1) - pdist[p])
+                far = (nx * (x1 if nx > 0 else x0) + ny * (y1 if ny > 0 else y0)
+                       + nz * (z1 if nz > 0 else z0) - pdist[p])
+                if near > 0.01:
+                    node = node_children[node, 0]
+                elif far < -0.01:
+                    node = node_children[node, 1]
+                else:
                     break
-                left -= 1
-                p = node_plane[at]
-                d = pnormal[p, 0] * x + pnormal[p, 1] * y + pnormal[p, 2] * z - pdist[p]
-                at = node_children[at, 0] if d >= 0.0 else node_children[at, 1]
-            out_leaf[i] = -(at + 1)
+                steps -= 1
+            if node < 0 or steps == 0:
+                leaf = -(node + 1) if node < 0 else 0
+                for q in range(a, b):
+                    out_leaf[idx[q]] = leaf
+                continue
+            # the plane cuts the box: the points on or in front of it first in the run
+            p = node_plane[node]
+            m = a
+            for q in range(a, b):
+                i = idx[q]
+                d = pnormal[p, 0] * pos[i, 0] + pnormal[p, 1] * pos[i, 1] \
+                    + pnormal[p, 2] * pos[i, 2] - pdist[p]
+                if d >= 0.0:
+                    idx[q] = idx[m]
+                    idx[m] = i
+                    m += 1
+            if m < b:
+                s_node[sp] = node_children[node, 1]
+                s_lo[sp] = m
+                s_hi[sp] = b
+                s_steps[sp] = steps - 1
+                sp += 1
+            if m > a:
+                s_node[sp] = node_children[node, 0]
+                s_lo[sp] = a
+                s_hi[sp] = m
+                s_steps[sp] = steps - 1
+                sp += 1
 
 
 ROW_CACHE_BYTES = 1 << 25   # face_visibility keeps each decoded PVS row up to this size
