@@ -574,7 +574,7 @@ def light_lists_pvs(bmin, bmax, normal, fdist, bits, allvis, nvis, L, leaf_start
         out_count[j] = c
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline='always')
 def _beyond(reach, leaf, bmin, bmax, j):
     """Whether face j's box is farther from the box of the leaf's lights than the longest
     reach among them (so none of them passes `_in_reach`'s range test)."""
@@ -603,7 +603,7 @@ def _reach_columns(L, rows):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline='always')
 def _in_reach(cols, q, bmin, bmax, normal, fdist, j):
     """`_light_may_reach` but the PVS test, on `_reach_columns` row q, the range first (it
     turns most lights away)."""
