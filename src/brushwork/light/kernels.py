@@ -830,7 +830,7 @@ def samples_box(pos, idx, a, b, axes, lo, hi, centre, half):
         centre[e] = m0 * axes[0, e] + m1 * axes[1, e] + m2 * axes[2, e]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline='always')
 def projected_box(proj, idx, g0, a, b, axes, lo, hi, centre, half):
     """`samples_box` of samples idx[a:b] from proj[i - g0], sample i along each of `axes`
     (worked out as `samples_box` does): the same box, without the products."""
@@ -846,7 +846,7 @@ def projected_box(proj, idx, g0, a, b, axes, lo, hi, centre, half):
     box_from_extent(lo, hi, axes, centre, half)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline='always')
 def box_from_extent(lo, hi, axes, centre, half):
     """`samples_box`'s centre and half sizes (a hair larger) of the extent lo..hi."""
     for e in range(3):
@@ -902,7 +902,7 @@ def _medium(c):
     return 1 if c == SEALED_LIQUID else 0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline='always')
 def _too_faint(formula, value, atten, area, cmax, gate, lx, ly, lz, enx, eny, enz, flo, fhi,
                flat, nx, ny, nz):
     """Whether a patch light (F_BOUNCE, F_AREA) gives every sample in the box flo..fhi less
@@ -1506,7 +1506,7 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
         out_rays[j] += rays
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline='always')
 def _halve(proj, g0, idx, a, b, lo, hi, half, adds, state, wc, wpl, ext, s):
     """Reorder idx[a:b] (with adds, state, wc and wpl) into the samples below and above the
     middle of their box's longest side (`samples_box`'s lo, hi, half; proj[i - g0] sample i
