@@ -460,7 +460,7 @@ def face_visibility(first, count, sleaf, vis, visofs, nvis, out_bits, out_all):
             out_all[j] = 1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline='always')
 def _sees(bits, allvis, j, leaf, nvis):
     if allvis[j] or leaf <= 0 or leaf > nvis:
         return True
@@ -655,7 +655,7 @@ def hits_to_lists(hits, seq, plain, start, out_idx):
                     c += 1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline='always')
 def _light_may_reach(bmin, bmax, normal, fdist, bits, allvis, nvis, L, j, li):
     x = L[li, L_X]
     y = L[li, L_Y]
