@@ -240,7 +240,7 @@ def points_blocked(tree, head, points, margin, stack_node, medium):
         node = stack_node[sp]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline='always')
 def common_node(tree, head, px, py, pz, centre, axes, half, margin):
     """Where every segment from the point p to a point of the oriented box (as `hull_clear`)
     leaves the way down from `head` that they all share: the first node whose plane comes

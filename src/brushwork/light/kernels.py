@@ -718,7 +718,7 @@ BUNDLE_DEPTH = 0.5      # how far past a stopped ray's entry plane its bundle is
 REGION_STACK = 64       # bundles waiting to be tried, per face and light
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline='always')
 def bundle_clear(tree, head, shadow_heads, self_head, lx, ly, lz, centre, axes, half,
                  stack, stack_t):
     """Whether `occluder` would find nothing in the way of any segment from the light to a
@@ -738,7 +738,7 @@ def bundle_clear(tree, head, shadow_heads, self_head, lx, ly, lz, centre, axes, 
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline='always')
 def bundle_dark(tree, head, plane, lx, ly, lz, centre, axes, half, stack, corners, medium):
     """Whether every segment from the light to a point of the oriented box meets solid or
     sky in the world, or passes between media: a ray from the box to the light was stopped
@@ -885,7 +885,7 @@ def light_value(formula, value, dist):
     return value * (LF_SCALE * LF_SCALE) / (d * d)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline='always')
 def _leaf_sees(pvs, a, b):
     """Whether leaf a's PVS row (row a of `pvs`, bit k for leaf k + 1) holds leaf b; a leaf
     outside the rows (solid, or past the vis leaves) sees and is seen by all."""
