@@ -242,7 +242,8 @@ def test_a_small_level_compiled_again_and_again_compiles_its_kernels_in_the_end(
         assert runs < 100
     assert c.reason == "paid" and "compiling them" in tiers.message(c)
     assert tiers.paid("light") + first.python_s >= first.compile_s
-    assert abs(runs - first.compile_s / first.python_s) <= 1
+    # the runs' own seconds (the ledger's writes) are booked too, so it may come a run early
+    assert first.compile_s / first.python_s - 2 < runs <= first.compile_s / first.python_s
     with tiers.running(c):
         pass
     assert tiers.paid("light") == 0.0
