@@ -808,32 +808,11 @@ def face_axes(nx, ny, nz, axes):
     axes[2, 2] = nz
 
 
-@njit(cache=True, nogil=True)
-def samples_box(pos, idx, a, b, axes, lo, hi, centre, half):
-    """The box about samples idx[a:b] along `axes`: its extent lo..hi on each axis, its
-    centre and half sizes (a hair larger, so rounding leaves no sample outside)."""
-    for e in range(3):
-        lo[e] = 1e300
-        hi[e] = -1e300
-    for k in range(a, b):
-        i = idx[k]
-        for e in range(3):
-            v = axes[e, 0] * pos[i, 0] + axes[e, 1] * pos[i, 1] + axes[e, 2] * pos[i, 2]
-            lo[e] = min(lo[e], v)
-            hi[e] = max(hi[e], v)
-    for e in range(3):
-        half[e] = 0.5 * (hi[e] - lo[e]) + 1e-7 * (1.0 + abs(lo[e]) + abs(hi[e]))
-    m0 = 0.5 * (lo[0] + hi[0])
-    m1 = 0.5 * (lo[1] + hi[1])
-    m2 = 0.5 * (lo[2] + hi[2])
-    for e in range(3):
-        centre[e] = m0 * axes[0, e] + m1 * axes[1, e] + m2 * axes[2, e]
-
-
 @njit(cache=True, nogil=True, inline='always')
 def projected_box(proj, idx, g0, a, b, axes, lo, hi, centre, half):
-    """`samples_box` of samples idx[a:b] from proj[i - g0], sample i along each of `axes`
-    (worked out as `samples_box` does): the same box, without the products."""
+    """The box about samples idx[a:b] along `axes`, from their projections on the axes
+    (proj[i - g0] sample i's, worked out once per face): its extent lo..hi on each axis,
+    its centre and half sizes."""
     for e in range(3):
         lo[e] = 1e300
         hi[e] = -1e300
@@ -848,7 +827,8 @@ def projected_box(proj, idx, g0, a, b, axes, lo, hi, centre, half):
 
 @njit(cache=True, nogil=True, inline='always')
 def box_from_extent(lo, hi, axes, centre, half):
-    """`samples_box`'s centre and half sizes (a hair larger) of the extent lo..hi."""
+    """The centre and half sizes of the box whose extent on `axes` is lo..hi, a hair larger,
+    so that rounding leaves no sample outside."""
     for e in range(3):
         half[e] = 0.5 * (hi[e] - lo[e]) + 1e-7 * (1.0 + abs(lo[e]) + abs(hi[e]))
     m0 = 0.5 * (lo[0] + hi[0])
@@ -1509,7 +1489,7 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
 @njit(cache=True, nogil=True, inline='always')
 def _halve(proj, g0, idx, a, b, lo, hi, half, adds, state, wc, wpl, ext, s):
     """Reorder idx[a:b] (with adds, state, wc and wpl) into the samples below and above the
-    middle of their box's longest side (`samples_box`'s lo, hi, half; proj[i - g0] sample i
+    middle of their box's longest side (`projected_box`'s lo, hi, half; proj[i - g0] sample i
     along the axes), each half's extent on the axes (lo, hi) going to ext[s] and ext[s + 1];
     returns where the second half starts, or -1 when all sit on one side."""
     ax = 0 if half[0] >= half[1] and half[0] >= half[2] else (1 if half[1] >= half[2] else 2)
