@@ -838,6 +838,19 @@ def box_from_extent(lo, hi, axes, centre, half):
         centre[e] = m0 * axes[0, e] + m1 * axes[1, e] + m2 * axes[2, e]
 
 
+@njit(cache=True, nogil=True, inline='always')
+def bundle_box(rknown, rbox, sp, proj, idx, g0, a, b, axes, lo, hi, centre, half):
+    """The box of the bundle on the stack at sp, samples idx[a:b]: from the extent its
+    halving recorded (rbox[sp] when rknown[sp]), else from the samples' projections."""
+    if rknown[sp]:
+        for e in range(3):
+            lo[e] = rbox[sp, e]
+            hi[e] = rbox[sp, 3 + e]
+        box_from_extent(lo, hi, axes, centre, half)
+    else:
+        projected_box(proj, idx, g0, a, b, axes, lo, hi, centre, half)
+
+
 # Gathering light -------------------------------------------------------------------------------
 @njit(cache=True, nogil=True)
 def dirt_factor(occlusion, scale, gain):
@@ -1166,13 +1179,7 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                                                    lz, sn, sf, c, fr, pl)
                         state[k] = 1 if c == 0 else 2
                     continue
-                if rknown[sp]:
-                    for e in range(3):
-                        lo3[e] = rbox[sp, e]
-                        hi3[e] = rbox[sp, 3 + e]
-                    box_from_extent(lo3, hi3, axes, centre, half)
-                else:
-                    projected_box(proj, idx, g0, a, b, axes, lo3, hi3, centre, half)
+                bundle_box(rknown, rbox, sp, proj, idx, g0, a, b, axes, lo3, hi3, centre, half)
                 # the walks start below the nodes that all these segments pass on one side of
                 start = common_node(tree, top, lx, ly, lz, centre, axes, half, BUNDLE_MARGIN)
                 # the probe: a sample already answered (a bundle's halves share its probe),
@@ -1423,13 +1430,7 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                                                    ez, sn, sf, c, fr, pl)
                         state[k] = 1 if c == SKY else 2
                     continue
-                if rknown[sp]:
-                    for e in range(3):
-                        lo3[e] = rbox[sp, e]
-                        hi3[e] = rbox[sp, 3 + e]
-                    box_from_extent(lo3, hi3, axes, centre, half)
-                else:
-                    projected_box(proj, idx, g0, a, b, axes, lo3, hi3, centre, half)
+                bundle_box(rknown, rbox, sp, proj, idx, g0, a, b, axes, lo3, hi3, centre, half)
                 # the walks start below the nodes that all these rays pass on one side of
                 top = prism_node(tree, top, centre, axes, half, wx, wy, wz, BUNDLE_MARGIN)
                 # the probe: a sample already answered (the halves share it), else the middle
