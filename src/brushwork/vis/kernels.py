@@ -267,7 +267,7 @@ def _clip_by_separators(W, si, ns, pi, npas, flip, PL, k, wi, n, cx, cy, cz, r, 
     eps2 = (eps * (1.0 + 1e-6)) ** 2
     for i in range(ns):
         if _edge_separator(W, si, ns, i, pi, npas, flip, PL, k, 0, eps, eps2):
-            n = _clip_by_planes(W, wi, n, PL, k, 1, cx, cy, cz, r, ti, d, eps)
+            n = _clip_by_plane(W, wi, n, PL, k, 0, cx, cy, cz, r, ti, d, eps)
             if n == 0:
                 return 0
     return n
@@ -283,36 +283,43 @@ def _sphere_behind(PL, k, count, cx, cy, cz, r, eps):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _clip_by_planes(W, wi, n, PL, k, count, cx, cy, cz, r, ti, d, eps):
-    """Clip W[wi] by each plane of PL[k] in turn; (cx, cy, cz, r) is a sphere around it,
-    which settles most planes without looking at the points."""
-    for c in range(count):
-        nx, ny, nz, dist = PL[k, c, 0], PL[k, c, 1], PL[k, c, 2], PL[k, c, 3]
-        dc = cx * nx + cy * ny + cz * nz - dist
-        if dc - r >= -eps:
-            continue          # wholly in front (or on)
-        if dc + r <= eps:
-            n = 0             # nothing in front
-        else:
-            n = _clip_inplace(W, wi, n, nx, ny, nz, dist, ti, d, eps)
-        if n == 0:
-            break
-    return n
+def _sphere_side(PL, k, c, cx, cy, cz, r, eps):
+    """Where the sphere (cx, cy, cz, r) about a winding lies to plane PL[k, c]: 1 wholly in
+    front (or on), -1 wholly behind, 0 cut. It settles most planes without the points."""
+    dc = cx * PL[k, c, 0] + cy * PL[k, c, 1] + cz * PL[k, c, 2] - PL[k, c, 3]
+    if dc - r >= -eps:
+        return 1
+    if dc + r <= eps:
+        return -1
+    return 0
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _clip_by_plane(W, wi, n, PL, k, c, cx, cy, cz, r, ti, d, eps):
+    """Clip W[wi] by plane PL[k, c]; (cx, cy, cz, r) is a sphere around it."""
+    side = _sphere_side(PL, k, c, cx, cy, cz, r, eps)
+    if side > 0:
+        return n
+    if side < 0:
+        return 0
+    return _clip_inplace(W, wi, n, PL[k, c, 0], PL[k, c, 1], PL[k, c, 2], PL[k, c, 3], ti, d,
+                         eps)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _clip_by_planes_swap(W, wi, n, PL, k, count, cx, cy, cz, r, ti, d, eps):
-    """`_clip_by_planes` without copying each cut back: the winding moves between W[wi] and
-    W[ti], and d[SLOT] says which holds it at the end (the same points either way)."""
+    """Clip W[wi] by each plane of PL[k] in turn, the sphere (cx, cy, cz, r) settling most of
+    them, without copying each cut back: the winding moves between W[wi] and W[ti], and
+    d[SLOT] says which holds it at the end (the same points either way)."""
     for c in range(count):
-        nx, ny, nz, dist = PL[k, c, 0], PL[k, c, 1], PL[k, c, 2], PL[k, c, 3]
-        dc = cx * nx + cy * ny + cz * nz - dist
-        if dc - r >= -eps:
+        side = _sphere_side(PL, k, c, cx, cy, cz, r, eps)
+        if side > 0:
             continue          # wholly in front (or on)
-        if dc + r <= eps:
+        if side < 0:
             n = 0             # nothing in front
         else:
-            n = _clip(W, wi, n, nx, ny, nz, dist, ti, d, eps, False)
+            n = _clip(W, wi, n, PL[k, c, 0], PL[k, c, 1], PL[k, c, 2], PL[k, c, 3], ti, d, eps,
+                      False)
             if n > 0 and d[CHANGED] != 0.0:
                 wi, ti = ti, wi
         if n == 0:
