@@ -38,7 +38,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 from brushwork.cluster import add_argument as add_cluster_argument
 from brushwork.cluster import parse_address
@@ -963,7 +962,7 @@ def _assemble(bsp: Bsp, sm: Samples, lux: np.ndarray, styles: list[int], rangesc
         if gamma == 1.0:
             # each face's brightness from the light itself (finished on the way), in threads
             src = lux[slot]
-            _run_parts(lambda p, src=src, slot=slot: face_brightness(
+            _run_parts(lambda p, src=src, slot=slot: K.face_brightness(
                 src, sm.lfirst[p], sm.lcount[p], float(rangescale), maxb[slot, p],
                 avgb[slot, p]),
                 _split(sm.lcount, threads))
@@ -1019,7 +1018,7 @@ def _assemble(bsp: Bsp, sm: Samples, lux: np.ndarray, styles: list[int], rangesc
         where, col, finish = cols[slot]
         # the faces' runs of luxels copied in threads (each writes only its own runs)
         _run_parts(lambda p, col=col, where=where, faces=faces_with, rank=rank, finish=finish:
-                   pack_lightmaps(col, where, faces[p], rank[p], ofs, sm.lcount, finish,
+                   K.pack_lightmaps(col, where, faces[p], rank[p], ofs, sm.lcount, finish,
                                   float(rangescale), out_rgb, out_mono),
                    _split(sm.lcount[faces_with], threads))
     bsp.faces["styles"] = face_styles
@@ -1028,131 +1027,6 @@ def _assemble(bsp: Bsp, sm: Samples, lux: np.ndarray, styles: list[int], rangesc
     lightofs[sm.faces[has]] = ofs[has]
     bsp.faces["lightofs"] = lightofs
     return out_mono.tobytes(), out_rgb
-
-
-@njit(cache=True, nogil=True)
-def _block_sum(a, lo, n):
-    """A run of at most 128 summed as numpy sums one: eight partial sums (n >= 8)."""
-    if n < 8:
-        res = 0.0
-        for i in range(lo, lo + n):
-            res += a[i]
-        return res
-    r = a[lo:lo + 8].copy()
-    i = 8
-    while i < n - n % 8:
-        for k in range(8):
-            r[k] += a[lo + i + k]
-        i += 8
-    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
-
-
-@njit(cache=True, nogil=True)
-def _pairwise_sum(a, lo, n):
-    """a[lo:lo + n] summed in the order numpy sums a run (halves, each cut at a multiple of
-    8, down to runs of 128), so a face's mean is the bits numpy's add.reduceat gives. The
-    halves are walked with a stack of their own (a kernel the cache loads may not call
-    itself)."""
-    if n <= 128:
-        return _block_sum(a, lo, n)
-    los = np.empty(64, np.int64)
-    ns = np.empty(64, np.int64)
-    left = np.empty(64)
-    done = np.zeros(64, np.bool_)   # the run's first half is summed (in left)
-    los[0] = lo
-    ns[0] = n
-    sp = 1
-    ret = 0.0
-    back = False                    # ret holds the sum of the run just popped
-    while sp > 0:
-        t = sp - 1
-        if back:
-            if not done[t]:
-                left[t] = ret
-                done[t] = True
-                back = False
-                half = ns[t] // 2
-                half -= half % 8
-                los[sp] = los[t] + half
-                ns[sp] = ns[t] - half
-                done[sp] = False
-                sp += 1
-            else:
-                ret = left[t] + ret
-                sp -= 1
-            continue
-        if ns[t] <= 128:
-            ret = _block_sum(a, los[t], ns[t])
-            sp -= 1
-            back = True
-            continue
-        half = ns[t] // 2
-        half -= half % 8
-        los[sp] = los[t]
-        ns[sp] = half
-        done[sp] = False
-        sp += 1
-    return ret
-
-
-@njit(cache=True, nogil=True)
-def face_brightness(lux, first, count, rangescale, out_max, out_mean):
-    """Each face's brightest luxel and mean brightness (a luxel's the mean of its finished
-    channels: negatives cut, times `_range`), as _assemble's numpy form computes them."""
-    bright = np.empty(0)
-    for j in range(first.shape[0]):
-        n = count[j]
-        if bright.shape[0] < n:
-            bright = np.empty(n)
-        top = -np.inf
-        for k in range(n):
-            i = first[j] + k
-            r = max(lux[i, 0], 0.0) * rangescale
-            g = max(lux[i, 1], 0.0) * rangescale
-            b = max(lux[i, 2], 0.0) * rangescale
-            bright[k] = (r + g + b) / 3.0
-            top = max(top, bright[k])
-        out_max[j] = top
-        out_mean[j] = (bright[0] + _pairwise_sum(bright, 1, n - 1)) / n
-
-
-@njit(cache=True, nogil=True)
-def pack_lightmaps(col, where, faces, rank, ofs, count, finish, rangescale, out_rgb,
-                   out_mono):
-    """Stored values of one style on the given faces (group numbers; `where` is each
-    group's first row of `col`, `rank` the style's place among the face's; `finish`: col is
-    light, to cut at 0 and scale by `_range` first): a colour past 255 scaled down with its
-    hue kept, then truncated; the 8-bit map the brightest channel."""
-    for i in range(faces.shape[0]):
-        j = faces[i]
-        n = count[j]
-        src = where[j]
-        dst = ofs[j] + rank[i] * n
-        for k in range(n):
-            r = col[src + k, 0]
-            g = col[src + k, 1]
-            b = col[src + k, 2]
-            if finish:
-                r = max(r, 0.0) * rangescale
-                g = max(g, 0.0) * rangescale
-                b = max(b, 0.0) * rangescale
-            peak = max(max(r, g), b)
-            if peak > 255.0:
-                scale = 255.0 / peak
-                r *= scale
-                g *= scale
-                b *= scale
-            r = min(max(r + 1e-4, 0.0), 255.0)
-            g = min(max(g + 1e-4, 0.0), 255.0)
-            b = min(max(b + 1e-4, 0.0), 255.0)
-            out_rgb[dst + k, 0] = np.uint8(r)
-            out_rgb[dst + k, 1] = np.uint8(g)
-            out_rgb[dst + k, 2] = np.uint8(b)
-            out_mono[dst + k] = np.uint8(max(max(r, g), b))
 
 
 def _ramp(n: np.ndarray) -> np.ndarray:
