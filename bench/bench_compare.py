@@ -8,14 +8,17 @@ imports, kernel loading and file parsing count), alternating ours and the refere
 scratch copy of the level. Printed per stage: the median wall time, the median CPU time
 (user + sys of the command and its children: the fair figure on a busy machine), the peak
 resident memory, and the ratio ours / reference. `light` is timed twice: direct light only
-(`--bounce 0`, the reference's default) and with one bounce (`-bounce 1` for the reference).
+(`-bounce 0` for both: a worldspawn `_bounce` would otherwise make the reference bounce) and
+with one bounce (`-bounce 1`).
 
 Without --ref-bin only our figures are printed. The reference's tools are looked up in DIR
 as `qbsp`, `vis` and `light` (ericw-tools' names). vis and light of both sides run on our
-own .bsp/.prt so that both do the same work; `--ref-input` makes them run on the
-reference's qbsp output instead. After `vis`, both PVS are decoded and compared leaf by leaf:
-the mean visible leaves per leaf of each, and the (leaf, leaf) pairs only one side marks
-visible (on the same .prt, a pair only the reference sees is one our vis wrongly culls).
+own .bsp/.prt so that both do the same work, and light runs on the vised .bsp (our vis,
+run once untimed), as a level is lit after vis. `--ref-input` makes the reference's vis
+and light run on its own qbsp and vis output. After `vis`, both PVS are decoded and
+compared leaf by leaf: the mean visible leaves per leaf of each, and the (leaf, leaf) pairs
+only one side marks visible (on the same .prt, a pair only the reference sees is one our
+vis wrongly culls).
 `--no-warmup` skips the untimed first run, which repeats the whole first stage (on a large
 level that is a full vis) to fill numba's cache; use it when the cache is already warm.
 
@@ -162,6 +165,18 @@ def compare_pvs(ours: Path, ref: Path) -> str:
             f"{bits(b & ~a)}, only ours {bits(a & ~b)}")
 
 
+def copy_outputs(src: Path, dst: Path, name: str) -> None:
+    """The reference's side gets our stage's output as its input (both do the same work)."""
+    for ext in (".bsp", ".prt"):
+        if (src / f"{name}{ext}").exists():
+            shutil.copy(src / f"{name}{ext}", dst / f"{name}{ext}")
+
+
+def snapshot(dirs: tuple[Path, ...], name: str) -> dict[Path, bytes]:
+    return {p: p.read_bytes() for d in dirs for ext in (".bsp", ".prt")
+            if (p := d / f"{name}{ext}").exists()}
+
+
 def stage_commands(ours: list[str], ref_bin: Path | None, level: str, wadpath: list[Path],
                    threads: int) -> dict[str, tuple[list[str], list[str] | None]]:
     """stage -> (our command, the reference's command or None)."""
@@ -175,7 +190,8 @@ def stage_commands(ours: list[str], ref_bin: Path | None, level: str, wadpath: l
         "vis": (ours + ["vis", "--threads", t, f"{level}.bsp"],
                 [ref("vis"), "-threads", t, f"{level}.bsp"] if ref else None),
         "light": (ours + ["light", "--bounce", "0", "--threads", t, f"{level}.bsp"],
-                  [ref("light"), "-threads", t, f"{level}.bsp"] if ref else None),
+                  [ref("light"), "-bounce", "0", "-threads", t, f"{level}.bsp"]
+                  if ref else None),
         "light bounce 1": (ours + ["light", "--bounce", "1", "--threads", t, f"{level}.bsp"],
                            [ref("light"), "-bounce", "1", "-threads", t, f"{level}.bsp"]
                            if ref else None),
@@ -223,24 +239,37 @@ def main() -> int:
             d.mkdir()
             shutil.copy(level, d / level.name)
         cmds = stage_commands(ours, ref_bin, name, wadpath, args.threads)
-        # the stages after bsp need a .bsp: make both sides' inputs once, untimed
+        # the stages after bsp need a .bsp: make both sides' inputs once, untimed. vis
+        # starts from qbsp's output; light from vis's, as a user runs them (a level without
+        # a PVS lights every face from every leaf: slower, and not what anyone ships)
         need_bsp = any(s != "bsp" for s in args.stages)
+        inputs: dict[str, dict[Path, bytes]] = {}
         if need_bsp:
             measure(cmds["bsp"][0], ours_dir, env)
             if ref_bin and args.ref_input:
                 measure(cmds["bsp"][1], ref_dir, env)
             else:
-                for ext in (".bsp", ".prt"):
-                    if (ours_dir / f"{name}{ext}").exists():
-                        shutil.copy(ours_dir / f"{name}{ext}", ref_dir / f"{name}{ext}")
-        pristine = {}
-        for d in (ours_dir, ref_dir):
-            for ext in (".bsp", ".prt"):
-                p = d / f"{name}{ext}"
-                if p.exists():
-                    pristine[p] = p.read_bytes()
+                copy_outputs(ours_dir, ref_dir, name)
+            inputs["vis"] = snapshot((ours_dir, ref_dir), name)
+            if any(s.startswith("light") for s in args.stages):
+                measure(cmds["vis"][0], ours_dir, env)
+                if ref_bin and args.ref_input:
+                    measure(cmds["vis"][1], ref_dir, env)
+                else:
+                    copy_outputs(ours_dir, ref_dir, name)
+                inputs["light"] = snapshot((ours_dir, ref_dir), name)
+
+        def restore(stage: str, side: Path) -> None:
+            """Every run of a stage vises or lights the same input (the other side's output
+            stays, for the PVS comparison)."""
+            for p, data in inputs.get("light" if stage.startswith("light") else stage,
+                                      {}).items():
+                if p.parent == side:
+                    p.write_bytes(data)
+
         # warm-up run of ours (numba's kernel cache) before any timing
         if not args.no_warmup:
+            restore(args.stages[0], ours_dir)
             measure(cmds[args.stages[0]][0], ours_dir, env)
 
         rows = []
@@ -252,10 +281,7 @@ def main() -> int:
                 for side, cmd, d in (("ours", ours_cmd, ours_dir), ("ref", ref_cmd, ref_dir)):
                     if cmd is None:
                         continue
-                    if stage != "bsp":  # every run lights / vises the same input
-                        for p, data in pristine.items():
-                            if p.parent == d:
-                                p.write_bytes(data)
+                    restore(stage, d)
                     runs[side].append(measure(cmd, d, env, args.tree_memory))
             rows.append((stage, runs))
             if stage == "vis" and ref_bin and all(r.code == 0 for r in runs["ours"] + runs["ref"]):
