@@ -18,7 +18,6 @@ from concurrent.futures import ProcessPoolExecutor, wait
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from brushwork.bsp.brushes import Brush, PlaneTable, Side
 from brushwork.bsp.outside import ON_PLANE, occupant_points
@@ -34,6 +33,7 @@ from brushwork.bsp.tree import (
 )
 from brushwork.formats import contents as C
 from brushwork.geometry.winding import brush_windings, split_sides
+from brushwork.jit import njit
 from brushwork.progress import Reporter
 from brushwork.workers import die_with_parent
 

@@ -11,10 +11,10 @@ meet), and a cell's points are a run of `order`.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from brushwork.geometry.bsputil import luxel_span
 from brushwork.geometry.winding import split_winding
+from brushwork.jit import njit
 
 # ---------------------------------------------------------------------------------------
 # uniform grid in a hash table

@@ -10,7 +10,6 @@ MakeTreePortals, which ericw-tools also uses).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from brushwork.bsp.brushes import PlaneTable
 from brushwork.bsp.tree import (
@@ -29,6 +28,7 @@ from brushwork.bsp.tree import (
 )
 from brushwork.formats import contents as C
 from brushwork.geometry.winding import base_winding, clip_winding, is_tiny, split_winding
+from brushwork.jit import njit
 from brushwork.progress import Reporter
 
 PORTAL_EPSILON = 0.001

@@ -14,11 +14,11 @@ from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from brushwork.bsp.brushes import Brush, PlaneTable
 from brushwork.formats import contents as C
 from brushwork.geometry.winding import base_winding, clip_winding, split_winding
+from brushwork.jit import njit
 from brushwork.progress import Reporter
 
 SPLIT_EPSILON = 0.01    # a brush piece this close to a plane is on it, not split by it

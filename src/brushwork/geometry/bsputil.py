@@ -18,10 +18,10 @@ import os
 from importlib import resources
 
 import numpy as np
-from numba import njit
 
 from brushwork.errors import BrushworkError, read_input
 from brushwork.formats.bspfile import Bsp
+from brushwork.jit import njit
 
 SEGMENT_EPSILON = 0.01
 LUXEL = 16.0  # texture units per lightmap sample

@@ -14,9 +14,8 @@ can take it; every function here is `@njit` and meant to be called from other ke
 
 from __future__ import annotations
 
-from numba import njit
-
 from brushwork.formats.contents import SKY, SOLID
+from brushwork.jit import njit
 
 STACK_DEPTH = 256
 SEALED_LIQUID = -100    # leaf contents code: liquid whose surface stops rays

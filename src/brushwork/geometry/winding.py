@@ -9,7 +9,8 @@ numba because they run hundreds of thousands of times on a large level.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from brushwork.jit import njit
 
 WORLD_SIZE = 65536.0  # half-size of the square a base winding starts from
 

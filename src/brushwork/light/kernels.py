@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from brushwork.formats.contents import SKY, SOLID
 from brushwork.geometry.bsputil import decode_row, leaf_at, luxel_span
@@ -27,6 +26,7 @@ from brushwork.geometry.raytrace import (
     prism_node,
     prism_skyless,
 )
+from brushwork.jit import njit
 
 # Columns of the light table -----------------------------------------------------------------
 L_X, L_Y, L_Z = 0, 1, 2          # origin (or patch centre)

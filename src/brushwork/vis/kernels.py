@@ -13,7 +13,8 @@ object, and its reference counting cost more than the geometry in the hot loop.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from brushwork.jit import njit
 
 ON_EPSILON = 0.1
 MAXP = 64     # most points a clipped winding may hold (clipping adds at most one)
