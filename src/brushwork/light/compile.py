@@ -69,14 +69,14 @@ from brushwork.light.surfaces import (
     FaceGeometry,
     Samples,
     Visibility,
-    _run_parts,
-    _split,
     face_geometry,
     face_visibility,
     leaf_pvs,
     ray_contents,
+    run_in_threads,
     sample_grid,
     sealed_liquids,
+    split_by_weight,
     texture_names,
 )
 from brushwork.progress import Reporter, Summary
@@ -801,8 +801,9 @@ def _light(bsp: Bsp, bsp_path: Path, glow: dict[str, GlowTexture], bounce: int |
         # that have some to fill
         nb = np.add.reduceat(buried, sm.lfirst, dtype=np.int64)
         weight = np.where((nb > 0) & (nb < sm.lcount), sm.lcount, 0) + 1
-        _run_parts(lambda p: K.flood_fill(sm.faces[p], sm.lfirst[p], geo.extents, buried, lux),
-                   _split(weight, threads))
+        run_in_threads(
+            lambda p: K.flood_fill(sm.faces[p], sm.lfirst[p], geo.extents, buried, lux),
+            split_by_weight(weight, threads))
     soft_n = soft if soft is not None else 0
     if soft_n > 0 and sm.nlux:
         for slot in range(nslots):
@@ -962,10 +963,10 @@ def _assemble(bsp: Bsp, sm: Samples, lux: np.ndarray, styles: list[int], rangesc
         if gamma == 1.0:
             # each face's brightness from the light itself (finished on the way), in threads
             src = lux[slot]
-            _run_parts(lambda p, src=src, slot=slot: K.face_brightness(
+            run_in_threads(lambda p, src=src, slot=slot: K.face_brightness(
                 src, sm.lfirst[p], sm.lcount[p], float(rangescale), maxb[slot, p],
                 avgb[slot, p]),
-                _split(sm.lcount, threads))
+                split_by_weight(sm.lcount, threads))
             cols[slot] = (sm.lfirst, src, True)
             continue
         # each style's values only on the faces it reaches (most styles light a few faces)
@@ -1017,10 +1018,11 @@ def _assemble(bsp: Bsp, sm: Samples, lux: np.ndarray, styles: list[int], rangesc
         face_styles[sm.faces[faces_with], rank] = styles[slot]
         where, col, finish = cols[slot]
         # the faces' runs of luxels copied in threads (each writes only its own runs)
-        _run_parts(lambda p, col=col, where=where, faces=faces_with, rank=rank, finish=finish:
-                   K.pack_lightmaps(col, where, faces[p], rank[p], ofs, sm.lcount, finish,
-                                  float(rangescale), out_rgb, out_mono),
-                   _split(sm.lcount[faces_with], threads))
+        run_in_threads(
+            lambda p, col=col, where=where, faces=faces_with, rank=rank, finish=finish:
+            K.pack_lightmaps(col, where, faces[p], rank[p], ofs, sm.lcount, finish,
+                             float(rangescale), out_rgb, out_mono),
+            split_by_weight(sm.lcount[faces_with], threads))
     bsp.faces["styles"] = face_styles
     lightofs = np.full(nf, -1, np.int64)
     has = nstyles > 0

@@ -98,7 +98,7 @@ def _part_count(n: int, total: int, threads: int) -> int:
     return max(1, min(threads, n, total // PART_WORK))
 
 
-def _split(weights: np.ndarray, threads: int) -> list[slice]:
+def split_by_weight(weights: np.ndarray, threads: int) -> list[slice]:
     """At most `threads` runs of the items, about equal in total weight (one run when the
     work is small: a thread costs more than it saves)."""
     n = len(weights)
@@ -111,7 +111,7 @@ def _split(weights: np.ndarray, threads: int) -> list[slice]:
     return [slice(a, b) for a, b in zip(edges, edges[1:]) if b > a]
 
 
-def _run_parts(call, parts: list[slice]) -> None:
+def run_in_threads(call, parts: list[slice]) -> None:
     """`call(part)` for each part: the kernels release the interpreter, so the parts after
     the first run in threads of their own beside this one (each writes only its own
     items' outputs: the same bytes at any thread count)."""
@@ -217,7 +217,7 @@ def sample_grid(geo: FaceGeometry, tree: tuple, head: int, oversample: int,
     lpos = np.zeros((nlux, 3))
     buried = np.zeros(nlux, np.uint8)
     shared = shared_edges(geo, planes)
-    parts = _split(lcount * oversample * oversample, threads)
+    parts = split_by_weight(lcount * oversample * oversample, threads)
     inside = np.zeros(nlux, np.uint8)
 
     def luxels(p: slice) -> None:
@@ -229,13 +229,13 @@ def sample_grid(geo: FaceGeometry, tree: tuple, head: int, oversample: int,
                       geo.f_numedges, geo.f_texinfo, geo.surfedges, geo.edge_v, geo.verts,
                       geo.tex_vecs, inside)
 
-    _run_parts(luxels, parts)
+    run_in_threads(luxels, parts)
     if oversample > 1:
         scount = lcount * oversample * oversample
         sfirst = lfirst * oversample * oversample
         spos = np.zeros((int(scount.sum()), 3))
         unused = np.zeros(len(spos), np.uint8)
-        _run_parts(lambda p: K.place_samples(
+        run_in_threads(lambda p: K.place_samples(
             faces[p], sfirst[p], geo.texmins, geo.extents, geo.inv, geo.dist, geo.tex_vecs,
             geo.f_texinfo, geo.f_firstedge, geo.f_numedges, geo.surfedges, geo.edge_v,
             geo.verts, shared, oversample, tree, head, spos, unused), parts)
@@ -276,7 +276,7 @@ def face_visibility(bsp: Bsp, sm: Samples, tree: tuple, head: int,
         K.face_visibility(sm.lfirst[p], sm.lcount[p], sleaf, vis, visofs, nvis, bits[p],
                           sees_all[p])
 
-    _run_parts(faces, _split(sm.lcount, threads))
+    run_in_threads(faces, split_by_weight(sm.lcount, threads))
     liquid = liquid_leaf[sleaf].astype(np.uint8)
     if len(liquid):
         sees_all |= np.maximum.reduceat(liquid, sm.lfirst)
