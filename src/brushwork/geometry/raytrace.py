@@ -98,6 +98,27 @@ def _box_reach(nx, ny, nz, axes, half):
             + abs(nx * axes[2, 0] + ny * axes[2, 1] + nz * axes[2, 2]) * half[2])
 
 
+@njit(cache=True, nogil=True, inline='always')
+def _sides(t0, t1, kf, nf, kb, nb):
+    """The parts of t0..t1 that can lie in front of a plane (t kf >= nf) and behind it
+    (t kb <= nb), each a hair wider for rounding: (f0, f1, b0, b1), a part empty where its
+    ends cross. The walks over a slice of a hull (`hull_clear`, `prism_skyless`) split
+    their range of t so at every plane they pass."""
+    f0 = t0
+    f1 = t1
+    if kf > 0.0:
+        f0 = max(f0, nf / kf - 1e-9)
+    elif kf < 0.0:
+        f1 = min(f1, nf / kf + 1e-9)
+    b0 = t0
+    b1 = t1
+    if kb > 0.0:
+        b1 = min(b1, nb / kb + 1e-9)
+    elif kb < 0.0:
+        b0 = max(b0, nb / kb - 1e-9)
+    return f0, f1, b0, b1
+
+
 @njit(cache=True, nogil=True)
 def hull_clear(tree, head, px, py, pz, centre, axes, half, margin, stack_node, stack_t):
     """Whether no segment from the point p to any point of the oriented box (`centre`, unit
@@ -145,20 +166,8 @@ def hull_clear(tree, head, px, py, pz, centre, axes, half, margin, stack_node, s
             elif hi < -margin:
                 node = node_children[node, 1]
             else:
-                # the t that can lie in front (dp + t khi >= -margin) and behind
-                # (dp + t klo <= margin), a hair wider for rounding
-                f0 = t0
-                f1 = t1
-                if khi > 0.0:
-                    f0 = max(f0, (-margin - dp) / khi - 1e-9)
-                elif khi < 0.0:
-                    f1 = min(f1, (-margin - dp) / khi + 1e-9)
-                b0 = t0
-                b1 = t1
-                if klo > 0.0:
-                    b1 = min(b1, (margin - dp) / klo + 1e-9)
-                elif klo < 0.0:
-                    b0 = max(b0, (margin - dp) / klo - 1e-9)
+                # in front: dp + t khi >= -margin; behind: dp + t klo <= margin
+                f0, f1, b0, b1 = _sides(t0, t1, khi, -margin - dp, klo, margin - dp)
                 if b0 <= b1:
                     if sp >= cap:
                         return False
@@ -300,16 +309,7 @@ def prism_skyless(tree, head, centre, axes, half, vx, vy, vz, margin, stack_node
                 node = node_children[node, 1]
             else:
                 # in front: dc + r + t dv >= -margin; behind: dc - r + t dv <= margin
-                f0 = t0
-                f1 = t1
-                b0 = t0
-                b1 = t1
-                if dv > 0.0:
-                    f0 = max(f0, (-margin - dc - r) / dv - 1e-9)
-                    b1 = min(b1, (margin - dc + r) / dv + 1e-9)
-                elif dv < 0.0:
-                    f1 = min(f1, (-margin - dc - r) / dv + 1e-9)
-                    b0 = max(b0, (margin - dc + r) / dv - 1e-9)
+                f0, f1, b0, b1 = _sides(t0, t1, dv, -margin - dc - r, dv, margin - dc + r)
                 if b0 <= b1:
                     if sp >= cap:
                         return False
