@@ -19,6 +19,7 @@ from brushwork.geometry.bsputil import decode_row, leaf_at, luxel_span
 from brushwork.geometry.raytrace import (
     SEALED_LIQUID,
     STACK_DEPTH,
+    _box_reach,
     common_node,
     first_hit,
     hull_clear,
@@ -1531,24 +1532,29 @@ def dirt_occlusion(order, g_first, g_count, normal, pos, vectors, depth, tree, h
     sample's unit normal (normal[i]; `vectors` in tangent space, z along the normal); solid
     met at distance d counts d, open space or sky counts `depth`; 1 - mean/depth is stored
     (0 in the open)."""
-    nv = vectors.shape[0]
-    eye = np.eye(3)
+    contents = tree[4]
+    # the box, in tangent space, that holds every ray's end (a hair larger, for rounding)
+    tmid = np.empty(3)
+    half = np.empty(3)
+    for q in range(3):
+        lo = vectors[:, q].min() * depth
+        hi = vectors[:, q].max() * depth
+        tmid[q] = (lo + hi) * 0.5
+        half[q] = (hi - lo) * 0.5 + 1e-6 * (1.0 + depth)
+    axes = np.empty((3, 3))
     centre = np.empty(3)
-    reach = np.full(3, depth * (1.0 + 1e-9) + 1e-6)
+    nm = shadow_heads.shape[0]
+    mstart = np.empty(nm + 1, np.int64)
+    way_n = np.empty((STACK_DEPTH, 3))
+    way_ds = np.empty(STACK_DEPTH)
+    way_far = np.empty(STACK_DEPTH, np.int64)
+    way_plane = np.empty(STACK_DEPTH, np.int64)
+    sn = np.empty(2 * STACK_DEPTH, np.int32)
+    sf = np.empty(2 * STACK_DEPTH, np.float64)
     for oi in range(order.shape[0]):
         j = order[oi]
-        sn = np.empty(2 * STACK_DEPTH, np.int32)
-        sf = np.empty(2 * STACK_DEPTH, np.float64)
         own = self_head[j]
-        models = own >= 0 or shadow_heads.shape[0] > 0
         for i in range(g_first[j], g_first[j] + g_count[j]):
-            # every ray stays within `depth` of the sample: the walks start below the nodes
-            # that the cube about it passes whole
-            centre[0] = pos[i, 0]
-            centre[1] = pos[i, 1]
-            centre[2] = pos[i, 2]
-            start = common_node(tree, head, centre[0], centre[1], centre[2], centre, eye,
-                                reach, BUNDLE_MARGIN)
             nx = normal[i, 0]
             ny = normal[i, 1]
             nz = normal[i, 2]
@@ -1561,33 +1567,181 @@ def dirt_occlusion(order, g_first, g_count, normal, pos, vectors, depth, tree, h
             ux /= ul
             uy /= ul
             uz /= ul
-            rx = ny * uz - nz * uy
-            ry = nz * ux - nx * uz
-            rz = nx * uy - ny * ux
+            axes[0, 0] = ny * uz - nz * uy
+            axes[0, 1] = nz * ux - nx * uz
+            axes[0, 2] = nx * uy - ny * ux
+            axes[1, 0] = ux
+            axes[1, 1] = uy
+            axes[1, 2] = uz
+            axes[2, 0] = nx
+            axes[2, 1] = ny
+            axes[2, 2] = nz
             px = pos[i, 0]
             py = pos[i, 1]
             pz = pos[i, 2]
-            total = 0.0
-            for k in range(nv):
-                a = vectors[k, 0]
-                b = vectors[k, 1]
-                c = vectors[k, 2]
-                dx = rx * a + ux * b + nx * c
-                dy = ry * a + uy * b + ny * c
-                dz = rz * a + uz * b + nz * c
-                # the world's walk inline, as in `gather`
-                ex = px + dx * depth
-                ey = py + dy * depth
-                ez = pz + dz * depth
-                hit, fr, pl = first_hit(tree, start, px, py, pz, ex, ey, ez, sn, sf)
-                if models and (hit == 0 or hit == SKY):
-                    hit, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, ex, ey, ez,
-                                             sn, sf, hit, fr, pl)
-                if hit == SOLID:
-                    total += fr * depth
+            for q in range(3):
+                centre[q] = (pos[i, q] + axes[0, q] * tmid[0] + axes[1, q] * tmid[1]
+                             + axes[2, q] * tmid[2])
+            # every ray lies in the hull of the sample and that box, which keeps in front of
+            # the face: the walks start below the nodes that the hull passes whole
+            start = common_node(tree, head, px, py, pz, centre, axes, half, BUNDLE_MARGIN)
+            kept, leaf = _dirt_way(tree, start, px, py, pz, centre, axes, half, way_n,
+                                   way_ds, way_far, way_plane)
+            # the same for the models that cast shadows, then the face's own (as
+            # `models_hit` tries them): one whose hull lands in an open leaf stops no ray,
+            # which spares most samples every model's walk
+            live = 0
+            for k in range(nm + 1):
+                mh = shadow_heads[k] if k < nm else own
+                if mh < 0:
+                    continue
+                s = common_node(tree, mh, px, py, pz, centre, axes, half, BUNDLE_MARGIN)
+                if s >= 0 or contents[-(s + 1)] == SOLID:
+                    mstart[live] = s
+                    live += 1
+            total = _dirt_rays(tree, way_n, way_ds, way_far, way_plane, kept, leaf, px, py,
+                               pz, axes, vectors, depth, mstart, live, sn, sf)
+            out[i] = 1.0 - total / (vectors.shape[0] * depth)
+
+
+@njit(cache=True, nogil=True)
+def _dirt_way(tree, start, px, py, pz, centre, axes, half, way_n, way_ds, way_far, way_plane):
+    """The way from `start` down to the leaf that holds the sample p, which every one of its
+    rays walks first (at each node the near side of a ray is p's side); kept are the nodes
+    whose plane comes within BUNDLE_MARGIN of the rays' hull (as `common_node`), with their
+    normal, p's distance (in `first_hit`'s arithmetic), far child and plane, so that each ray
+    crosses them from these rows instead of the tree. Returns (nodes kept, the leaf)."""
+    node_plane, node_children, pnormal, pdist, contents = tree
+    node = start
+    kept = 0
+    while node >= 0:
+        p = node_plane[node]
+        nx = pnormal[p, 0]
+        ny = pnormal[p, 1]
+        nz = pnormal[p, 2]
+        d = pdist[p]
+        ds = nx * px + ny * py + nz * pz - d
+        dc = nx * centre[0] + ny * centre[1] + nz * centre[2] - d
+        r = _box_reach(nx, ny, nz, axes, half)
+        if min(ds, dc - r) > BUNDLE_MARGIN:
+            node = node_children[node, 0]
+        elif max(ds, dc + r) < -BUNDLE_MARGIN:
+            node = node_children[node, 1]
+        else:
+            way_n[kept, 0] = nx
+            way_n[kept, 1] = ny
+            way_n[kept, 2] = nz
+            way_ds[kept] = ds
+            way_plane[kept] = p
+            side = 0 if ds >= 0.0 else 1
+            way_far[kept] = node_children[node, 1 - side]
+            node = node_children[node, side]
+            kept += 1
+    return kept, node
+
+
+@njit(cache=True, nogil=True)
+def _dirt_rays(tree, way_n, way_ds, way_far, way_plane, kept, leaf, px, py, pz, axes, vectors,
+               depth, mstart, live, stack_node, stack_f):
+    """The summed lengths of one sample's rays (`dirt_occlusion`): each walk is `first_hit`'s
+    from the start node, in its arithmetic and order, its way down to the sample's leaf
+    taken from `_dirt_way`'s rows; then the models at `mstart[:live]` (`models_hit`). One
+    call a sample: the rays' loop holds no call that passes arrays."""
+    node_plane, node_children, pnormal, pdist, contents = tree
+    total = 0.0
+    for k in range(vectors.shape[0]):
+        a = vectors[k, 0]
+        b = vectors[k, 1]
+        c = vectors[k, 2]
+        ex = px + (axes[0, 0] * a + axes[1, 0] * b + axes[2, 0] * c) * depth
+        ey = py + (axes[0, 1] * a + axes[1, 1] * b + axes[2, 1] * c) * depth
+        ez = pz + (axes[0, 2] * a + axes[1, 2] * b + axes[2, 2] * c) * depth
+        dx = ex - px
+        dy = ey - py
+        dz = ez - pz
+        sp = 0
+        f1 = 0.0
+        f2 = 1.0
+        for q in range(kept):
+            ds = way_ds[q]
+            dd = way_n[q, 0] * dx + way_n[q, 1] * dy + way_n[q, 2] * dz
+            d2 = ds + f2 * dd
+            if (ds >= 0.0) != (d2 >= 0.0):
+                d1 = ds + f1 * dd
+                fm = f1 + (f2 - f1) * (d1 / (d1 - d2))
+                if sp < STACK_DEPTH:
+                    stack_node[2 * sp] = way_far[q]
+                    stack_node[2 * sp + 1] = way_plane[q]
+                    stack_f[2 * sp] = fm
+                    stack_f[2 * sp + 1] = f2
+                    sp += 1
+                f2 = fm
+        # from the sample's leaf on, `first_hit`'s walk
+        node = leaf
+        hit = 0
+        fr = 1.0
+        medium = -1
+        while True:
+            while node >= 0:
+                p = node_plane[node]
+                nx = pnormal[p, 0]
+                ny = pnormal[p, 1]
+                nz = pnormal[p, 2]
+                ds = nx * px + ny * py + nz * pz - pdist[p]
+                dd = nx * dx + ny * dy + nz * dz
+                d1 = ds + f1 * dd
+                d2 = ds + f2 * dd
+                if d1 >= 0.0 and d2 >= 0.0:
+                    node = node_children[node, 0]
+                elif d1 < 0.0 and d2 < 0.0:
+                    node = node_children[node, 1]
                 else:
-                    total += depth
-            out[i] = 1.0 - total / (nv * depth)
+                    fm = f1 + (f2 - f1) * (d1 / (d1 - d2))
+                    if d1 >= 0.0:
+                        near = node_children[node, 0]
+                        far = node_children[node, 1]
+                    else:
+                        near = node_children[node, 1]
+                        far = node_children[node, 0]
+                    if sp < STACK_DEPTH:
+                        stack_node[2 * sp] = far
+                        stack_node[2 * sp + 1] = p
+                        stack_f[2 * sp] = fm
+                        stack_f[2 * sp + 1] = f2
+                        sp += 1
+                    node = near
+                    f2 = fm
+            cont = contents[-(node + 1)]
+            if cont == SOLID or cont == SKY:
+                hit = cont
+                fr = f1
+                break
+            sealed = 1 if cont == SEALED_LIQUID else 0
+            if medium < 0:
+                medium = sealed
+            elif sealed != medium:
+                hit = SOLID
+                fr = f1
+                break
+            if sp == 0:
+                break
+            sp -= 1
+            node = stack_node[2 * sp]
+            f1 = stack_f[2 * sp]
+            f2 = stack_f[2 * sp + 1]
+        if hit != SOLID:
+            for q in range(live):
+                c2, f3, _p = first_hit(tree, mstart[q], px, py, pz, ex, ey, ez, stack_node,
+                                       stack_f)
+                if c2 == SOLID and f3 < fr:
+                    hit = SOLID
+                    fr = f3
+                    break
+        if hit == SOLID:
+            total += fr * depth
+        else:
+            total += depth
+    return total
 
 
 # Resampling -----------------------------------------------------------------------------------
