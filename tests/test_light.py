@@ -1028,26 +1028,12 @@ def test_leaf_boxes_hold_their_leaves():
     assert np.isfinite(hi[open_] - lo[open_]).all(axis=1).mean() > 0.5
 
 
-def test_sunless_faces_see_no_sky():
-    """Faces that `sunless_faces` passes over get no sun: every ray from their samples,
-    whatever the sun's direction, meets solid before sky. A closed room next to a yard
-    under the sky, with a PVS that lets each leaf see every leaf it is joined to."""
-    from brushwork.geometry.bsputil import leaf_at, tree_arrays
-    from brushwork.geometry.raytrace import STACK_DEPTH, first_hit
-    from brushwork.light.lights import sunless_faces
+def _joined_pvs(g: np.ndarray, tree: tuple, head: int) -> np.ndarray:
+    """A PVS for a grid level: the empty leaves joined through empty cells see each other."""
+    from brushwork.geometry.bsputil import leaf_at
 
-    g = np.zeros((12, 7, 6), int)
-    g[1:5, 1:6, 1:4] = E          # a yard
-    g[1:5, 1:6, 4] = K            # under the sky
-    g[2, 3, 1:3] = S              # a pillar in it
-    g[6:11, 1:6, 1:4] = E         # a closed room
-    g[8, 2:5, 1:3] = S            # a low wall across it
-    bsp = grid_level(g)
-    tree = tree_arrays(bsp)
-    head = int(bsp.models[0]["headnode"][0])
     cont = tree[4]
     nleaves = len(cont)
-    # a PVS: the empty leaves joined through empty cells see each other
     cell_leaf = {idx: leaf_at(tree, head, *((np.array(idx) + 0.5) * 64.0))
                  for idx in np.ndindex(g.shape)}
     group = list(range(nleaves))
@@ -1071,6 +1057,28 @@ def test_sunless_faces_see_no_sky():
         for b in range(1, nleaves):
             if cont[a] == EMPTY and cont[b] == EMPTY and find(a) == find(b):
                 rows[a, (b - 1) >> 3] |= 1 << ((b - 1) & 7)
+    return rows
+
+
+def test_sunless_faces_see_no_sky():
+    """Faces that `sunless_faces` passes over get no sun: every ray from their samples,
+    whatever the sun's direction, meets solid before sky. A closed room next to a yard
+    under the sky, with a PVS that lets each leaf see every leaf it is joined to."""
+    from brushwork.geometry.bsputil import leaf_at, tree_arrays
+    from brushwork.geometry.raytrace import STACK_DEPTH, first_hit
+    from brushwork.light.lights import sunless_faces
+
+    g = np.zeros((12, 7, 6), int)
+    g[1:5, 1:6, 1:4] = E          # a yard
+    g[1:5, 1:6, 4] = K            # under the sky
+    g[2, 3, 1:3] = S              # a pillar in it
+    g[6:11, 1:6, 1:4] = E         # a closed room
+    g[8, 2:5, 1:3] = S            # a low wall across it
+    bsp = grid_level(g)
+    tree = tree_arrays(bsp)
+    head = int(bsp.models[0]["headnode"][0])
+    cont = tree[4]
+    rows = _joined_pvs(g, tree, head)
     rng = np.random.default_rng(5)
     points = []
     while len(points) < 400:
@@ -1094,6 +1102,86 @@ def test_sunless_faces_see_no_sky():
                 v[2] = abs(v[2]) + 0.05
                 e = p + v / np.linalg.norm(v) * 4096.0
                 assert first_hit(tree, head, *p, *e, sn, sf)[0] != SKY
+
+
+def test_sun_reach_passes_over_only_dark_suns():
+    """`kernels.gather_sun` passes over a face's rays to a sun without tracing them where
+    `lights.sun_reach` shows that they cannot leave empty space: the same light as when
+    every ray is traced, and the passed rays all meet solid before sky. A yard under the
+    sky and a roofed hall off it: the hall's rays to suns on its far side are passed
+    over, its rays out through the yard traced."""
+    from brushwork.geometry.bsputil import leaf_at, tree_arrays
+    from brushwork.geometry.raytrace import STACK_DEPTH, first_hit
+    from brushwork.light import kernels as LK
+    from brushwork.light.lights import sun_reach
+
+    g = np.zeros((12, 7, 6), int)
+    g[1:5, 1:6, 1:4] = E          # a yard
+    g[1:5, 1:6, 4] = K            # under the sky
+    g[5:11, 1:6, 1:3] = E         # a hall off it, under a roof
+    g[7, 3, 1:3] = S              # a pillar in the hall
+    bsp = grid_level(g)
+    tree = tree_arrays(bsp)
+    head = int(bsp.models[0]["headnode"][0])
+    cont = tree[4]
+    rows = _joined_pvs(g, tree, head)
+    rng = np.random.default_rng(3)
+    pos = []
+    while len(pos) < 60 * 9:
+        c = rng.uniform((72, 72, 72), (690, 380, 180))
+        p = c + rng.uniform(-12, 12, (9, 3))
+        if all(cont[leaf_at(tree, head, *q)] == EMPTY for q in p):
+            pos.extend(p)
+    pos = np.array(pos)
+    leaf = np.array([leaf_at(tree, head, *q) for q in pos], np.int64)
+    ng = 60
+    first = np.arange(0, 9 * ng, 9, dtype=np.int64)
+    count = np.full(ng, 9, np.int64)
+    v = rng.normal(size=(40, 3))
+    v[:, 2] = np.abs(v[:, 2]) + 0.3
+    suns = np.zeros((40, LK.S_COLS))
+    suns[:, :3] = v / np.linalg.norm(v, axis=1)[:, None]
+    suns[:, LK.S_VALUE] = 1.0 + np.arange(40)
+    suns[:, LK.S_R:LK.S_B + 1] = 1.0
+    skydist = 8192.0
+    none = np.zeros(0, np.int64)
+    reach = sun_reach(tree, head, rows, none)
+    normal = np.tile([0.0, 0.0, 1.0], (len(pos), 1))
+    outs = []
+    for s_leaf in (leaf, none):
+        out = np.zeros((1, len(pos), 3))
+        LK.gather_sun(np.arange(ng, dtype=np.int64), first, count, normal, pos, suns, skydist,
+                      tree, head, none, np.full(ng, -1, np.int64), np.zeros(ng, np.uint8),
+                      np.zeros(ng, np.uint8), np.zeros(0), 1.0, 1.0, s_leaf, reach, out,
+                      np.zeros(ng, np.int64))
+        outs.append(out)
+    assert np.array_equal(outs[0], outs[1])
+
+    # the pairs passed over: the sweep of the face's box meets no box its leaves reach
+    known, t_start, t_items, t_box, _m = reach
+    sn = np.empty(2 * STACK_DEPTH, np.int32)
+    sf = np.empty(2 * STACK_DEPTH)
+    passed = 0
+    lit_faces = set()
+    for j in range(ng):
+        p = pos[first[j]:first[j] + 9]
+        boxes = t_box[np.unique(np.concatenate(
+            [t_items[t_start[lf]:t_start[lf + 1]] for lf in set(leaf[first[j]:first[j] + 9])]))]
+        assert known[leaf[first[j]:first[j] + 9]].all()
+        for si in range(40):
+            w = suns[si, :3] * skydist
+            ts = np.linspace(0.0, 1.0, 4001)
+            sweep_lo = p.min(axis=0)[None, :] + np.minimum(0.0, ts[:, None] * w)
+            sweep_hi = p.max(axis=0)[None, :] + np.maximum(0.0, ts[:, None] * w)
+            near = ((sweep_lo[:, None, :] <= boxes[None, :, 3:] + 64.0)
+                    & (sweep_hi[:, None, :] >= boxes[None, :, :3] - 64.0)).all(axis=2).any()
+            hits = [first_hit(tree, head, *q, *(q + w), sn, sf)[0] for q in p]
+            if SKY in hits:
+                lit_faces.add(j)
+            if not near:
+                passed += 1
+                assert SKY not in hits
+    assert passed > 0 and lit_faces
 
 
 def test_faint_patch_lights_are_passed_only_when_every_sample_would_be():

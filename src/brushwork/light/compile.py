@@ -60,6 +60,7 @@ from brushwork.light.lights import (
     nudge_out_of_walls,
     number,
     parse_lights,
+    sun_reach,
     sun_table,
     sunless_faces,
     surface_lights,
@@ -381,18 +382,24 @@ class _Lighter:
         sm = self.sm
         rays = np.zeros(len(sm.faces), np.int64)
         work = sm.scount
+        leaf = np.zeros(0, np.int64)
+        pvs = np.zeros((0, 0), np.uint8)
         if self.vis.has_vis:
             # faces that no sun reaches need no rays (light.lights.sunless_faces)
             leaf = self.vis.luxel_leaf if sm.spos is sm.lpos else \
                 self.leaf_of(sm.spos, sm.sfirst, sm.scount)
-            work = np.where(sunless_faces(self.tree, self.head, self.leaf_pvs(), leaf,
+            pvs = self.leaf_pvs()
+            work = np.where(sunless_faces(self.tree, self.head, pvs, leaf,
                                           sm.sfirst, sm.scount), 0, sm.scount)
+        reach = sun_reach(self.tree, self.head, pvs, self.shadow_heads)
+        if not reach[0].any():
+            leaf = np.zeros(0, np.int64)
         self.run(step, K.gather_sun, work, sm.sfirst, sm.scount,
                  [T.ORDER, T.FIRST, T.COUNT, T.sample(self.snormal), T.sample(sm.spos),
                   T.same(suns), T.same(self.skydist), T.same(self.tree),
                   T.same(self.head), T.same(self.shadow_heads), T.group(self.self_head),
                   T.group(self.twosided), T.group(self.curved), T.sample(occlusion),
-                  T.same(dirt_scale), T.same(dirt_gain),
+                  T.same(dirt_scale), T.same(dirt_gain), T.sample(leaf), T.same(reach),
                   T.out_slots(out), T.rays(rays)])
         self.rays += int(rays.sum())
 

@@ -1327,7 +1327,7 @@ def sun_dark(tree, head, plane, vx, vy, vz, centre, axes, half, stack, stack_t, 
 @njit(cache=True, nogil=True)
 def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                shadow_heads, self_head, twosided, curved, occlusion, dirt_scale, dirt_gain,
-               out, out_rays):
+               s_leaf, reach, out, out_rays):
     """Sunlight: a sample is lit when the ray from it toward the sun first meets sky.
 
     suns rows are S_* columns; suns with S_DIRT are darkened by `occlusion` (per sample, or
@@ -1340,7 +1340,20 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
     solid and `sun_dark` finds the bundle's way to the sky cut off there, all of its rays
     are dark, as they would be one by one; else the bundle is halved, and one of fewer than
     BUNDLE_SPLIT samples is traced ray by ray.
+
+    Before any ray, the box of a face's samples swept toward the sun is tested against
+    `reach` (`lights.sun_reach`, with s_leaf each sample's leaf): where it meets no box
+    where its leaves' rays may leave empty space, they are all dark; and a shadow-casting
+    model whose box it misses stops none of them.
     """
+    known, t_start, t_items, t_box, m_box = reach
+    nleaf = t_start.shape[0] - 1
+    leaf_mark = np.full(max(nleaf, 0), -1, np.int64)
+    t_mark = np.full(t_box.shape[0], -1, np.int64)
+    reach_d = np.empty((6, t_box.shape[0]))    # the face's boxes, less its samples' box
+    heads = np.empty(shadow_heads.shape[0], np.int64)
+    alo = np.empty(3)
+    ahi = np.empty(3)
     use_dirt = occlusion.shape[0] > 0
     most = 0
     for oi in range(order.shape[0]):
@@ -1366,17 +1379,41 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
         j = order[oi]
         rays = 0
         own = self_head[j]
-        models = own >= 0 or shadow_heads.shape[0] > 0
         g0 = g_first[j]
         gn = g_count[j]
         if gn == 0:
             continue
         face_axes(normal[g0, 0], normal[g0, 1], normal[g0, 2], axes)
+        for e in range(3):
+            alo[e] = 1e300
+            ahi[e] = -1e300
         for k in range(gn):
             i = g0 + k
             for e in range(3):
                 proj[k, e] = axes[e, 0] * pos[i, 0] + axes[e, 1] * pos[i, 1] \
                     + axes[e, 2] * pos[i, 2]
+                alo[e] = min(alo[e], pos[i, e])
+                ahi[e] = max(ahi[e], pos[i, e])
+        # the boxes where this face's rays may leave empty space, when all its leaves know
+        nt = -1
+        if s_leaf.shape[0] > 0:
+            nt = 0
+            for i in range(g0, g0 + gn):
+                lf = s_leaf[i]
+                if lf < 0 or lf >= nleaf or known[lf] == 0:
+                    nt = -1
+                    break
+                if leaf_mark[lf] == oi:
+                    continue
+                leaf_mark[lf] = oi
+                for q in range(t_start[lf], t_start[lf + 1]):
+                    t = t_items[q]
+                    if t_mark[t] != oi:
+                        t_mark[t] = oi
+                        for e in range(3):
+                            reach_d[e, nt] = t_box[t, e] - ahi[e]
+                            reach_d[3 + e, nt] = t_box[t, 3 + e] - alo[e]
+                        nt += 1
         for si in range(suns.shape[0]):
             vx = suns[si, S_X]
             vy = suns[si, S_Y]
@@ -1401,6 +1438,15 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
             wx = vx * skydist
             wy = vy * skydist
             wz = vz * skydist
+            if nt >= 0 and not _sweeps_meet(reach_d, nt, wx, wy, wz):
+                continue
+            nm = 0
+            for k in range(shadow_heads.shape[0]):
+                if _sweep_meets(alo, ahi, wx, wy, wz, m_box, k):
+                    heads[nm] = shadow_heads[k]
+                    nm += 1
+            hs = heads[:nm]
+            models = own >= 0 or nm > 0
             regs[0] = 0
             regs[1] = need
             regs[2] = head
@@ -1427,8 +1473,8 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                         ez = pz + wz
                         c, fr, pl = first_hit(tree, top, px, py, pz, ex, ey, ez, sn, sf)
                         if models and (c == 0 or c == SKY):
-                            c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, ex, ey,
-                                                   ez, sn, sf, c, fr, pl)
+                            c, fr, pl = models_hit(tree, hs, own, px, py, pz, ex, ey, ez, sn,
+                                                   sf, c, fr, pl)
                         state[k] = 1 if c == SKY else 2
                     continue
                 bundle_box(rknown, rbox, sp, proj, idx, g0, a, b, axes, lo3, hi3, centre, half)
@@ -1453,8 +1499,8 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                     wc[probe] = c
                     wpl[probe] = pl
                     if models and (c == 0 or c == SKY):
-                        c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, px + wx,
-                                               py + wy, pz + wz, sn, sf, c, fr, pl)
+                        c, fr, pl = models_hit(tree, hs, own, px, py, pz, px + wx, py + wy,
+                                               pz + wz, sn, sf, c, fr, pl)
                     state[probe] = 1 if c == SKY else 2
                 pl = wpl[probe]
                 if wc[probe] == SOLID and pl >= 0 and sun_dark(tree, top, pl, wx, wy, wz,
@@ -1486,6 +1532,50 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                 out[slot, i, 1] += add * suns[si, S_G]
                 out[slot, i, 2] += add * suns[si, S_B]
         out_rays[j] += rays
+
+
+@njit(cache=True, nogil=True, inline='always')
+def _sweep_meets(alo, ahi, wx, wy, wz, box, q):
+    """Whether the box alo..ahi swept along w (p + t w, t in 0..1) meets box[q] (lo, hi):
+    on each axis the t for which the two overlap, all three kept."""
+    t0 = 0.0
+    t1 = 1.0
+    for e in range(3):
+        w = wx if e == 0 else (wy if e == 1 else wz)
+        a = box[q, e] - ahi[e]
+        b = box[q, 3 + e] - alo[e]
+        if w > 0.0:
+            t0 = max(t0, a / w)
+            t1 = min(t1, b / w)
+        elif w < 0.0:
+            t0 = max(t0, b / w)
+            t1 = min(t1, a / w)
+        elif a > 0.0 or b < 0.0:
+            return False
+    return t0 <= t1 + 1e-9
+
+
+@njit(cache=True, nogil=True, inline='always')
+def _sweeps_meet(d, n, wx, wy, wz):
+    """`_sweep_meets` for n boxes at once, each given less the swept box (d[0:3] lo, d[3:6]
+    hi: t w must fall in it), in blocks that the compiler can run as vector code; an axis
+    that w does not move along takes a huge factor, which keeps t's range whole or empties
+    it as that axis's overlap does."""
+    i0 = 1.0 / wx if wx != 0.0 else 1e300
+    i1 = 1.0 / wy if wy != 0.0 else 1e300
+    i2 = 1.0 / wz if wz != 0.0 else 1e300
+    a0, b0 = (0, 3) if i0 > 0.0 else (3, 0)
+    a1, b1 = (1, 4) if i1 > 0.0 else (4, 1)
+    a2, b2 = (2, 5) if i2 > 0.0 else (5, 2)
+    for s in range(0, n, 16):
+        hit = False
+        for q in range(s, min(s + 16, n)):
+            t0 = max(max(0.0, d[a0, q] * i0), max(d[a1, q] * i1, d[a2, q] * i2))
+            t1 = min(min(1.0, d[b0, q] * i0), min(d[b1, q] * i1, d[b2, q] * i2))
+            hit |= t0 <= t1 + 1e-9
+        if hit:
+            return True
+    return False
 
 
 @njit(cache=True, nogil=True, inline='always')

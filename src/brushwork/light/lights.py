@@ -637,6 +637,33 @@ def sun_table(suns: list[Sun], slot_of: dict[int, int]) -> np.ndarray:
     return S
 
 
+SKY_SLACK = 0.01    # leaf boxes met within this distance count as touching
+
+
+def _sky_edges(tree: tuple, head: int) -> tuple:
+    """Where rays may leave the empty leaves: the boxes (`raytrace.leaf_boxes`) of the
+    leaves reached from `head`, and each pair (empty leaf, sky or liquid leaf) whose boxes
+    meet, with the box they share (a hair larger): a ray that goes from empty space into
+    sky or liquid crosses where its last empty leaf and the next leaf touch."""
+    from brushwork.formats.contents import EMPTY, SOLID
+    from brushwork.geometry.raytrace import leaf_boxes
+
+    contents = tree[4]
+    lo, hi = leaf_boxes(tree, head)
+    reached = np.all(lo <= hi, axis=1)
+    other = np.flatnonzero(reached & (contents != SOLID) & (contents != EMPTY))
+    empty = np.flatnonzero(reached & (contents == EMPTY))
+    meet = np.ones((len(empty), len(other)), bool)
+    for e in range(3):
+        meet &= lo[empty, e][:, None] <= hi[other, e][None, :] + SKY_SLACK
+        meet &= hi[empty, e][:, None] >= lo[other, e][None, :] - SKY_SLACK
+    ei, oi = np.nonzero(meet)
+    e_leaf, o_leaf = empty[ei], other[oi]
+    box = np.concatenate([np.maximum(lo[e_leaf], lo[o_leaf]) - SKY_SLACK,
+                          np.minimum(hi[e_leaf], hi[o_leaf]) + SKY_SLACK], axis=1)
+    return other, e_leaf, box
+
+
 def sunless_faces(tree: tuple, head: int, pvs: np.ndarray, sample_leaf: np.ndarray,
                   first: np.ndarray, count: np.ndarray) -> np.ndarray:
     """The faces whose samples no sun can reach (bool per face): a ray that ends in sky (or
@@ -647,27 +674,15 @@ def sunless_faces(tree: tuple, head: int, pvs: np.ndarray, sample_leaf: np.ndarr
     (`raytrace.leaf_boxes`) meets that of a sky or liquid leaf, every ray of the face to a
     sun is stopped and `kernels.gather_sun` would add nothing there. None are when in doubt
     (no PVS, or a leaf outside its rows)."""
-    from brushwork.formats.contents import EMPTY, SOLID
-    from brushwork.geometry.raytrace import leaf_boxes
-
     none = np.zeros(len(first), bool)
     contents = tree[4]
     nrows = pvs.shape[0]
     if nrows == 0 or len(first) == 0:
         return none
-    lo, hi = leaf_boxes(tree, head)
-    reached = np.all(lo <= hi, axis=1)
-    other = np.flatnonzero(reached & (contents != SOLID) & (contents != EMPTY))
-    empty = np.flatnonzero(reached & (contents == EMPTY))
+    other, e_leaf, _box = _sky_edges(tree, head)
     near = np.zeros(len(contents), bool)
     near[other] = True
-    slack = 0.01
-    if len(other) and len(empty):
-        meet = np.ones((len(empty), len(other)), bool)
-        for e in range(3):
-            meet &= lo[empty, e][:, None] <= hi[other, e][None, :] + slack
-            meet &= hi[empty, e][:, None] >= lo[other, e][None, :] - slack
-        near[empty[meet.any(axis=1)]] = True
+    near[e_leaf] = True
     hit = np.flatnonzero(near)
     if len(hit) and (hit.min() <= 0 or hit.max() >= nrows):
         return none
@@ -681,3 +696,53 @@ def sunless_faces(tree: tuple, head: int, pvs: np.ndarray, sample_leaf: np.ndarr
     ok[inside] = leaf_ok[s[inside]]
     seen = np.concatenate([[0], np.cumsum(ok)])
     return (count > 0) & (seen[first + count] == seen[first])
+
+
+def sun_reach(tree: tuple, head: int, pvs: np.ndarray, shadow_heads: np.ndarray) -> tuple:
+    """What `kernels.gather_sun` needs to pass over a face's suns without a ray: where its
+    rays may leave empty space, and where each shadow-casting model may stop them.
+
+    A ray that reaches sky first leaves the empty leaves where its last one meets a sky or
+    liquid leaf (`_sky_edges`), and that last one is its start's leaf or in the start's PVS
+    (`pvs`, `surfaces.leaf_pvs`). So (known[l], per leaf: an empty leaf with a PVS row)
+    the boxes box[items[start[l]:start[l + 1]]] hold every point where a ray from leaf l can
+    leave empty space; a face's rays to a sun that pass none of its leaves' boxes are all
+    dark. A model stops a ray only in its leaves that are not empty, which lie in
+    m_box[k] for shadow_heads[k] (empty: none). Rows of boxes are lo then hi. Nothing is
+    known without a PVS."""
+    from brushwork.formats.contents import EMPTY
+    from brushwork.geometry.raytrace import leaf_boxes
+
+    contents = tree[4]
+    nleaf = len(contents)
+    m_box = np.empty((len(shadow_heads), 6))
+    for k, h in enumerate(shadow_heads):
+        lo, hi = leaf_boxes(tree, int(h))
+        use = np.all(lo <= hi, axis=1) & (contents != EMPTY)
+        m_box[k, :3] = lo[use].min(axis=0) - SKY_SLACK if use.any() else np.inf
+        m_box[k, 3:] = hi[use].max(axis=0) + SKY_SLACK if use.any() else -np.inf
+    known = np.zeros(nleaf, np.uint8)
+    nrows = pvs.shape[0]
+    start = np.zeros(nleaf + 1, np.int64)
+    items = np.zeros(0, np.int64)
+    box = np.zeros((0, 6))
+    if nrows > 1:
+        _other, e_leaf, box = _sky_edges(tree, head)
+        rows = np.arange(1, min(nrows, nleaf))
+        known[rows] = contents[rows] == EMPTY
+        # sees[r, t]: leaf rows[r] is edge t's empty leaf or has it in its PVS
+        ok = (e_leaf > 0) & (e_leaf < nrows)
+        bits = np.where(ok, e_leaf - 1, 0)
+        shift = (bits & 7).astype(np.uint8)
+        parts = []
+        count = np.zeros(nleaf, np.int64)
+        for a in range(0, len(rows), 1024):
+            rr = rows[a:a + 1024]
+            sees = ((pvs[rr][:, bits >> 3] >> shift) & 1 > 0) & ok[None, :]
+            sees |= (rr[:, None] == e_leaf[None, :]) | ~ok[None, :]
+            r, t = np.nonzero(sees)
+            np.add.at(count, rr[r], 1)
+            parts.append(t.astype(np.int64))
+        start[1:] = np.cumsum(count)
+        items = np.concatenate(parts) if parts else items
+    return known, start, items, np.ascontiguousarray(box), m_box
