@@ -32,7 +32,7 @@ NAME = "brushwork"
 
 # where an import statement starts a line (a search this plain takes a twelfth of the time
 # of one that matches the whole statement)
-_IMPORT = re.compile(r"\n(?:from|import)[ \t]")
+_IMPORT = re.compile(rb"\n(?:from|import)[ \t]")
 
 
 def njit(*args, **options):
@@ -61,7 +61,7 @@ def _stamped(made):
 def _helpers_stamp(path: str) -> tuple[tuple[str, str], ...]:
     """(name, hash) of each file `helper_files` names: once a module, for all its kernels
     (a module's helpers are imported before it, and a process reads each file once)."""
-    return tuple((_relative(p), hashlib.sha256(_read(p)[0]).hexdigest())
+    return tuple((_relative(p), hashlib.sha256(_read(p)).hexdigest())
                  for p in helper_files(path))
 
 
@@ -82,38 +82,46 @@ def helper_files(path: str) -> tuple[str, ...]:
 def _counted(path: str) -> list[str]:
     """The files of the brushwork modules this one takes kernels, constants or a module
     from (its direct imports only)."""
-    return [file for file, names in _read(path)[1]
+    return [file for file, names in _imports(path)
             if names is None   # the module as a whole
             or any(n.isupper() for n in names) or _is_kernel_module(file)]
 
 
+@functools.cache
 def _is_kernel_module(path: str) -> bool:
-    """Whether the module takes `njit` from here."""
-    return any(file == _JIT and names and "njit" in names for file, names in _read(path)[1])
+    """Whether the module takes `njit` from here (its imports read only if it names it)."""
+    return b"njit" in _read(path) and any(file == _JIT and names and "njit" in names
+                                          for file, names in _imports(path))
 
 
 @functools.cache
-def _read(path: str) -> tuple[bytes, tuple]:
-    """A file's bytes, and (file, names taken) of each brushwork module it imports at the
-    start of a line (names None where it takes the module itself)."""
+def _read(path: str) -> bytes:
     try:
         with open(path, "rb") as fh:
-            data = fh.read()
-        text = "\n" + data.decode("utf-8")
-    except (OSError, UnicodeDecodeError):
-        return b"", ()
+            return fh.read()
+    except OSError:
+        return b""
+
+
+@functools.cache
+def _imports(path: str) -> tuple:
+    """(file, names taken) of each brushwork module the file imports at the start of a
+    line (names None where it takes the module itself)."""
+    data = _read(path)
     package = _package_of(path)
+    starts = [m.start() + 1 for m in _IMPORT.finditer(data)]
+    if data.startswith((b"from ", b"import ")):
+        starts.insert(0, 0)
     out = []
-    for match in _IMPORT.finditer(text):
-        start = match.start() + 1
-        end = text.find("\n", start)
-        end = len(text) if end < 0 else end
-        if "(" in text[start:end]:   # a parenthesised list: to its closing bracket
-            end = text.find(")", start) + 1 or len(text)
-        statement = text[start:end]
-        if NAME in statement or statement.startswith("from ."):   # not numpy's, not stdlib's
-            out += _taken(statement, package)
-    return data, tuple(out)
+    for start in starts:
+        end = data.find(b"\n", start)
+        end = len(data) if end < 0 else end
+        if b"(" in data[start:end]:   # a parenthesised list: to its closing bracket
+            end = data.find(b")", start) + 1 or len(data)
+        statement = data[start:end]
+        if b"brushwork" in statement or statement.startswith(b"from ."):   # not numpy's
+            out += _taken(statement.decode("utf-8", "replace"), package)
+    return tuple(out)
 
 
 def _taken(statement: str, package: str | None) -> list[tuple[str, tuple[str, ...] | None]]:
