@@ -1673,10 +1673,9 @@ def dirt_occlusion(order, g_first, g_count, normal, pos, vectors, depth, tree, h
                 centre[q] = (pos[i, q] + axes[0, q] * tmid[0] + axes[1, q] * tmid[1]
                              + axes[2, q] * tmid[2])
             # every ray lies in the hull of the sample and that box, which keeps in front of
-            # the face: the walks start below the nodes that the hull passes whole
-            start = common_node(tree, head, px, py, pz, centre, axes, half, BUNDLE_MARGIN)
-            kept, leaf = _dirt_way(tree, start, px, py, pz, centre, axes, half, way_n,
-                                   way_ds, way_far, way_plane)
+            # the face
+            kept, leaf = _dirt_way(tree, head, px, py, pz, centre, axes, half, way_n, way_ds,
+                                   way_far, way_plane)
             # the same for the models that cast shadows, then the face's own (as
             # `models_hit` tries them): one whose hull lands in an open leaf stops no ray,
             # which spares most samples every model's walk
@@ -1695,14 +1694,15 @@ def dirt_occlusion(order, g_first, g_count, normal, pos, vectors, depth, tree, h
 
 
 @njit(cache=True, nogil=True)
-def _dirt_way(tree, start, px, py, pz, centre, axes, half, way_n, way_ds, way_far, way_plane):
-    """The way from `start` down to the leaf that holds the sample p, which every one of its
-    rays walks first (at each node the near side of a ray is p's side); kept are the nodes
-    whose plane comes within BUNDLE_MARGIN of the rays' hull (as `common_node`), with their
-    normal, p's distance (in `first_hit`'s arithmetic), far child and plane, so that each ray
-    crosses them from these rows instead of the tree. Returns (nodes kept, the leaf)."""
+def _dirt_way(tree, head, px, py, pz, centre, axes, half, way_n, way_ds, way_far, way_plane):
+    """The way from `head` down to the leaf that holds the sample p, which every one of its
+    rays walks first (at each node the near side of a ray is p's side). Kept are the nodes
+    whose plane comes within BUNDLE_MARGIN of the rays' hull (the others send every ray
+    whole to p's side, as in `common_node`), with their normal, p's distance in
+    `first_hit`'s arithmetic, far child and plane, so that each ray crosses them from these
+    rows instead of the tree. Returns (nodes kept, the leaf)."""
     node_plane, node_children, pnormal, pdist, contents = tree
-    node = start
+    node = head
     kept = 0
     while node >= 0:
         p = node_plane[node]
