@@ -740,6 +740,47 @@ def bundle_clear(tree, head, shadow_heads, self_head, lx, ly, lz, centre, axes, 
 
 
 @njit(cache=True, nogil=True, inline='always')
+def _live_models(tree, starts, nlive, px, py, pz, centre, axes, half, out):
+    """The models among starts[:nlive] (the nodes their walks start from) that may stop a
+    segment from p to the oriented box, each with the node below which those segments part
+    (`common_node`): one whose segments all land in one open leaf stops none of them.
+    Kept in their order, as `models_hit` tries them; returns their count."""
+    contents = tree[4]
+    live = 0
+    for k in range(nlive):
+        s = common_node(tree, starts[k], px, py, pz, centre, axes, half, BUNDLE_MARGIN)
+        if s >= 0 or contents[-(s + 1)] == SOLID:
+            out[live] = s
+            live += 1
+    return live
+
+
+@njit(cache=True, nogil=True, inline='always')
+def _live_models_hit(tree, starts, nlive, sx, sy, sz, ex, ey, ez, sn, sf, c, fr, pl):
+    """`models_hit` over the models `_live_models` kept (the shadow casters, then the
+    face's own), each walked from its start: the same answer, as no other can stop it."""
+    for k in range(nlive):
+        c2, f2, _p2 = first_hit(tree, starts[k], sx, sy, sz, ex, ey, ez, sn, sf)
+        if c2 == SOLID and f2 < fr:
+            return SOLID, f2, -1
+    return c, fr, pl
+
+
+@njit(cache=True, nogil=True, inline='always')
+def _live_bundle_clear(tree, head, starts, nlive, lx, ly, lz, centre, axes, half, stack,
+                       stack_t):
+    """`bundle_clear` over the world and the models `_live_models` kept."""
+    if not hull_clear(tree, head, lx, ly, lz, centre, axes, half, BUNDLE_MARGIN, stack,
+                      stack_t):
+        return False
+    for k in range(nlive):
+        if not hull_clear(tree, starts[k], lx, ly, lz, centre, axes, half, BUNDLE_MARGIN,
+                          stack, stack_t):
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True, inline='always')
 def bundle_dark(tree, head, plane, lx, ly, lz, centre, axes, half, stack, corners, medium):
     """Whether every segment from the light to a point of the oriented box meets solid or
     sky in the world, or passes between media: a ray from the box to the light was stopped
@@ -982,12 +1023,15 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
     hi3 = np.empty(3)
     sn = np.empty(2 * STACK_DEPTH, np.int32)
     sf = np.empty(2 * STACK_DEPTH, np.float64)
+    nm = shadow_heads.shape[0]
+    mreg = np.empty((REGION_STACK, nm + 1), np.int64)  # a waiting bundle's live models
+    mlive = np.empty(REGION_STACK, np.int64)           # (their starts) and their count
+    mcur = np.empty(nm + 1, np.int64)
     for oi in range(order.shape[0]):
         j = order[oi]
         rays = 0
         two = twosided[j] != 0
         own = self_head[j]
-        models = own >= 0 or shadow_heads.shape[0] > 0
         g0 = g_first[j]
         gn = g_count[j]
         if gn == 0:
@@ -1157,12 +1201,19 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
             regs[1] = need
             regs[2] = head
             rknown[0] = False
+            for k in range(nm):
+                mreg[0, k] = shadow_heads[k]
+            mlive[0] = nm
+            if own >= 0:
+                mreg[0, nm] = own
+                mlive[0] = nm + 1
             sp = 1
             while sp > 0:
                 sp -= 1
                 a = regs[3 * sp]
                 b = regs[3 * sp + 1]
                 top = regs[3 * sp + 2]
+                ml = mlive[sp]
                 n = b - a
                 if n < BUNDLE_MIN or (n < BUNDLE_SPLIT and n < need) or \
                         sp + 2 > REGION_STACK:
@@ -1175,14 +1226,16 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                         pz = pos[i, 2]
                         # the world's walk inline (`occluder` called here costs a third more)
                         c, fr, pl = first_hit(tree, top, px, py, pz, lx, ly, lz, sn, sf)
-                        if models and (c == 0 or c == SKY):
-                            c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, lx, ly,
-                                                   lz, sn, sf, c, fr, pl)
+                        if ml > 0 and (c == 0 or c == SKY):
+                            c, fr, pl = _live_models_hit(tree, mreg[sp], ml, px, py, pz, lx,
+                                                         ly, lz, sn, sf, c, fr, pl)
                         state[k] = 1 if c == 0 else 2
                     continue
                 bundle_box(rknown, rbox, sp, proj, idx, g0, a, b, axes, lo3, hi3, centre, half)
                 # the walks start below the nodes that all these segments pass on one side of
                 start = common_node(tree, top, lx, ly, lz, centre, axes, half, BUNDLE_MARGIN)
+                # and the models that may stop one of them, each below the like node
+                ml = _live_models(tree, mreg[sp], ml, lx, ly, lz, centre, axes, half, mcur)
                 # the probe: a sample already answered (a bundle's halves share its probe),
                 # else the middle one
                 probe = -1
@@ -1199,16 +1252,16 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                     probe = a + n // 2
                     c, fr, pl = first_hit(tree, start, px, py, pz, lx, ly, lz, sn, sf)
                     wpl[probe] = pl     # (the same from any node the halves start from)
-                    if models and (c == 0 or c == SKY):
-                        c, fr, pl = models_hit(tree, shadow_heads, own, px, py, pz, lx, ly, lz,
-                                               sn, sf, c, fr, pl)
+                    if ml > 0 and (c == 0 or c == SKY):
+                        c, fr, pl = _live_models_hit(tree, mcur, ml, px, py, pz, lx, ly, lz,
+                                                     sn, sf, c, fr, pl)
                     state[probe] = 1 if c == 0 else 2
                 elif state[probe] == 2:
                     # its entry plane in the world's walk, which the dark test goes on from
                     pl = wpl[probe]
                 if state[probe] == 1:
-                    if bundle_clear(tree, start, shadow_heads, own, lx, ly, lz, centre, axes,
-                                    half, sn, sf):
+                    if _live_bundle_clear(tree, start, mcur, ml, lx, ly, lz, centre, axes,
+                                          half, sn, sf):
                         for k in range(a, b):
                             state[k] = 1
                         continue
@@ -1259,6 +1312,11 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                 regs[3 * sp + 3] = m
                 regs[3 * sp + 4] = b
                 regs[3 * sp + 5] = start
+                for k in range(ml):
+                    mreg[sp, k] = mcur[k]
+                    mreg[sp + 1, k] = mcur[k]
+                mlive[sp] = ml
+                mlive[sp + 1] = ml
                 sp += 2
             for k in range(need):
                 if state[k] != 1:
