@@ -819,6 +819,37 @@ def bundle_dark(tree, head, plane, lx, ly, lz, centre, axes, half, stack, corner
     return points_blocked(tree, head, corners, BUNDLE_MARGIN, stack, medium)
 
 
+@njit(cache=True, nogil=True, inline='always')
+def _ray_dark(tree, head, plane, lx, ly, lz, px, py, pz, point, stack, medium):
+    """`bundle_dark` for the one segment from p to the light, across the plane that stopped
+    a ray near it: where the segment crosses that plane moved BUNDLE_DEPTH toward the light
+    lies in a blocking leaf, so `first_hit` would stop it (`point`: (1, 3) scratch). A
+    walk down to one leaf, where `first_hit` walks every leaf before the one it stops in."""
+    pnormal = tree[2]
+    pdist = tree[3]
+    nx = pnormal[plane, 0]
+    ny = pnormal[plane, 1]
+    nz = pnormal[plane, 2]
+    d = pdist[plane]
+    if nx * lx + ny * ly + nz * lz - d < 0.0:
+        nx = -nx
+        ny = -ny
+        nz = -nz
+        d = -d
+    q = d + BUNDLE_DEPTH
+    el = nx * lx + ny * ly + nz * lz - q
+    if el <= BUNDLE_MARGIN:
+        return False
+    ec = nx * px + ny * py + nz * pz - q
+    if ec >= -BUNDLE_MARGIN:
+        return False
+    t = el / (el - ec)
+    point[0, 0] = lx + t * (px - lx)
+    point[0, 1] = ly + t * (py - ly)
+    point[0, 2] = lz + t * (pz - lz)
+    return points_blocked(tree, head, point, BUNDLE_MARGIN, stack, medium)
+
+
 @njit(cache=True, nogil=True)
 def face_axes(nx, ny, nz, axes):
     """Unit axes for the boxes of a face's samples: across the face (level on walls), up
@@ -1027,6 +1058,7 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
     mreg = np.empty((REGION_STACK, nm + 1), np.int64)  # a waiting bundle's live models
     mlive = np.empty(REGION_STACK, np.int64)           # (their starts) and their count
     mcur = np.empty(nm + 1, np.int64)
+    point = np.empty((1, 3))
     for oi in range(order.shape[0]):
         j = order[oi]
         rays = 0
@@ -1207,6 +1239,7 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
             if own >= 0:
                 mreg[0, nm] = own
                 mlive[0] = nm + 1
+            last = -1       # the plane that stopped the last ray traced, while they stop
             sp = 1
             while sp > 0:
                 sp -= 1
@@ -1224,12 +1257,21 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
                         px = pos[i, 0]
                         py = pos[i, 1]
                         pz = pos[i, 2]
+                        # a ray next to one stopped is likely stopped across the same plane
+                        if last >= 0 and _ray_dark(tree, top, last, lx, ly, lz, px, py, pz,
+                                                   point, sn, lmed):
+                            state[k] = 2
+                            continue
                         # the world's walk inline (`occluder` called here costs a third more)
                         c, fr, pl = first_hit(tree, top, px, py, pz, lx, ly, lz, sn, sf)
+                        if c != 0:
+                            last = pl
                         if ml > 0 and (c == 0 or c == SKY):
                             c, fr, pl = _live_models_hit(tree, mreg[sp], ml, px, py, pz, lx,
                                                          ly, lz, sn, sf, c, fr, pl)
                         state[k] = 1 if c == 0 else 2
+                        if c == 0:
+                            last = -1
                     continue
                 bundle_box(rknown, rbox, sp, proj, idx, g0, a, b, axes, lo3, hi3, centre, half)
                 # the walks start below the nodes that all these segments pass on one side of
