@@ -956,8 +956,8 @@ def test_bundle_walks_answer_as_the_rays_would():
 
 def test_sun_bundles_answer_as_the_rays_would():
     """A face's parallel rays to a sun: `sun_dark` may only say "all meet solid before sky"
-    when first_hit says so for every ray, and the walks from `prism_node` give the same
-    answers as from the head."""
+    when first_hit says so for every ray, `sun_lit` "all meet sky first" only when it
+    says that, and the walks from `prism_node` give the same answers as from the head."""
     from brushwork.geometry.raytrace import STACK_DEPTH, first_hit, prism_node
     from brushwork.light import kernels as LK
 
@@ -974,7 +974,7 @@ def test_sun_bundles_answer_as_the_rays_would():
     sf = np.empty(2 * STACK_DEPTH)
     corners = np.empty((8, 3))
     rng = np.random.default_rng(7)
-    told = {"dark": 0, "neither": 0, "deeper": 0}
+    told = {"dark": 0, "lit": 0, "neither": 0, "deeper": 0}
     for tree, head, _light, b0, b1, _points in _walk_cases(bsp, 11, 2000):
         axes = np.eye(3)
         if rng.random() < 0.5:
@@ -997,8 +997,15 @@ def test_sun_bundles_answer_as_the_rays_would():
             assert all(h != SKY for h, _f, _p in hits)
             told["dark"] += 1
             continue
+        if c == SKY and plane >= 0 and LK.sun_lit(tree, top, plane, *w, centre, axes, half,
+                                                  sn, sf, corners, np.zeros(0, np.int64), -1):
+            assert all(h == SKY for h, _f, _p in hits)
+            told["lit"] += 1
+            continue
         told["neither"] += 1
-    assert min(told.values()) > 100, told
+    # few boxes here see the sky whole through its small openings
+    assert told["lit"] > 10, told
+    assert min(v for k, v in told.items() if k != "lit") > 100, told
 
 
 def test_leaf_boxes_hold_their_leaves():

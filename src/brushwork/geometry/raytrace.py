@@ -102,7 +102,7 @@ def _box_reach(nx, ny, nz, axes, half):
 def _sides(t0, t1, kf, nf, kb, nb):
     """The parts of t0..t1 that can lie in front of a plane (t kf >= nf) and behind it
     (t kb <= nb), each a hair wider for rounding: (f0, f1, b0, b1), a part empty where its
-    ends cross. The walks over a slice of a hull (`hull_clear`, `prism_skyless`) split
+    ends cross. The walks over a slice of a hull (`hull_clear`, `prism_clear`) split
     their range of t so at every plane they pass."""
     f0 = t0
     f1 = t1
@@ -207,8 +207,8 @@ def points_blocked(tree, head, points, margin, stack_node, medium):
     `first_hit` says so (its walk enters the leaf of every point it passes, and the margin
     covers rounding; a walk never holds more entries than the tree is deep, so it drops
     nothing from trees less than STACK_DEPTH deep). `medium` -2: solid leaves only block
-    (a sun's ray that meets sky is lit). False when in doubt (`stack_node`: STACK_DEPTH
-    int32 entries)."""
+    (a sun's ray that meets sky is lit); -3: sky leaves only (a sun's ray that meets one
+    first is lit). False when in doubt (`stack_node`: STACK_DEPTH int32 entries)."""
     node_plane, node_children, pnormal, pdist, contents = tree
     n = points.shape[0]
     sp = 0
@@ -237,9 +237,12 @@ def points_blocked(tree, head, points, margin, stack_node, medium):
                 sp += 1
                 node = node_children[node, 0]
         c = contents[-(node + 1)]
-        if c == SKY and medium == -2:
+        if medium == -3:
+            if c != SKY:
+                return False
+        elif c == SKY and medium == -2:
             return False
-        if c != SOLID and c != SKY:
+        elif c != SOLID and c != SKY:
             if medium < 0 or (1 if c == SEALED_LIQUID else 0) == medium:
                 return False
         if sp == 0:
@@ -276,12 +279,15 @@ def common_node(tree, head, px, py, pz, centre, axes, half, margin):
 
 
 @njit(cache=True, nogil=True)
-def prism_skyless(tree, head, centre, axes, half, vx, vy, vz, margin, stack_node, stack_t):
+def prism_clear(tree, head, centre, axes, half, vx, vy, vz, margin, stack_node, stack_t,
+                of_solid):
     """Whether no leaf that the oriented box (as `hull_clear`) swept along v reaches, or
-    comes within `margin` of, is sky: then `first_hit` on a segment from a point b of the
-    box toward b + v meets no sky on that stretch. The swept box is b + t v, t in 0..1;
-    as in `hull_clear`, each side of a plane keeps only the t that can lie there. False
-    when in doubt (scratch as `hull_clear`'s)."""
+    comes within `margin` of, is sky (`of_solid` False): then `first_hit` on a segment
+    from a point b of the box toward b + v meets no sky on that stretch; or (`of_solid`
+    True) is solid, the open ones all of one medium: then it meets neither solid nor a
+    sealed liquid's surface there (sky may end it first). The swept box is b + t v, t in
+    0..1; as in `hull_clear`, each side of a plane keeps only the t that can lie there.
+    False when in doubt (scratch as `hull_clear`'s)."""
     node_plane, node_children, pnormal, pdist, contents = tree
     cap = min(stack_node.shape[0], stack_t.shape[0] // 2)
     cx = centre[0]
@@ -291,6 +297,7 @@ def prism_skyless(tree, head, centre, axes, half, vx, vy, vz, margin, stack_node
     node = head
     t0 = 0.0
     t1 = 1.0
+    medium = -1
     while True:
         empty = False
         while node >= 0:
@@ -323,8 +330,19 @@ def prism_skyless(tree, head, centre, axes, half, vx, vy, vz, margin, stack_node
                 node = node_children[node, 0]
                 t0 = f0
                 t1 = f1
-        if not empty and contents[-(node + 1)] == SKY:
-            return False
+        if not empty:
+            c = contents[-(node + 1)]
+            if not of_solid:
+                if c == SKY:
+                    return False
+            elif c == SOLID:
+                return False
+            elif c != SKY:
+                sealed = 1 if c == SEALED_LIQUID else 0
+                if medium < 0:
+                    medium = sealed
+                elif sealed != medium:
+                    return False
         if sp == 0:
             return True
         sp -= 1

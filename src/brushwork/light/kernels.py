@@ -24,8 +24,8 @@ from brushwork.geometry.raytrace import (
     first_hit,
     hull_clear,
     points_blocked,
+    prism_clear,
     prism_node,
-    prism_skyless,
 )
 from brushwork.jit import njit
 
@@ -1376,15 +1376,15 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
         out_rays[j] += rays
 
 
-@njit(cache=True, nogil=True)
-def sun_dark(tree, head, plane, vx, vy, vz, centre, axes, half, stack, stack_t, corners):
-    """Whether every ray from a point of the oriented box along v (to the sky's distance)
-    meets solid before sky: a ray from the box entered solid across `plane`; the section
-    of the box swept along v by that plane moved BUNDLE_DEPTH into the solid must lie in
-    solid leaves only (`raytrace.points_blocked`), and the box swept as far as that section
-    must reach no sky leaf (`raytrace.prism_skyless`). Each ray passes through the section,
-    meeting no sky before it, so `first_hit` on it stops at solid there at the latest."""
-    node_plane, node_children, pnormal, pdist, contents = tree
+SUN_SPLIT = 16          # gather_sun's BUNDLE_SPLIT: its rays are long, so walks pay sooner
+
+
+@njit(cache=True, nogil=True, inline='always')
+def _sun_section(pnormal, pdist, plane, vx, vy, vz, centre, axes, half, corners):
+    """Where the oriented box swept along v crosses `plane` moved BUNDLE_DEPTH past it (the
+    way v goes): its 8 corners' crossings go to `corners`; returns how far along v the
+    farthest is (0..1, a hair more), or -1 when some corner is not short of that plane or
+    would cross it past v's end."""
     nx = pnormal[plane, 0]
     ny = pnormal[plane, 1]
     nz = pnormal[plane, 2]
@@ -1397,7 +1397,7 @@ def sun_dark(tree, head, plane, vx, vy, vz, centre, axes, half, stack, stack_t, 
         d = -d
         nv = -nv
     if nv <= 1e-9:
-        return False
+        return -1.0
     q = d + BUNDLE_DEPTH
     far = 0.0
     for k in range(8):
@@ -1409,19 +1409,57 @@ def sun_dark(tree, head, plane, vx, vy, vz, centre, axes, half, stack, stack_t, 
         cz = centre[2] + s0 * axes[0, 2] + s1 * axes[1, 2] + s2 * axes[2, 2]
         ec = nx * cx + ny * cy + nz * cz - q
         if ec >= -BUNDLE_MARGIN:
-            return False
+            return -1.0
         t = -ec / nv
         if t > 1.0:
-            return False
+            return -1.0
         far = max(far, t)
         corners[k, 0] = cx + t * vx
         corners[k, 1] = cy + t * vy
         corners[k, 2] = cz + t * vz
-    if not points_blocked(tree, head, corners, BUNDLE_MARGIN, stack, -2):
+    return min(far * (1.0 + 1e-9) + 1e-9, 1.0)
+
+
+@njit(cache=True, nogil=True)
+def sun_dark(tree, head, plane, vx, vy, vz, centre, axes, half, stack, stack_t, corners):
+    """Whether every ray from a point of the oriented box along v (to the sky's distance)
+    meets solid before sky: a ray from the box entered solid across `plane`; the section
+    of the box swept along v by that plane moved BUNDLE_DEPTH into the solid
+    (`_sun_section`) must lie in solid leaves only (`raytrace.points_blocked`), and the box
+    swept as far as that section must reach no sky leaf (`raytrace.prism_clear`). Each ray
+    passes through the section, meeting no sky before it, so `first_hit` on it stops at
+    solid there at the latest."""
+    far = _sun_section(tree[2], tree[3], plane, vx, vy, vz, centre, axes, half, corners)
+    if far < 0.0 or not points_blocked(tree, head, corners, BUNDLE_MARGIN, stack, -2):
         return False
-    far = min(far * (1.0 + 1e-9) + 1e-9, 1.0)
-    return prism_skyless(tree, head, centre, axes, half, vx * far, vy * far, vz * far,
-                         BUNDLE_MARGIN, stack, stack_t)
+    return prism_clear(tree, head, centre, axes, half, vx * far, vy * far, vz * far,
+                       BUNDLE_MARGIN, stack, stack_t, False)
+
+
+@njit(cache=True, nogil=True)
+def sun_lit(tree, head, plane, vx, vy, vz, centre, axes, half, stack, stack_t, corners,
+            heads, own):
+    """Whether every ray from a point of the oriented box along v meets sky first, with no
+    model in the way: `sun_dark` the other way round. A ray from the box entered sky across
+    `plane`; the section moved BUNDLE_DEPTH into the sky must lie in sky leaves only, and
+    the box swept as far as it must reach no solid leaf, nor leaves of two media, in the
+    world (from `head`), nor in the models of `heads` and `own` (`models_hit`: a model
+    stops a ray only where it meets solid before the world's sky)."""
+    far = _sun_section(tree[2], tree[3], plane, vx, vy, vz, centre, axes, half, corners)
+    if far < 0.0 or not points_blocked(tree, head, corners, BUNDLE_MARGIN, stack, -3):
+        return False
+    wx = vx * far
+    wy = vy * far
+    wz = vz * far
+    if not prism_clear(tree, head, centre, axes, half, wx, wy, wz, BUNDLE_MARGIN, stack,
+                       stack_t, True):
+        return False
+    for k in range(heads.shape[0]):
+        if not prism_clear(tree, heads[k], centre, axes, half, wx, wy, wz, BUNDLE_MARGIN,
+                           stack, stack_t, True):
+            return False
+    return own < 0 or prism_clear(tree, own, centre, axes, half, wx, wy, wz, BUNDLE_MARGIN,
+                                  stack, stack_t, True)
 
 
 @njit(cache=True, nogil=True)
@@ -1438,8 +1476,9 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
 
     A face's rays to one sun are parallel: when one of a bundle of them (its probe) meets
     solid and `sun_dark` finds the bundle's way to the sky cut off there, all of its rays
-    are dark, as they would be one by one; else the bundle is halved, and one of fewer than
-    BUNDLE_SPLIT samples is traced ray by ray.
+    are dark, as they would be one by one; when it meets sky and `sun_lit` finds the way
+    there open for all, all are lit; else the bundle is halved, and one of fewer than
+    SUN_SPLIT samples is traced ray by ray.
 
     Before any ray, the box of a face's samples swept toward the sun is tested against
     `reach` (`lights.sun_reach`, with s_leaf each sample's leaf): where it meets no box
@@ -1558,7 +1597,7 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                 b = regs[3 * sp + 1]
                 top = regs[3 * sp + 2]
                 n = b - a
-                if n < BUNDLE_MIN or (n < BUNDLE_SPLIT and n < need) or \
+                if n < BUNDLE_MIN or (n < SUN_SPLIT and n < need) or \
                         sp + 2 > REGION_STACK:
                     for k in range(a, b):
                         if state[k] != 0:
@@ -1608,6 +1647,12 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                                                                corners):
                     for k in range(a, b):
                         state[k] = 2
+                    continue
+                if wc[probe] == SKY and state[probe] == 1 and pl >= 0 and sun_lit(
+                        tree, top, pl, wx, wy, wz, centre, axes, half, sn, sf, corners, hs,
+                        own):
+                    for k in range(a, b):
+                        state[k] = 1
                     continue
                 m = _halve(proj, g0, idx, a, b, lo3, hi3, half, adds, state, wc, wpl, rbox, sp)
                 rknown[sp] = m >= 0
