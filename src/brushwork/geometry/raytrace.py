@@ -32,14 +32,16 @@ def first_hit(tree, head, sx, sy, sz, ex, ey, ez, stack_node, stack_f):
     leaf counts as entering solid. `stack_node` (int32, 2 per entry) and `stack_f`
     (float64, 2 per entry) are scratch arrays of STACK_DEPTH entries that the caller owns.
     """
+    return walk_on(tree, head, 0, 0.0, 1.0, sx, sy, sz, ex - sx, ey - sy, ez - sz, stack_node,
+                   stack_f)
+
+
+@njit(cache=True, nogil=True, inline='always')
+def walk_on(tree, node, sp, f1, f2, sx, sy, sz, dx, dy, dz, stack_node, stack_f):
+    """`first_hit`'s walk of the segment s + t d from `node` over t in f1..f2, with `sp`
+    entries already on the stack: for a caller that took the first stretch of the way down
+    itself (light.kernels.dirt_occlusion), and left no leaf behind it."""
     node_plane, node_children, pnormal, pdist, contents = tree
-    dx = ex - sx
-    dy = ey - sy
-    dz = ez - sz
-    sp = 0
-    node = head
-    f1 = 0.0
-    f2 = 1.0
     entry = -1
     medium = -1
     while True:

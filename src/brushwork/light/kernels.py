@@ -26,6 +26,7 @@ from brushwork.geometry.raytrace import (
     points_blocked,
     prism_clear,
     prism_node,
+    walk_on,
 )
 from brushwork.jit import njit
 
@@ -1882,7 +1883,6 @@ def _dirt_rays(tree, way_n, way_ds, way_far, way_plane, kept, leaf, px, py, pz, 
     from the start node, in its arithmetic and order, its way down to the sample's leaf
     taken from `_dirt_way`'s rows; then the models at `mstart[:live]` (`models_hit`). One
     call a sample: the rays' loop holds no call that passes arrays."""
-    node_plane, node_children, pnormal, pdist, contents = tree
     total = 0.0
     for k in range(vectors.shape[0]):
         a = vectors[k, 0]
@@ -1912,58 +1912,8 @@ def _dirt_rays(tree, way_n, way_ds, way_far, way_plane, kept, leaf, px, py, pz, 
                     sp += 1
                 f2 = fm
         # from the sample's leaf on, `first_hit`'s walk
-        node = leaf
-        hit = 0
-        fr = 1.0
-        medium = -1
-        while True:
-            while node >= 0:
-                p = node_plane[node]
-                nx = pnormal[p, 0]
-                ny = pnormal[p, 1]
-                nz = pnormal[p, 2]
-                ds = nx * px + ny * py + nz * pz - pdist[p]
-                dd = nx * dx + ny * dy + nz * dz
-                d1 = ds + f1 * dd
-                d2 = ds + f2 * dd
-                if d1 >= 0.0 and d2 >= 0.0:
-                    node = node_children[node, 0]
-                elif d1 < 0.0 and d2 < 0.0:
-                    node = node_children[node, 1]
-                else:
-                    fm = f1 + (f2 - f1) * (d1 / (d1 - d2))
-                    if d1 >= 0.0:
-                        near = node_children[node, 0]
-                        far = node_children[node, 1]
-                    else:
-                        near = node_children[node, 1]
-                        far = node_children[node, 0]
-                    if sp < STACK_DEPTH:
-                        stack_node[2 * sp] = far
-                        stack_node[2 * sp + 1] = p
-                        stack_f[2 * sp] = fm
-                        stack_f[2 * sp + 1] = f2
-                        sp += 1
-                    node = near
-                    f2 = fm
-            cont = contents[-(node + 1)]
-            if cont == SOLID or cont == SKY:
-                hit = cont
-                fr = f1
-                break
-            sealed = 1 if cont == SEALED_LIQUID else 0
-            if medium < 0:
-                medium = sealed
-            elif sealed != medium:
-                hit = SOLID
-                fr = f1
-                break
-            if sp == 0:
-                break
-            sp -= 1
-            node = stack_node[2 * sp]
-            f1 = stack_f[2 * sp]
-            f2 = stack_f[2 * sp + 1]
+        hit, fr, _p = walk_on(tree, leaf, sp, f1, f2, px, py, pz, dx, dy, dz, stack_node,
+                              stack_f)
         if hit != SOLID:
             for q in range(live):
                 c2, f3, _p = first_hit(tree, mstart[q], px, py, pz, ex, ey, ez, stack_node,
