@@ -1483,8 +1483,9 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
 
     Before any ray, the box of a face's samples swept toward the sun is tested against
     `reach` (`lights.sun_reach`, with s_leaf each sample's leaf): where it meets no box
-    where its leaves' rays may leave empty space, they are all dark; and a shadow-casting
-    model whose box it misses stops none of them.
+    where the rays from its known leaves may leave empty space, those are all dark (the
+    samples in other leaves are traced); and a shadow-casting model whose box it misses
+    stops none of them.
     """
     known, t_start, t_items, t_box, m_box = reach
     nleaf = t_start.shape[0] - 1
@@ -1534,15 +1535,16 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                     + axes[e, 2] * pos[i, 2]
                 alo[e] = min(alo[e], pos[i, e])
                 ahi[e] = max(ahi[e], pos[i, e])
-        # the boxes where this face's rays may leave empty space, when all its leaves know
+        # the boxes where the rays from this face's known leaves may leave empty space
         nt = -1
+        unknown = 0
         if s_leaf.shape[0] > 0:
             nt = 0
             for i in range(g0, g0 + gn):
                 lf = s_leaf[i]
                 if lf < 0 or lf >= nleaf or known[lf] == 0:
-                    nt = -1
-                    break
+                    unknown += 1
+                    continue
                 if leaf_mark[lf] == oi:
                     continue
                 leaf_mark[lf] = oi
@@ -1579,7 +1581,19 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
             wy = vy * skydist
             wz = vz * skydist
             if nt >= 0 and not _sweeps_meet(reach_d, nt, wx, wy, wz):
-                continue
+                # dark from every known leaf: only the other samples' rays are traced
+                if unknown == 0:
+                    continue
+                kept = 0
+                for k in range(need):
+                    lf = s_leaf[idx[k]]
+                    if lf < 0 or lf >= nleaf or known[lf] == 0:
+                        idx[kept] = idx[k]
+                        adds[kept] = adds[k]
+                        kept += 1
+                need = kept
+                if need == 0:
+                    continue
             nm = 0
             for k in range(shadow_heads.shape[0]):
                 if _sweep_meets(alo, ahi, wx, wy, wz, m_box, k):
