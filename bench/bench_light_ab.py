@@ -45,7 +45,10 @@ def main() -> int:
     commands: dict[str, tuple[list[str], dict[str, str]]] = {}
     work = Path(tempfile.mkdtemp(prefix="light_ab_"))
     if a.ref_bin:
-        commands["reference"] = ([str(a.ref_bin / "light"), "-threads", "2"], dict(os.environ))
+        # -bounce 0 on both sides: a worldspawn `_bounce` (most LibreQuake levels) would
+        # otherwise make the reference bounce
+        commands["reference"] = ([str(a.ref_bin / "light"), "-threads", "2", "-bounce", "0"],
+                                 dict(os.environ))
     for tree in a.trees:
         env = dict(os.environ, PYTHONPATH=str(tree.resolve() / "src"))
         commands[str(tree)] = ([sys.executable, "-m", "brushwork", "light", "-threads", "2",
