@@ -263,21 +263,30 @@ def common_node(tree, head, px, py, pz, centre, axes, half, margin):
     node_plane, node_children, pnormal, pdist, contents = tree
     node = head
     while node >= 0:
-        p = node_plane[node]
-        nx = pnormal[p, 0]
-        ny = pnormal[p, 1]
-        nz = pnormal[p, 2]
-        d = pdist[p]
-        dp = nx * px + ny * py + nz * pz - d
-        dc = nx * centre[0] + ny * centre[1] + nz * centre[2] - d
-        r = _box_reach(nx, ny, nz, axes, half)
-        if min(dp, dc - r) > margin:
-            node = node_children[node, 0]
-        elif max(dp, dc + r) < -margin:
-            node = node_children[node, 1]
-        else:
+        side, _dp = hull_side(pnormal, pdist, node_plane[node], px, py, pz, centre, axes,
+                              half, margin)
+        if side == 0:
             return node
+        node = node_children[node, 0 if side > 0 else 1]
     return node
+
+
+@njit(cache=True, nogil=True, inline='always')
+def hull_side(pnormal, pdist, p, px, py, pz, centre, axes, half, margin):
+    """Where the hull of the point p and the oriented box lies against plane p: 1 wholly in
+    front (beyond `margin`), -1 wholly behind, 0 across it; with p's distance to it."""
+    nx = pnormal[p, 0]
+    ny = pnormal[p, 1]
+    nz = pnormal[p, 2]
+    d = pdist[p]
+    dp = nx * px + ny * py + nz * pz - d
+    dc = nx * centre[0] + ny * centre[1] + nz * centre[2] - d
+    r = _box_reach(nx, ny, nz, axes, half)
+    if min(dp, dc - r) > margin:
+        return 1, dp
+    if max(dp, dc + r) < -margin:
+        return -1, dp
+    return 0, dp
 
 
 @njit(cache=True, nogil=True)

@@ -19,10 +19,10 @@ from brushwork.geometry.bsputil import decode_row, leaf_at, luxel_span
 from brushwork.geometry.raytrace import (
     SEALED_LIQUID,
     STACK_DEPTH,
-    _box_reach,
     common_node,
     first_hit,
     hull_clear,
+    hull_side,
     points_blocked,
     prism_clear,
     prism_node,
@@ -782,14 +782,11 @@ def _live_bundle_clear(tree, head, starts, nlive, lx, ly, lz, centre, axes, half
 
 
 @njit(cache=True, nogil=True, inline='always')
-def bundle_dark(tree, head, plane, lx, ly, lz, centre, axes, half, stack, corners, medium):
-    """Whether every segment from the light to a point of the oriented box meets solid or
-    sky in the world, or passes between media: a ray from the box to the light was stopped
-    across `plane`; the section of the hull of the light and the box by that plane moved
-    BUNDLE_DEPTH toward the light must lie in blocking leaves only (`raytrace.points_blocked`;
-    `medium`: the light's leaf's, 1 sealed liquid, or -1). Each segment passes through that
-    section, so `first_hit` on it meets a blocking leaf there at the latest."""
-    node_plane, node_children, pnormal, pdist, contents = tree
+def _past_entry(tree, plane, lx, ly, lz):
+    """A stopped ray's entry plane turned to face the light and moved BUNDLE_DEPTH toward
+    it, where the dark tests look: its normal, distance, and the light's height above it."""
+    pnormal = tree[2]
+    pdist = tree[3]
     nx = pnormal[plane, 0]
     ny = pnormal[plane, 1]
     nz = pnormal[plane, 2]
@@ -800,7 +797,18 @@ def bundle_dark(tree, head, plane, lx, ly, lz, centre, axes, half, stack, corner
         nz = -nz
         d = -d
     q = d + BUNDLE_DEPTH
-    el = nx * lx + ny * ly + nz * lz - q
+    return nx, ny, nz, q, nx * lx + ny * ly + nz * lz - q
+
+
+@njit(cache=True, nogil=True, inline='always')
+def bundle_dark(tree, head, plane, lx, ly, lz, centre, axes, half, stack, corners, medium):
+    """Whether every segment from the light to a point of the oriented box meets solid or
+    sky in the world, or passes between media: a ray from the box to the light was stopped
+    across `plane`; the section of the hull of the light and the box by that plane moved
+    BUNDLE_DEPTH toward the light must lie in blocking leaves only (`raytrace.points_blocked`;
+    `medium`: the light's leaf's, 1 sealed liquid, or -1). Each segment passes through that
+    section, so `first_hit` on it meets a blocking leaf there at the latest."""
+    nx, ny, nz, q, el = _past_entry(tree, plane, lx, ly, lz)
     if el <= BUNDLE_MARGIN:
         return False
     for k in range(8):
@@ -826,19 +834,7 @@ def _ray_dark(tree, head, plane, lx, ly, lz, px, py, pz, point, stack, medium):
     a ray near it: where the segment crosses that plane moved BUNDLE_DEPTH toward the light
     lies in a blocking leaf, so `first_hit` would stop it (`point`: (1, 3) scratch). A
     walk down to one leaf, where `first_hit` walks every leaf before the one it stops in."""
-    pnormal = tree[2]
-    pdist = tree[3]
-    nx = pnormal[plane, 0]
-    ny = pnormal[plane, 1]
-    nz = pnormal[plane, 2]
-    d = pdist[plane]
-    if nx * lx + ny * ly + nz * lz - d < 0.0:
-        nx = -nx
-        ny = -ny
-        nz = -nz
-        d = -d
-    q = d + BUNDLE_DEPTH
-    el = nx * lx + ny * ly + nz * lz - q
+    nx, ny, nz, q, el = _past_entry(tree, plane, lx, ly, lz)
     if el <= BUNDLE_MARGIN:
         return False
     ec = nx * px + ny * py + nz * pz - q
@@ -1866,21 +1862,14 @@ def _dirt_way(tree, head, px, py, pz, centre, axes, half, way_n, way_ds, way_far
     kept = 0
     while node >= 0:
         p = node_plane[node]
-        nx = pnormal[p, 0]
-        ny = pnormal[p, 1]
-        nz = pnormal[p, 2]
-        d = pdist[p]
-        ds = nx * px + ny * py + nz * pz - d
-        dc = nx * centre[0] + ny * centre[1] + nz * centre[2] - d
-        r = _box_reach(nx, ny, nz, axes, half)
-        if min(ds, dc - r) > BUNDLE_MARGIN:
-            node = node_children[node, 0]
-        elif max(ds, dc + r) < -BUNDLE_MARGIN:
-            node = node_children[node, 1]
+        whole, ds = hull_side(pnormal, pdist, p, px, py, pz, centre, axes, half,
+                              BUNDLE_MARGIN)
+        if whole != 0:
+            node = node_children[node, 0 if whole > 0 else 1]
         else:
-            way_n[kept, 0] = nx
-            way_n[kept, 1] = ny
-            way_n[kept, 2] = nz
+            way_n[kept, 0] = pnormal[p, 0]
+            way_n[kept, 1] = pnormal[p, 1]
+            way_n[kept, 2] = pnormal[p, 2]
             way_ds[kept] = ds
             way_plane[kept] = p
             side = 0 if ds >= 0.0 else 1
