@@ -3,6 +3,7 @@ names the file and what is wrong, exit status 2, the input untouched, nothing wr
 
 from __future__ import annotations
 
+import os
 import re
 import struct
 import subprocess
@@ -148,3 +149,33 @@ def test_bsp_removes_the_lit_file_of_the_last_compile(tmp_path):
     (tmp_path / "room.lit").write_bytes(b"QLIT\1\0\0\0" + bytes(30))
     compile_map(src)
     assert not (tmp_path / "room.lit").exists()
+
+
+@pytest.mark.parametrize("stage", ["bsp", "vis", "light"])
+def test_a_bad_input_is_refused_before_the_kernels_are_compiled(stage, room, tmp_path):
+    """With no kernel compiled yet, a stage told to compile them (or one that decides to)
+    checks its inputs first: a broken file's one line comes at once, not after a compile
+    of a minute, and no compile starts."""
+    bsp, prt, _lit = room
+    if stage == "bsp":
+        target = tmp_path / "broken.map"
+        target.write_text('{\n"classname" "worldspawn"\n{\n( 0 0 0 ) ( 1 0 0 )\n')
+        extra: list[str] = []
+    else:
+        target = tmp_path / "room.bsp"
+        target.write_bytes(bsp)
+        if stage == "vis":
+            (tmp_path / "room.prt").write_text("PRT1\n3\n")
+            extra = []
+        else:
+            (tmp_path / "bad.rad").write_text("x\n")
+            extra = ["--lights", str(tmp_path / "bad.rad")]
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "empty-cache"),
+               PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
+    res = subprocess.run([sys.executable, "-m", "brushwork", stage, str(target), *extra,
+                          "--kernels", "compiled"], capture_output=True, text=True,
+                         env=env, cwd=tmp_path, timeout=120)
+    assert res.returncode == 2, res.stderr
+    assert "compiling kernels" not in res.stderr
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and ": error: " in lines[0], res.stderr

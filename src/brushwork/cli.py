@@ -225,6 +225,10 @@ def _run_stage(command: str, module, args: argparse.Namespace, source: Path,
         reporter.info(tiers.message(choice))
     loading = None
     _resume_gc()   # before any compile: numba's makes much garbage, as do its processes
+    if not choice.python and choice.compile_s > 0:
+        precheck = getattr(module, "precheck", None)
+        if precheck is not None:
+            precheck(args)   # a bad input says so now, not after a compile of a minute
     if not choice.python:
         from brushwork.kernelcache import ensure_compiled
 

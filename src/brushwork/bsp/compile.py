@@ -463,6 +463,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_options(parser)
 
 
+def precheck(args: argparse.Namespace) -> None:
+    """The map read as `compile_map` reads it, before the kernels are compiled for it (a bad
+    map's error must not wait for the compile)."""
+    read_map(args.map)
+
+
 def run(args: argparse.Namespace, reporter: Reporter) -> int:
     result = compile_map(args.map, reporter=reporter, options=options_from(args))
     if hasattr(reporter, "summary"):

@@ -1105,6 +1105,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_cluster_argument(parser)
 
 
+def precheck(args: argparse.Namespace) -> None:
+    """The level and its glowing-textures file checked as `light_bsp` checks them, before
+    the kernels are compiled for it (a bad file's error must not wait for the compile)."""
+    load_checked(Path(args.bsp), ignore=(Part.LIGHTING, Part.LIT))
+    lights_for_level(Path(args.bsp), args.lights)
+
+
 def run(args: argparse.Namespace, reporter: Reporter) -> int:
     result = light_bsp(args.bsp, bounce=args.bounce, extra=args.extra, extra4=args.extra4,
                        lights_file=args.lights, threads=args.threads, reporter=reporter,

@@ -778,6 +778,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_cluster_argument(parser)
 
 
+def precheck(args: argparse.Namespace) -> None:
+    """The level and its portal file checked as `vis_bsp` checks them, before the kernels
+    are compiled for it (a bad file's error must not wait for the compile)."""
+    bsp_path = Path(args.bsp)
+    prt_path = bsp_path.with_suffix(".prt")
+    bsp = load_checked(bsp_path, ignore=(Part.VISIBILITY,), lit=True)
+    if not prt_path.exists():
+        return   # vis_bsp says what is missing, and why
+    problems = check_prt(read_prt(prt_path), bsp)
+    if problems:
+        raise BrushworkError(str(problems[0]), str(prt_path))
+
+
 def run(args: argparse.Namespace, reporter: Reporter) -> int:
     if args.threads is not None and args.threads < 1:
         raise BrushworkError("--threads must be at least 1")
