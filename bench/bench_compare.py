@@ -242,22 +242,22 @@ def main() -> int:
         # the stages after bsp need a .bsp: make both sides' inputs once, untimed. vis
         # starts from qbsp's output; light from vis's, as a user runs them (a level without
         # a PVS lights every face from every leaf: slower, and not what anyone ships)
-        need_bsp = any(s != "bsp" for s in args.stages)
         inputs: dict[str, dict[Path, bytes]] = {}
-        if need_bsp:
-            measure(cmds["bsp"][0], ours_dir, env)
+
+        def run_untimed(stage: str) -> dict[Path, bytes]:
+            """One untimed run of `stage` on both sides (ours copied to the reference's side
+            unless --ref-input): its outputs, the next stage's inputs."""
+            measure(cmds[stage][0], ours_dir, env)
             if ref_bin and args.ref_input:
-                measure(cmds["bsp"][1], ref_dir, env)
+                measure(cmds[stage][1], ref_dir, env)
             else:
                 copy_outputs(ours_dir, ref_dir, name)
-            inputs["vis"] = snapshot((ours_dir, ref_dir), name)
+            return snapshot((ours_dir, ref_dir), name)
+
+        if any(s != "bsp" for s in args.stages):
+            inputs["vis"] = run_untimed("bsp")
             if any(s.startswith("light") for s in args.stages):
-                measure(cmds["vis"][0], ours_dir, env)
-                if ref_bin and args.ref_input:
-                    measure(cmds["vis"][1], ref_dir, env)
-                else:
-                    copy_outputs(ours_dir, ref_dir, name)
-                inputs["light"] = snapshot((ours_dir, ref_dir), name)
+                inputs["light"] = run_untimed("vis")
 
         def restore(stage: str, side: Path) -> None:
             """Every run of a stage vises or lights the same input (the other side's output
