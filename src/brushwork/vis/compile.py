@@ -497,18 +497,7 @@ def vis_bsp(bsp_path: str | os.PathLike, *, fast: bool = False, threads: int | N
     bsp_path = Path(bsp_path)
     prt_path = bsp_path.with_suffix(".prt")
     reporter.begin("read", 3)  # the level, its portal file, the portal graph
-    # both files are validated before anything uses them: the kernels trust every index
-    bsp = load_checked(bsp_path, ignore=(Part.VISIBILITY,), lit=True, warn=reporter.warning)
-    reporter.advance()
-    if not prt_path.exists():
-        raise missing_file(prt_path, "the bsp stage writes the portal file beside the level; "
-                                     "a leaked level has none")
-    prt_bytes = prt_path.read_bytes()
-    prt = read_prt(prt_path)
-    problems = check_prt(prt, bsp)
-    if problems:
-        raise BrushworkError(str(problems[0]), str(prt_path))
-    reporter.advance()
+    bsp, prt_bytes, prt = read_inputs(bsp_path, reporter.warning, reporter.advance)
     visleafs = int(bsp.models[0]["visleafs"])
     try:
         g = build_graph(prt)
@@ -778,17 +767,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_cluster_argument(parser)
 
 
+def read_inputs(bsp_path: Path, warn=None, done=lambda: None) -> tuple[Bsp, bytes, PortalFile]:
+    """The level and its portal file, both validated before anything uses them (the kernels
+    trust every index); `done` is called after each of the two."""
+    prt_path = bsp_path.with_suffix(".prt")
+    bsp = load_checked(bsp_path, ignore=(Part.VISIBILITY,), lit=True, warn=warn)
+    done()
+    if not prt_path.exists():
+        raise missing_file(prt_path, "the bsp stage writes the portal file beside the level; "
+                                     "a leaked level has none")
+    prt_bytes = prt_path.read_bytes()
+    prt = read_prt(prt_path)
+    problems = check_prt(prt, bsp)
+    if problems:
+        raise BrushworkError(str(problems[0]), str(prt_path))
+    done()
+    return bsp, prt_bytes, prt
+
+
 def precheck(args: argparse.Namespace) -> None:
     """The level and its portal file checked as `vis_bsp` checks them, before the kernels
     are compiled for it (a bad file's error must not wait for the compile)."""
-    bsp_path = Path(args.bsp)
-    prt_path = bsp_path.with_suffix(".prt")
-    bsp = load_checked(bsp_path, ignore=(Part.VISIBILITY,), lit=True)
-    if not prt_path.exists():
-        return   # vis_bsp says what is missing, and why
-    problems = check_prt(read_prt(prt_path), bsp)
-    if problems:
-        raise BrushworkError(str(problems[0]), str(prt_path))
+    read_inputs(Path(args.bsp))
 
 
 def run(args: argparse.Namespace, reporter: Reporter) -> int:
