@@ -1120,7 +1120,7 @@ def test_sun_reach_passes_over_only_dark_suns():
     from brushwork.geometry.bsputil import leaf_at, tree_arrays
     from brushwork.geometry.raytrace import STACK_DEPTH, first_hit
     from brushwork.light import kernels as LK
-    from brushwork.light.lights import sun_reach
+    from brushwork.light.lights import sun_grid, sun_reach
 
     g = np.zeros((12, 7, 6), int)
     g[1:5, 1:6, 1:4] = E          # a yard
@@ -1153,6 +1153,7 @@ def test_sun_reach_passes_over_only_dark_suns():
     skydist = 8192.0
     none = np.zeros(0, np.int64)
     reach = sun_reach(tree, head, rows, none)
+    reach = reach + sun_grid(reach[3], suns[:, :3])
     normal = np.tile([0.0, 0.0, 1.0], (len(pos), 1))
     outs = []
     for s_leaf in (leaf, none):
@@ -1165,7 +1166,7 @@ def test_sun_reach_passes_over_only_dark_suns():
     assert np.array_equal(outs[0], outs[1])
 
     # the pairs passed over: the sweep of the face's box meets no box its leaves reach
-    known, t_start, t_items, t_box, _m = reach
+    known, t_start, t_items, t_box = reach[:4]
     sn = np.empty(2 * STACK_DEPTH, np.int32)
     sf = np.empty(2 * STACK_DEPTH)
     passed = 0
@@ -1189,6 +1190,48 @@ def test_sun_reach_passes_over_only_dark_suns():
                 passed += 1
                 assert SKY not in hits
     assert passed > 0 and lit_faces
+
+
+def test_sun_grid_holds_every_box_a_face_sweep_meets():
+    """Where a face sees many boxes of sky, `kernels.gather_sun` tries only those in the
+    cells of `lights.sun_grid` under the face's shadow: every box that the face's box,
+    swept toward the sun, meets (`kernels._sweep_meets`) must be among them, and far fewer
+    than all must be tried; a box open to the void on one side too."""
+    from brushwork.light import kernels as LK
+    from brushwork.light.lights import sun_grid
+
+    rng = np.random.default_rng(5)
+    nb = 3000
+    lo = rng.uniform(-4000, 4000, (nb, 3))
+    box = np.concatenate([lo, lo + rng.uniform(1, 600, (nb, 3))], axis=1)
+    box[7, 0] = box[8, 2] = -np.inf         # boxes of leaves open to the void
+    box[9, 4] = np.inf
+    dirs = rng.normal(size=(24, 3))
+    dirs[3] = (0.0, 0.0, 1.0)               # straight up, and along an axis
+    dirs[4] = (1.0, 0.0, 0.0)
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    axes, glo, inv, start, items = sun_grid(box, dirs)
+    gdim = int(round(np.sqrt(start.shape[1] - 1)))
+    mark = np.where(rng.random(nb) < 0.7, 0, -1).astype(np.int64)     # the face's own boxes
+    seen = np.full(nb, -1, np.int64)
+    near = np.empty((6, nb))
+    asked = tried = met = 0
+    for _ in range(150):
+        alo = rng.uniform(-4500, 4500, 3)
+        ahi = alo + rng.uniform(0, 300, 3)
+        for si in range(len(dirs)):
+            w = dirs[si] * 9000.0
+            n = LK._grid_boxes(axes, glo, inv, start, items, gdim, si, alo, ahi, mark, 0, seen,
+                               asked, box, near)
+            got = {int(t) for t in np.flatnonzero(seen == asked)}
+            want = {t for t in np.flatnonzero(mark == 0)
+                    if LK._sweep_meets(alo, ahi, *w, box, t)}
+            assert want <= got and len(got) == n
+            assert LK._sweeps_meet(near, n, *w) == bool(want)
+            asked += 1
+            tried += n
+            met += bool(want)
+    assert 0 < met < asked and tried < 0.25 * asked * (mark == 0).sum()
 
 
 def test_faint_patch_lights_are_passed_only_when_every_sample_would_be():

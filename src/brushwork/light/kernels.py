@@ -1373,6 +1373,7 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
         out_rays[j] += rays
 
 
+SUN_GRID_MIN = 64       # a face with more boxes of sky than this asks lights.sun_grid
 SUN_SPLIT = 16          # gather_sun's BUNDLE_SPLIT: its rays are long, so walks pay sooner
 
 
@@ -1481,10 +1482,21 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
     `reach` (`lights.sun_reach`, with s_leaf each sample's leaf): where it meets no box
     where the rays from its known leaves may leave empty space, those are all dark (the
     samples in other leaves are traced); and a shadow-casting model whose box it misses
-    stops none of them.
+    stops none of them. Where a face has many such boxes, only those whose shadow across
+    the sun's direction meets the face's are tried (`lights.sun_grid`). A sample in a solid
+    leaf is dark for every sun: `first_hit` would stop where it starts.
     """
-    known, t_start, t_items, t_box, m_box = reach
+    known, t_start, t_items, t_box, m_box, g_axes, g_lo, g_inv, g_start, g_items = reach
+    gdim = int(math.sqrt(g_start.shape[1] - 1) + 0.5)
+    seen = np.full(t_box.shape[0], -1, np.int64)
+    near_d = np.empty((6, t_box.shape[0]))     # the boxes of the grid's cells, as reach_d
+    asked = 0
     nleaf = t_start.shape[0] - 1
+    contents = tree[4]
+    buried = np.zeros(pos.shape[0], np.bool_)
+    for i in range(s_leaf.shape[0]):
+        lf = s_leaf[i]
+        buried[i] = 0 <= lf < contents.shape[0] and contents[lf] == SOLID
     leaf_mark = np.full(max(nleaf, 0), -1, np.int64)
     t_mark = np.full(t_box.shape[0], -1, np.int64)
     reach_d = np.empty((6, t_box.shape[0]))    # the face's boxes, less its samples' box
@@ -1538,6 +1550,8 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
             nt = 0
             for i in range(g0, g0 + gn):
                 lf = s_leaf[i]
+                if buried[i]:
+                    continue
                 if lf < 0 or lf >= nleaf or known[lf] == 0:
                     unknown += 1
                     continue
@@ -1561,6 +1575,8 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
             sdirt = use_dirt and suns[si, S_DIRT] != 0.0
             need = 0
             for i in range(g0, g0 + gn):
+                if buried[i]:
+                    continue
                 cosv = vx * normal[i, 0] + vy * normal[i, 1] + vz * normal[i, 2]
                 if twosided[j]:
                     cosv = abs(cosv)
@@ -1576,7 +1592,15 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
             wx = vx * skydist
             wy = vy * skydist
             wz = vz * skydist
-            if nt >= 0 and not _sweeps_meet(reach_d, nt, wx, wy, wz):
+            if nt > SUN_GRID_MIN:
+                # the boxes in the grid's cells under the face's shadow, its own ones once
+                nc = _grid_boxes(g_axes, g_lo, g_inv, g_start, g_items, gdim, si, alo, ahi,
+                                 t_mark, oi, seen, asked, t_box, near_d)
+                asked += 1
+                meets = _sweeps_meet(near_d, nc, wx, wy, wz)
+            else:
+                meets = nt < 0 or _sweeps_meet(reach_d, nt, wx, wy, wz)
+            if not meets:
                 # dark from every known leaf: only the other samples' rays are traced
                 if unknown == 0:
                     continue
@@ -1709,6 +1733,40 @@ def _sweep_meets(alo, ahi, wx, wy, wz, box, q):
         elif a > 0.0 or b < 0.0:
             return False
     return t0 <= t1 + 1e-9
+
+
+@njit(cache=True, nogil=True)
+def _grid_boxes(g_axes, g_lo, g_inv, g_start, g_items, gdim, si, alo, ahi, t_mark, oi, seen,
+                asked, t_box, near_d):
+    """The boxes of sun si's grid (`lights.sun_grid`) in the cells that the shadow of the
+    box alo..ahi covers, of those marked `oi` in t_mark, each once (`seen` against `asked`):
+    less the box, as `_sweeps_meet` takes them, in near_d; returns how many. A box the
+    sweep meets has a shadow that meets the swept box's, so it is among them."""
+    ilo = np.empty(2, np.int64)
+    ihi = np.empty(2, np.int64)
+    for a in range(2):
+        p = 0.0
+        r = 0.0
+        for e in range(3):
+            p += g_axes[si, a, e] * 0.5 * (alo[e] + ahi[e])
+            r += abs(g_axes[si, a, e]) * 0.5 * (ahi[e] - alo[e])
+        # clamped before the cast, as lights.sun_grid places the boxes
+        ilo[a] = int(min(max(math.floor((p - r - g_lo[si, a]) * g_inv[si, a]), 0.0), gdim - 1))
+        ihi[a] = int(min(max(math.floor((p + r - g_lo[si, a]) * g_inv[si, a]), 0.0), gdim - 1))
+    n = 0
+    for cx in range(ilo[0], ihi[0] + 1):
+        for cy in range(ilo[1], ihi[1] + 1):
+            cell = cx * gdim + cy
+            for q in range(g_start[si, cell], g_start[si, cell + 1]):
+                t = g_items[q]
+                if t_mark[t] != oi or seen[t] == asked:
+                    continue
+                seen[t] = asked
+                for e in range(3):
+                    near_d[e, n] = t_box[t, e] - ahi[e]
+                    near_d[3 + e, n] = t_box[t, 3 + e] - alo[e]
+                n += 1
+    return n
 
 
 @njit(cache=True, nogil=True, inline='always')

@@ -746,3 +746,66 @@ def sun_reach(tree: tuple, head: int, pvs: np.ndarray, shadow_heads: np.ndarray)
         start[1:] = np.cumsum(count)
         items = np.concatenate(parts) if parts else items
     return known, start, items, np.ascontiguousarray(box), m_box
+
+
+SUN_GRID_FAR = 1e7      # farther than any sweep from a level's faces goes
+SUN_GRID_PAD = 1.0      # a box's shadow is taken this much wider: rounding, and the sweep
+#                         test's own slack, must not let a box the sweep meets fall outside
+
+
+def sun_grid(box: np.ndarray, dirs: np.ndarray) -> tuple:
+    """The boxes of `sun_reach` binned, per sun, by their shadows on a plane across its
+    direction, so that `kernels.gather_sun` tries against a face's sweep toward a sun only
+    the boxes whose shadows meet the face's (a box the sweep meets is one of them), where a
+    face of an open level sees thousands. Per sun s: axes[s] (2 unit rows across dirs[s]),
+    the grid's corner lo[s] and cells per unit inv[s] on them, and a G x G grid whose cell
+    c holds items[start[s, c]:start[s, c + 1]] (box indices, ascending)."""
+    nb, ns = len(box), len(dirs)
+    g = int(min(max(round(math.sqrt(nb / 4.0)), 1), 64))
+    axes = np.zeros((ns, 2, 3))
+    lo = np.zeros((ns, 2))
+    inv = np.zeros((ns, 2))
+    start = np.zeros((ns, g * g + 1), np.int64)
+    parts = []
+    total = 0
+    # a box may reach out of the level (an open leaf's unbounded side): taken this far only,
+    # which no sweep passes, and left out of the grid's extent (its cells clamp to the edge)
+    clipped = np.nan_to_num(box, nan=0.0, posinf=SUN_GRID_FAR, neginf=-SUN_GRID_FAR)
+    clipped = np.clip(clipped, -SUN_GRID_FAR, SUN_GRID_FAR)
+    inner = np.all(np.abs(box) < SUN_GRID_FAR / 10, axis=1)
+    if not inner.any():
+        inner[:] = True
+    mid = 0.5 * (clipped[:, :3] + clipped[:, 3:])
+    half = 0.5 * (clipped[:, 3:] - clipped[:, :3])
+    for s in range(ns):
+        v = np.asarray(dirs[s], float)
+        pick = np.zeros(3)
+        pick[int(np.argmin(np.abs(v)))] = 1.0
+        e1 = np.cross(v, pick)
+        e1 /= max(float(np.linalg.norm(e1)), 1e-300)
+        e2 = np.cross(v, e1)
+        e2 /= max(float(np.linalg.norm(e2)), 1e-300)
+        axes[s] = (e1, e2)
+        cells = []
+        for a, e in enumerate((e1, e2)):
+            p = mid @ e
+            r = half @ np.abs(e)
+            rlo, rhi = p - r - SUN_GRID_PAD, p + r + SUN_GRID_PAD
+            lo[s, a] = rlo[inner].min() if nb else 0.0
+            span = (rhi[inner].max() - lo[s, a]) if nb else 1.0
+            inv[s, a] = g / max(span, 1e-6)
+            cells.append([np.clip(np.floor((x - lo[s, a]) * inv[s, a]), 0, g - 1)
+                          .astype(np.int64) for x in (rlo, rhi)])
+        (x0, x1), (y0, y1) = cells
+        nx, ny = x1 - x0 + 1, y1 - y0 + 1
+        each = nx * ny
+        owner = np.repeat(np.arange(nb, dtype=np.int64), each)
+        k = np.arange(len(owner)) - np.repeat(np.cumsum(each) - each, each)
+        cell = (x0[owner] + k // ny[owner]) * g + y0[owner] + k % ny[owner]
+        order = np.argsort(cell, kind="stable")
+        parts.append(owner[order].astype(np.int32))
+        start[s, 1:] = total + np.cumsum(np.bincount(cell, minlength=g * g))
+        start[s, 0] = total
+        total += len(owner)
+    items = np.concatenate(parts) if parts else np.zeros(0, np.int32)
+    return axes, lo, inv, start, items
