@@ -1153,7 +1153,7 @@ def test_sun_reach_passes_over_only_dark_suns():
     skydist = 8192.0
     none = np.zeros(0, np.int64)
     reach = sun_reach(tree, head, rows, none)
-    reach = reach + sun_grid(reach[3], suns[:, :3])
+    reach = reach + sun_grid(reach[2], suns[:, :3])
     normal = np.tile([0.0, 0.0, 1.0], (len(pos), 1))
     outs = []
     for s_leaf in (leaf, none):
@@ -1166,15 +1166,16 @@ def test_sun_reach_passes_over_only_dark_suns():
     assert np.array_equal(outs[0], outs[1])
 
     # the pairs passed over: the sweep of the face's box meets no box its leaves reach
-    known, t_start, t_items, t_box = reach[:4]
+    known, e_leaf, t_box, _m, pvs = reach[:5]
     sn = np.empty(2 * STACK_DEPTH, np.int32)
     sf = np.empty(2 * STACK_DEPTH)
     passed = 0
     lit_faces = set()
     for j in range(ng):
         p = pos[first[j]:first[j] + 9]
-        boxes = t_box[np.unique(np.concatenate(
-            [t_items[t_start[lf]:t_start[lf + 1]] for lf in set(leaf[first[j]:first[j] + 9])]))]
+        boxes = t_box[[t for t in range(len(t_box))
+                       if any(LK._leaf_sees(pvs, lf, e_leaf[t])
+                              for lf in set(leaf[first[j]:first[j] + 9]))]]
         assert known[leaf[first[j]:first[j] + 9]].all()
         for si in range(40):
             w = suns[si, :3] * skydist
@@ -1193,45 +1194,62 @@ def test_sun_reach_passes_over_only_dark_suns():
 
 
 def test_sun_grid_holds_every_box_a_face_sweep_meets():
-    """Where a face sees many boxes of sky, `kernels.gather_sun` tries only those in the
-    cells of `lights.sun_grid` under the face's shadow: every box that the face's box,
-    swept toward the sun, meets (`kernels._sweep_meets`) must be among them, and far fewer
-    than all must be tried; a box open to the void on one side too."""
+    """Of a face's boxes of sky (those whose empty leaf its leaves see), `kernels.gather_sun`
+    tries only those in the cells of `lights.sun_grid` under the face's shadow: every one
+    that the face's box, swept toward the sun, meets must be among them (a box open to the
+    void on one side too), and far fewer than all must be tried."""
     from brushwork.light import kernels as LK
     from brushwork.light.lights import sun_grid
 
     rng = np.random.default_rng(5)
-    nb = 3000
+    nb, nleaf = 3000, 40
     lo = rng.uniform(-4000, 4000, (nb, 3))
     box = np.concatenate([lo, lo + rng.uniform(1, 600, (nb, 3))], axis=1)
     box[7, 0] = box[8, 2] = -np.inf         # boxes of leaves open to the void
     box[9, 4] = np.inf
+    e_leaf = rng.integers(1, nleaf, nb)
+    e_leaf[:40] = -1                         # an edge no PVS row holds: seen from all
+    pvs = rng.integers(0, 256, (nleaf, (nleaf + 7) // 8)).astype(np.uint8)
     dirs = rng.normal(size=(24, 3))
     dirs[3] = (0.0, 0.0, 1.0)               # straight up, and along an axis
     dirs[4] = (1.0, 0.0, 0.0)
     dirs /= np.linalg.norm(dirs, axis=1)[:, None]
     axes, glo, inv, start, items = sun_grid(box, dirs)
     gdim = int(round(np.sqrt(start.shape[1] - 1)))
-    mark = np.where(rng.random(nb) < 0.7, 0, -1).astype(np.int64)     # the face's own boxes
     seen = np.full(nb, -1, np.int64)
     near = np.empty((6, nb))
-    asked = tried = met = 0
-    for _ in range(150):
+    asked = tried = met = owned = 0
+    for _ in range(80):
         alo = rng.uniform(-4500, 4500, 3)
         ahi = alo + rng.uniform(0, 300, 3)
+        fl = rng.choice(np.arange(1, nleaf), size=int(rng.integers(1, 4)), replace=False)
+        e = np.maximum(e_leaf, 1) - 1
+        bits = (pvs[fl][:, e >> 3] >> (e & 7).astype(np.uint8)) & 1
+        mine = (e_leaf < 0) | (bits > 0).any(axis=0) | np.isin(e_leaf, fl)
+        d = np.concatenate([box[:, :3] - ahi, box[:, 3:] - alo], axis=1)
         for si in range(len(dirs)):
             w = dirs[si] * 9000.0
-            n = LK._grid_boxes(axes, glo, inv, start, items, gdim, si, alo, ahi, mark, 0, seen,
-                               asked, box, near)
-            got = {int(t) for t in np.flatnonzero(seen == asked)}
-            want = {t for t in np.flatnonzero(mark == 0)
-                    if LK._sweep_meets(alo, ahi, *w, box, t)}
-            assert want <= got and len(got) == n
-            assert LK._sweeps_meet(near, n, *w) == bool(want)
+            n = LK._grid_boxes(axes, glo, inv, start, items, gdim, si, alo, ahi,
+                               fl.astype(np.int64), len(fl), e_leaf, pvs, seen, asked, box,
+                               near)
+            # the sweep meets box t where some t of 0..1 falls in its range on each axis
+            t0, t1 = np.zeros(nb), np.ones(nb)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                for k in range(3):
+                    if w[k] != 0.0:
+                        a, b = (d[:, k], d[:, 3 + k]) if w[k] > 0 else (d[:, 3 + k], d[:, k])
+                        t0, t1 = np.maximum(t0, a / w[k]), np.minimum(t1, b / w[k])
+                    else:
+                        t1 = np.where((d[:, k] > 0) | (d[:, 3 + k] < 0), -1.0, t1)
+            want = np.flatnonzero(mine & (t0 <= t1 + 1e-9))
+            got = {tuple(c) for c in near[:, :n].T}
+            assert all(tuple(d[t]) in got for t in want) and n <= mine.sum()
+            assert LK._sweeps_meet(near, n, *w) == (len(want) > 0)
             asked += 1
             tried += n
-            met += bool(want)
-    assert 0 < met < asked and tried < 0.25 * asked * (mark == 0).sum()
+            owned += mine.sum()
+            met += len(want) > 0
+    assert 0 < met < asked and tried < 0.25 * owned
 
 
 def test_faint_patch_lights_are_passed_only_when_every_sample_would_be():

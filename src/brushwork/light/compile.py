@@ -393,7 +393,7 @@ class _Lighter:
             work = np.where(sunless_faces(self.tree, self.head, pvs, leaf,
                                           sm.sfirst, sm.scount), 0, sm.scount)
         reach = sun_reach(self.tree, self.head, pvs, self.shadow_heads)
-        reach = reach + sun_grid(reach[3], suns[:, K.S_X:K.S_Z + 1])
+        reach = reach + sun_grid(reach[2], suns[:, K.S_X:K.S_Z + 1])
         if not reach[0].any():
             leaf = np.zeros(0, np.int64)
         self.run(step, K.gather_sun, work, sm.sfirst, sm.scount,

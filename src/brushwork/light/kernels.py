@@ -1373,7 +1373,6 @@ def gather(order, g_first, g_count, normal, pos, l_start, l_count, l_idx, L,
         out_rays[j] += rays
 
 
-SUN_GRID_MIN = 64       # a face with more boxes of sky than this asks lights.sun_grid
 SUN_SPLIT = 16          # gather_sun's BUNDLE_SPLIT: its rays are long, so walks pay sooner
 
 
@@ -1482,24 +1481,23 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
     `reach` (`lights.sun_reach`, with s_leaf each sample's leaf): where it meets no box
     where the rays from its known leaves may leave empty space, those are all dark (the
     samples in other leaves are traced); and a shadow-casting model whose box it misses
-    stops none of them. Where a face has many such boxes, only those whose shadow across
-    the sun's direction meets the face's are tried (`lights.sun_grid`). A sample in a solid
-    leaf is dark for every sun: `first_hit` would stop where it starts.
+    stops none of them. Of a face's boxes (thousands, on an open level) only those whose
+    shadow across the sun's direction meets the face's are tried (`lights.sun_grid`). A
+    sample in a solid leaf is dark for every sun: `first_hit` would stop where it starts.
     """
-    known, t_start, t_items, t_box, m_box, g_axes, g_lo, g_inv, g_start, g_items = reach
+    known, e_leaf, t_box, m_box, pvs, g_axes, g_lo, g_inv, g_start, g_items = reach
     gdim = int(math.sqrt(g_start.shape[1] - 1) + 0.5)
     seen = np.full(t_box.shape[0], -1, np.int64)
-    near_d = np.empty((6, t_box.shape[0]))     # the boxes of the grid's cells, as reach_d
+    near_d = np.empty((6, t_box.shape[0]))     # the face's boxes under its shadow, less it
     asked = 0
-    nleaf = t_start.shape[0] - 1
+    nleaf = known.shape[0]
     contents = tree[4]
     buried = np.zeros(pos.shape[0], np.bool_)
     for i in range(s_leaf.shape[0]):
         lf = s_leaf[i]
         buried[i] = 0 <= lf < contents.shape[0] and contents[lf] == SOLID
     leaf_mark = np.full(max(nleaf, 0), -1, np.int64)
-    t_mark = np.full(t_box.shape[0], -1, np.int64)
-    reach_d = np.empty((6, t_box.shape[0]))    # the face's boxes, less its samples' box
+    fleaves = np.empty(max(nleaf, 1), np.int64)  # a face's known leaves
     heads = np.empty(shadow_heads.shape[0], np.int64)
     alo = np.empty(3)
     ahi = np.empty(3)
@@ -1543,11 +1541,12 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                     + axes[e, 2] * pos[i, 2]
                 alo[e] = min(alo[e], pos[i, e])
                 ahi[e] = max(ahi[e], pos[i, e])
-        # the boxes where the rays from this face's known leaves may leave empty space
-        nt = -1
+        # the known leaves of this face's samples, whose rays leave empty space only in
+        # the boxes of the edges their PVS holds
+        nfl = -1
         unknown = 0
         if s_leaf.shape[0] > 0:
-            nt = 0
+            nfl = 0
             for i in range(g0, g0 + gn):
                 lf = s_leaf[i]
                 if buried[i]:
@@ -1555,17 +1554,10 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
                 if lf < 0 or lf >= nleaf or known[lf] == 0:
                     unknown += 1
                     continue
-                if leaf_mark[lf] == oi:
-                    continue
-                leaf_mark[lf] = oi
-                for q in range(t_start[lf], t_start[lf + 1]):
-                    t = t_items[q]
-                    if t_mark[t] != oi:
-                        t_mark[t] = oi
-                        for e in range(3):
-                            reach_d[e, nt] = t_box[t, e] - ahi[e]
-                            reach_d[3 + e, nt] = t_box[t, 3 + e] - alo[e]
-                        nt += 1
+                if leaf_mark[lf] != oi:
+                    leaf_mark[lf] = oi
+                    fleaves[nfl] = lf
+                    nfl += 1
         for si in range(suns.shape[0]):
             vx = suns[si, S_X]
             vy = suns[si, S_Y]
@@ -1592,14 +1584,12 @@ def gather_sun(order, g_first, g_count, normal, pos, suns, skydist, tree, head,
             wx = vx * skydist
             wy = vy * skydist
             wz = vz * skydist
-            if nt > SUN_GRID_MIN:
-                # the boxes in the grid's cells under the face's shadow, its own ones once
+            meets = True
+            if nfl >= 0:
                 nc = _grid_boxes(g_axes, g_lo, g_inv, g_start, g_items, gdim, si, alo, ahi,
-                                 t_mark, oi, seen, asked, t_box, near_d)
+                                 fleaves, nfl, e_leaf, pvs, seen, asked, t_box, near_d)
                 asked += 1
                 meets = _sweeps_meet(near_d, nc, wx, wy, wz)
-            else:
-                meets = nt < 0 or _sweeps_meet(reach_d, nt, wx, wy, wz)
             if not meets:
                 # dark from every known leaf: only the other samples' rays are traced
                 if unknown == 0:
@@ -1736,12 +1726,13 @@ def _sweep_meets(alo, ahi, wx, wy, wz, box, q):
 
 
 @njit(cache=True, nogil=True)
-def _grid_boxes(g_axes, g_lo, g_inv, g_start, g_items, gdim, si, alo, ahi, t_mark, oi, seen,
-                asked, t_box, near_d):
+def _grid_boxes(g_axes, g_lo, g_inv, g_start, g_items, gdim, si, alo, ahi, fleaves, nfl,
+                e_leaf, pvs, seen, asked, t_box, near_d):
     """The boxes of sun si's grid (`lights.sun_grid`) in the cells that the shadow of the
-    box alo..ahi covers, of those marked `oi` in t_mark, each once (`seen` against `asked`):
-    less the box, as `_sweeps_meet` takes them, in near_d; returns how many. A box the
-    sweep meets has a shadow that meets the swept box's, so it is among them."""
+    box alo..ahi covers, of those whose edge's empty leaf (e_leaf) one of fleaves[:nfl] is
+    or has in its PVS (`_leaf_sees`), each once (`seen` against `asked`): less the box, as
+    `_sweeps_meet` takes them, in near_d; returns how many. A box the sweep meets has a
+    shadow that meets the swept box's, so it is among them."""
     ilo = np.empty(2, np.int64)
     ihi = np.empty(2, np.int64)
     for a in range(2):
@@ -1759,9 +1750,16 @@ def _grid_boxes(g_axes, g_lo, g_inv, g_start, g_items, gdim, si, alo, ahi, t_mar
             cell = cx * gdim + cy
             for q in range(g_start[si, cell], g_start[si, cell + 1]):
                 t = g_items[q]
-                if t_mark[t] != oi or seen[t] == asked:
+                if seen[t] == asked:
                     continue
                 seen[t] = asked
+                mine = False
+                for f in range(nfl):
+                    if _leaf_sees(pvs, fleaves[f], e_leaf[t]):
+                        mine = True
+                        break
+                if not mine:
+                    continue
                 for e in range(3):
                     near_d[e, n] = t_box[t, e] - ahi[e]
                     near_d[3 + e, n] = t_box[t, 3 + e] - alo[e]

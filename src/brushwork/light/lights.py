@@ -705,11 +705,12 @@ def sun_reach(tree: tuple, head: int, pvs: np.ndarray, shadow_heads: np.ndarray)
     A ray that reaches sky first leaves the empty leaves where its last one meets a sky or
     liquid leaf (`_sky_edges`), and that last one is its start's leaf or in the start's PVS
     (`pvs`, `surfaces.leaf_pvs`). So (known[l], per leaf: an empty leaf with a PVS row)
-    the boxes box[items[start[l]:start[l + 1]]] hold every point where a ray from leaf l can
-    leave empty space; a face's rays to a sun that pass none of its leaves' boxes are all
-    dark. A model stops a ray only in its leaves that are not empty, which lie in
+    every point where a ray from leaf l can leave empty space lies in a box[t] whose
+    e_leaf[t] is l or in l's PVS row (`kernels._leaf_sees`, which also takes a leaf
+    outside the rows as seen); a face's rays to a sun that pass none of its leaves' boxes
+    are all dark. A model stops a ray only in its leaves that are not empty, which lie in
     m_box[k] for shadow_heads[k] (empty: none). Rows of boxes are lo then hi. Nothing is
-    known without a PVS."""
+    known without a PVS. Returns (known, e_leaf, box, m_box, pvs)."""
     from brushwork.formats.contents import EMPTY
     from brushwork.geometry.raytrace import leaf_boxes
 
@@ -723,29 +724,14 @@ def sun_reach(tree: tuple, head: int, pvs: np.ndarray, shadow_heads: np.ndarray)
         m_box[k, 3:] = hi[use].max(axis=0) + SKY_SLACK if use.any() else -np.inf
     known = np.zeros(nleaf, np.uint8)
     nrows = pvs.shape[0]
-    start = np.zeros(nleaf + 1, np.int64)
-    items = np.zeros(0, np.int64)
+    e_leaf = np.zeros(0, np.int64)
     box = np.zeros((0, 6))
     if nrows > 1:
         _other, e_leaf, box = _sky_edges(tree, head)
         rows = np.arange(1, min(nrows, nleaf))
         known[rows] = contents[rows] == EMPTY
-        # sees[r, t]: leaf rows[r] is edge t's empty leaf or has it in its PVS
-        ok = (e_leaf > 0) & (e_leaf < nrows)
-        bits = np.where(ok, e_leaf - 1, 0)
-        shift = (bits & 7).astype(np.uint8)
-        parts = []
-        count = np.zeros(nleaf, np.int64)
-        for a in range(0, len(rows), 1024):
-            rr = rows[a:a + 1024]
-            sees = ((pvs[rr][:, bits >> 3] >> shift) & 1 > 0) & ok[None, :]
-            sees |= (rr[:, None] == e_leaf[None, :]) | ~ok[None, :]
-            r, t = np.nonzero(sees)
-            np.add.at(count, rr[r], 1)
-            parts.append(t.astype(np.int64))
-        start[1:] = np.cumsum(count)
-        items = np.concatenate(parts) if parts else items
-    return known, start, items, np.ascontiguousarray(box), m_box
+    return (known, np.ascontiguousarray(e_leaf, np.int64), np.ascontiguousarray(box), m_box,
+            np.ascontiguousarray(pvs, np.uint8))
 
 
 SUN_GRID_FAR = 1e7      # farther than any sweep from a level's faces goes
