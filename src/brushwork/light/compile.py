@@ -100,8 +100,8 @@ LIST_BLOCKS = 16      # blocks of faces the light lists are made in (the threads
 # some 3 ms, one called before it is loaded has numba type its arguments in Python)
 KERNEL_ORDER = ("lightmap_extents", "decode_row", "face_geometry", "place_samples",
                 "inside_face", "face_leaves", "face_visibility", "light_lists_pvs",
-                "hits_to_lists", "gather", "gather_sun", "light_at_points", "flood_fill",
-                "face_brightness", "pack_lightmaps")
+                "hits_to_lists", "gather", "bin_cells", "gather_sun", "light_at_points",
+                "flood_fill", "face_brightness", "pack_lightmaps")
 
 
 @dataclass

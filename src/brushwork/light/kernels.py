@@ -1767,6 +1767,28 @@ def _grid_boxes(g_axes, g_lo, g_inv, g_start, g_items, gdim, si, alo, ahi, fleav
     return n
 
 
+@njit(cache=True, nogil=True)
+def bin_cells(x0, x1, y0, y1, g, offset, out_start, out_items):
+    """A g x g grid's lists of the boxes i that cover cells x0[i]..x1[i] by y0[i]..y1[i]
+    (`lights.sun_grid`): cell c's boxes, ascending, are out_items[out_start[c] - offset:
+    out_start[c + 1] - offset]."""
+    count = np.zeros(g * g + 1, np.int64)
+    for i in range(x0.shape[0]):
+        for cx in range(x0[i], x1[i] + 1):
+            for cy in range(y0[i], y1[i] + 1):
+                count[cx * g + cy + 1] += 1
+    for c in range(g * g):
+        count[c + 1] += count[c]
+    for c in range(g * g + 1):
+        out_start[c] = offset + count[c]
+    for i in range(x0.shape[0]):
+        for cx in range(x0[i], x1[i] + 1):
+            for cy in range(y0[i], y1[i] + 1):
+                c = cx * g + cy
+                out_items[count[c]] = i
+                count[c] += 1
+
+
 @njit(cache=True, nogil=True, inline='always')
 def _sweeps_meet(d, n, wx, wy, wz):
     """`_sweep_meets` for n boxes at once, each given less the swept box (d[0:3] lo, d[3:6]

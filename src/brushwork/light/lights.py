@@ -783,15 +783,9 @@ def sun_grid(box: np.ndarray, dirs: np.ndarray) -> tuple:
             cells.append([np.clip(np.floor((x - lo[s, a]) * inv[s, a]), 0, g - 1)
                           .astype(np.int64) for x in (rlo, rhi)])
         (x0, x1), (y0, y1) = cells
-        nx, ny = x1 - x0 + 1, y1 - y0 + 1
-        each = nx * ny
-        owner = np.repeat(np.arange(nb, dtype=np.int64), each)
-        k = np.arange(len(owner)) - np.repeat(np.cumsum(each) - each, each)
-        cell = (x0[owner] + k // ny[owner]) * g + y0[owner] + k % ny[owner]
-        order = np.argsort(cell, kind="stable")
-        parts.append(owner[order].astype(np.int32))
-        start[s, 1:] = total + np.cumsum(np.bincount(cell, minlength=g * g))
-        start[s, 0] = total
-        total += len(owner)
+        part = np.empty(int(((x1 - x0 + 1) * (y1 - y0 + 1)).sum()), np.int32)
+        K.bin_cells(x0, x1, y0, y1, g, total, start[s], part)
+        parts.append(part)
+        total += len(part)
     items = np.concatenate(parts) if parts else np.zeros(0, np.int32)
     return axes, lo, inv, start, items
