@@ -1073,7 +1073,7 @@ def test_sunless_faces_see_no_sky():
     under the sky, with a PVS that lets each leaf see every leaf it is joined to."""
     from brushwork.geometry.bsputil import leaf_at, tree_arrays
     from brushwork.geometry.raytrace import STACK_DEPTH, first_hit
-    from brushwork.light.lights import sunless_faces
+    from brushwork.light.lights import sky_edges, sunless_faces
 
     g = np.zeros((12, 7, 6), int)
     g[1:5, 1:6, 1:4] = E          # a yard
@@ -1096,7 +1096,7 @@ def test_sunless_faces_see_no_sky():
     leaf = np.array([leaf_at(tree, head, *p) for p in points])
     first = np.arange(0, 400, 4)
     count = np.full(100, 4)
-    dark = sunless_faces(tree, head, rows, leaf, first, count)
+    dark = sunless_faces(tree, sky_edges(tree, head), rows, leaf, first, count)
     in_room = points[first, 0] > 6 * 64
     assert dark.any() and not dark.all()
     assert not dark[~in_room].any()
@@ -1120,7 +1120,7 @@ def test_sun_reach_passes_over_only_dark_suns():
     from brushwork.geometry.bsputil import leaf_at, tree_arrays
     from brushwork.geometry.raytrace import STACK_DEPTH, first_hit
     from brushwork.light import kernels as LK
-    from brushwork.light.lights import sun_grid, sun_reach
+    from brushwork.light.lights import sky_edges, sun_grid, sun_reach
 
     g = np.zeros((12, 7, 6), int)
     g[1:5, 1:6, 1:4] = E          # a yard
@@ -1152,7 +1152,7 @@ def test_sun_reach_passes_over_only_dark_suns():
     suns[:, LK.S_R:LK.S_B + 1] = 1.0
     skydist = 8192.0
     none = np.zeros(0, np.int64)
-    reach = sun_reach(tree, head, rows, none)
+    reach = sun_reach(tree, sky_edges(tree, head), rows, none)
     reach = reach + sun_grid(reach[2], suns[:, :3])
     normal = np.tile([0.0, 0.0, 1.0], (len(pos), 1))
     outs = []

@@ -60,6 +60,7 @@ from brushwork.light.lights import (
     nudge_out_of_walls,
     number,
     parse_lights,
+    sky_edges,
     sun_grid,
     sun_reach,
     sun_table,
@@ -385,14 +386,17 @@ class _Lighter:
         work = sm.scount
         leaf = np.zeros(0, np.int64)
         pvs = np.zeros((0, 0), np.uint8)
+        edges = None
         if self.vis.has_vis:
-            # faces that no sun reaches need no rays (light.lights.sunless_faces)
             leaf = self.vis.luxel_leaf if sm.spos is sm.lpos else \
                 self.leaf_of(sm.spos, sm.sfirst, sm.scount)
             pvs = self.leaf_pvs()
-            work = np.where(sunless_faces(self.tree, self.head, pvs, leaf,
-                                          sm.sfirst, sm.scount), 0, sm.scount)
-        reach = sun_reach(self.tree, self.head, pvs, self.shadow_heads)
+            # where rays may leave empty space, once for both culls (a PVS row uses them)
+            edges = sky_edges(self.tree, self.head) if len(pvs) else None
+            # faces that no sun reaches need no rays (light.lights.sunless_faces)
+            work = np.where(sunless_faces(self.tree, edges, pvs, leaf, sm.sfirst, sm.scount),
+                            0, sm.scount)
+        reach = sun_reach(self.tree, edges, pvs, self.shadow_heads)
         reach = reach + sun_grid(reach[2], suns[:, K.S_X:K.S_Z + 1])
         if not reach[0].any():
             leaf = np.zeros(0, np.int64)

@@ -640,11 +640,13 @@ def sun_table(suns: list[Sun], slot_of: dict[int, int]) -> np.ndarray:
 SKY_SLACK = 0.01    # leaf boxes met within this distance count as touching
 
 
-def _sky_edges(tree: tuple, head: int) -> tuple:
+def sky_edges(tree: tuple, head: int) -> tuple:
     """Where rays may leave the empty leaves: the boxes (`raytrace.leaf_boxes`) of the
     leaves reached from `head`, and each pair (empty leaf, sky or liquid leaf) whose boxes
     meet, with the box they share (a hair larger): a ray that goes from empty space into
-    sky or liquid crosses where its last empty leaf and the next leaf touch."""
+    sky or liquid crosses where its last empty leaf and the next leaf touch. Returns
+    (the sky and liquid leaves, each pair's empty leaf, each pair's box), for
+    `sunless_faces` and `sun_reach` alike."""
     from brushwork.formats.contents import EMPTY, SOLID
     from brushwork.geometry.raytrace import leaf_boxes
 
@@ -664,7 +666,7 @@ def _sky_edges(tree: tuple, head: int) -> tuple:
     return other, e_leaf, box
 
 
-def sunless_faces(tree: tuple, head: int, pvs: np.ndarray, sample_leaf: np.ndarray,
+def sunless_faces(tree: tuple, edges: tuple | None, pvs: np.ndarray, sample_leaf: np.ndarray,
                   first: np.ndarray, count: np.ndarray) -> np.ndarray:
     """The faces whose samples no sun can reach (bool per face): a ray that ends in sky (or
     goes on into a liquid) leaves the empty leaves from one next to such a leaf, and the
@@ -673,13 +675,13 @@ def sunless_faces(tree: tuple, head: int, pvs: np.ndarray, sample_leaf: np.ndarr
     `leaf_at`; `first`, `count` per face) is, or sees, an empty leaf whose box
     (`raytrace.leaf_boxes`) meets that of a sky or liquid leaf, every ray of the face to a
     sun is stopped and `kernels.gather_sun` would add nothing there. None are when in doubt
-    (no PVS, or a leaf outside its rows)."""
+    (no PVS, or a leaf outside its rows). `edges`: `sky_edges` (None without PVS rows)."""
     none = np.zeros(len(first), bool)
     contents = tree[4]
     nrows = pvs.shape[0]
     if nrows == 0 or len(first) == 0:
         return none
-    other, e_leaf, _box = _sky_edges(tree, head)
+    other, e_leaf, _box = edges
     near = np.zeros(len(contents), bool)
     near[other] = True
     near[e_leaf] = True
@@ -698,19 +700,20 @@ def sunless_faces(tree: tuple, head: int, pvs: np.ndarray, sample_leaf: np.ndarr
     return (count > 0) & (seen[first + count] == seen[first])
 
 
-def sun_reach(tree: tuple, head: int, pvs: np.ndarray, shadow_heads: np.ndarray) -> tuple:
+def sun_reach(tree: tuple, edges: tuple | None, pvs: np.ndarray,
+              shadow_heads: np.ndarray) -> tuple:
     """What `kernels.gather_sun` needs to pass over a face's suns without a ray: where its
     rays may leave empty space, and where each shadow-casting model may stop them.
 
     A ray that reaches sky first leaves the empty leaves where its last one meets a sky or
-    liquid leaf (`_sky_edges`), and that last one is its start's leaf or in the start's PVS
-    (`pvs`, `surfaces.leaf_pvs`). So (known[l], per leaf: an empty leaf with a PVS row)
-    every point where a ray from leaf l can leave empty space lies in a box[t] whose
-    e_leaf[t] is l or in l's PVS row (`kernels._leaf_sees`, which also takes a leaf
-    outside the rows as seen); a face's rays to a sun that pass none of its leaves' boxes
-    are all dark. A model stops a ray only in its leaves that are not empty, which lie in
-    m_box[k] for shadow_heads[k] (empty: none). Rows of boxes are lo then hi. Nothing is
-    known without a PVS. Returns (known, e_leaf, box, m_box, pvs)."""
+    liquid leaf (`edges`, from `sky_edges`; None without PVS rows), and that last one is
+    its start's leaf or in the start's PVS (`pvs`, `surfaces.leaf_pvs`). So (known[l], per
+    leaf: an empty leaf with a PVS row) every point where a ray from leaf l can leave empty
+    space lies in a box[t] whose e_leaf[t] is l or in l's PVS row (`kernels._leaf_sees`,
+    which also takes a leaf outside the rows as seen); a face's rays to a sun that pass
+    none of its leaves' boxes are all dark. A model stops a ray only in its leaves that are
+    not empty, which lie in m_box[k] for shadow_heads[k] (empty: none). Rows of boxes are
+    lo then hi. Nothing is known without a PVS. Returns (known, e_leaf, box, m_box, pvs)."""
     from brushwork.formats.contents import EMPTY
     from brushwork.geometry.raytrace import leaf_boxes
 
@@ -727,7 +730,7 @@ def sun_reach(tree: tuple, head: int, pvs: np.ndarray, shadow_heads: np.ndarray)
     e_leaf = np.zeros(0, np.int64)
     box = np.zeros((0, 6))
     if nrows > 1:
-        _other, e_leaf, box = _sky_edges(tree, head)
+        _other, e_leaf, box = edges
         rows = np.arange(1, min(nrows, nleaf))
         known[rows] = contents[rows] == EMPTY
     return (known, np.ascontiguousarray(e_leaf, np.int64), np.ascontiguousarray(box), m_box,
